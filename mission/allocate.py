@@ -1,0 +1,434 @@
+"""Allocate sweep lanes to vehicles so that their predicted finishing times are equal.
+
+The work is the area's boustrophedon cells (``mission.cells``), visited in a given order and
+swept bottom to top in the sweep frame. Vehicles take the work in a given order, each laying
+lanes at its own line spacing (scan width less sidelap) until its time budget T is spent; its
+last lane is usually partial and the next vehicle takes the rest of that lane, so boundaries
+between vehicles are found by time — which is area ∝ wᵢ·vᵢ with turns and transit counted —
+rather than by a straight cut. T is found by bisection so that the last vehicle finishes the
+area exactly. Lane times use the kinematic model of ``mission.timing`` in closed form; the
+caller corrects the residual with per-vehicle ratios from the exact route timing.
+
+The paper's splits are available too (``split_fixed``): strips whose height (across the
+lanes) is proportional to scan width ("width", the paper's sᵢ = W·wᵢ/Σw) or whose area is
+proportional to wᵢ·vᵢ ("capability"), each swept with evenly spaced lanes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mission.cells import Cell
+from mission.recipes import VehicleSpec
+
+__all__ = [
+    "Kinematics",
+    "LanePiece",
+    "VehicleStart",
+    "balanced_fill",
+    "fill",
+    "split_fixed",
+]
+
+_SQRT2 = math.sqrt(2.0)
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """Closed-form flight-time pieces for one vehicle (seconds, metres, m/s)."""
+
+    v: float
+    a: float
+    u_corner: float
+    """Speed through a 90° corner with the vehicle's corner tolerance (see mission.timing)."""
+
+    @classmethod
+    def of(cls, vehicle: VehicleSpec) -> Kinematics:
+        s = math.sin(math.pi / 4)
+        radius = max(vehicle.corner_tolerance_m, 1e-3) * s / (1 - s)
+        u = min(vehicle.speed_mps, math.sqrt(vehicle.accel_mps2 * radius))
+        return cls(vehicle.speed_mps, vehicle.accel_mps2, u)
+
+    def trap(self, length: float, u0: float, u1: float) -> float:
+        """Seconds to fly ``length`` m entering at u0 and leaving at u1 (trapezoidal profile)."""
+        if length <= 0:
+            return 0.0
+        v, a = self.v, self.a
+        u0 = min(u0, math.sqrt(u1 * u1 + 2 * a * length))
+        u1 = min(u1, math.sqrt(u0 * u0 + 2 * a * length))
+        peak = min(v, math.sqrt((2 * a * length + u0 * u0 + u1 * u1) / 2))
+        peak = max(peak, u0, u1, 1e-9)
+        d_acc = (peak * peak - u0 * u0) / (2 * a)
+        d_dec = (peak * peak - u1 * u1) / (2 * a)
+        return (peak - u0) / a + (peak - u1) / a + max(length - d_acc - d_dec, 0.0) / peak
+
+    def partial_length(self, budget: float, full_length: float, u0: float) -> float:
+        """Longest ℓ ≤ full_length with trap(ℓ, u0, 0) ≤ budget (bisection; metres)."""
+        if budget <= 0:
+            return 0.0
+        if self.trap(full_length, u0, 0.0) <= budget:
+            return full_length
+        lo, hi = 0.0, full_length
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if self.trap(mid, u0, 0.0) <= budget:
+                lo = mid
+            else:
+                hi = mid
+        return lo
+
+
+@dataclass
+class LanePiece:
+    """One straight scan pass in the sweep frame: at height ``y``, flown from ``xa`` to ``xb``.
+
+    ``cell`` indexes the cell list it belongs to; ``width_m`` is the footprint of the vehicle
+    flying it; ``band`` the heights (lo, hi) this pass is responsible for covering.
+    """
+
+    cell: int
+    y: float
+    xa: float
+    xb: float
+    width_m: float
+    band: tuple[float, float]
+
+    @property
+    def length(self) -> float:
+        return abs(self.xb - self.xa)
+
+    @property
+    def start(self) -> np.ndarray:
+        return np.array([self.xa, self.y])
+
+    @property
+    def end(self) -> np.ndarray:
+        return np.array([self.xb, self.y])
+
+
+@dataclass(frozen=True)
+class VehicleStart:
+    """Where and when a vehicle becomes free for this allocation (sweep frame, seconds)."""
+
+    pos: np.ndarray
+    t0_s: float
+    moving: bool = False
+    """True when it arrives from earlier work (so it does not start from rest)."""
+
+
+@dataclass
+class _Slot:
+    """Work not yet assigned: the band [lo, hi] of ``cell`` between x0 and x1."""
+
+    cell: int
+    lo: float
+    hi: float
+    x0: float
+    x1: float
+    start_x: float | None = None
+    """Preferred start (the cut end of a partial lane), so the pass ends on the boundary."""
+
+
+@dataclass
+class _Cursor:
+    """Fill state: current cell, footprint base in it, and pending partial slots."""
+
+    cells: list[Cell]
+    order: list[int]
+    k: int = 0
+    base: float = field(default=0.0)
+    pending: list[_Slot] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.order:
+            self.base = self.cells[self.order[0]].y_lo
+
+    def done(self) -> bool:
+        return not self.pending and self.k >= len(self.order)
+
+
+def _handoff_band(w: float, w_next: float, sidelap: float, done: float, rest: float) -> float:
+    """Height of the band shared by a partial lane (width w, ``done`` metres flown) and the
+    next vehicle (width w_next, ``rest`` metres to fly): whichever wastes less footprint.
+
+    The band is either w — the next vehicle re-sweeps it in as many of its own lanes as it
+    needs, overshooting on ``rest`` — or, when the next vehicle is narrower, w_next — then the
+    partial lane's footprint beyond it is swept twice along ``done``.
+    """
+    step = w_next * (1.0 - sidelap)
+    lanes = 1 if w <= w_next else math.ceil((w - w_next) / step - 1e-9) + 1
+    waste_full = (w_next + (lanes - 1) * step - w) * rest
+    if w_next >= w:
+        return w
+    waste_narrow = (w - w_next) * done
+    return w if waste_full <= waste_narrow else w_next
+
+
+def _lane_centre(cell: Cell, lo: float, hi: float, width: float, inset: float) -> float:
+    """Height of a lane whose footprint starts at ``lo`` in a band ending at ``hi``."""
+    y = lo + width / 2
+    if hi - lo < width:
+        y = 0.5 * (lo + hi)
+    return min(max(y, cell.y_lo + inset), cell.y_hi - inset)
+
+
+def fill(
+    cells: list[Cell],
+    cell_order: list[int],
+    vehicles: list[VehicleSpec],
+    vehicle_order: list[int],
+    starts: list[VehicleStart],
+    finish_s: np.ndarray,
+    *,
+    sidelap: float,
+    inset_m: float,
+    offsets_s: np.ndarray | None = None,
+) -> tuple[list[list[LanePiece]], np.ndarray, float]:
+    """Give each vehicle lanes until its predicted time reaches ``finish_s[i]``.
+
+    Returns (pieces per vehicle in flight order, approximate finishing time per vehicle, area
+    of the work left unassigned in m² — 0 when the budgets suffice). ``offsets_s`` are added
+    to each vehicle's approximate time (exact − approximate, from a previous pass).
+    """
+    n = len(vehicles)
+    offsets = np.zeros(n) if offsets_s is None else offsets_s
+    pieces: list[list[LanePiece]] = [[] for _ in range(n)]
+    t_end = np.array([s.t0_s for s in starts], dtype=float)
+    cur = _Cursor(cells, list(cell_order))
+    for pos_in_order, i in enumerate(vehicle_order):
+        veh = vehicles[i]
+        kin = Kinematics.of(veh)
+        r = 1.0
+        w = veh.scan_width_m
+        step = w * (1.0 - sidelap)
+        nxt = vehicle_order[pos_in_order + 1] if pos_in_order + 1 < len(vehicle_order) else None
+        nxt_w = vehicles[nxt].scan_width_m if nxt is not None else w
+        pos = starts[i].pos.astype(float)
+        speed_in = kin.u_corner if starts[i].moving else 0.0
+        t = starts[i].t0_s
+        budget = finish_s[i] - offsets[i]
+        while not cur.done():
+            # Next slot: a pending partial band first, else the next band of the cursor.
+            if cur.pending:
+                slot = cur.pending[0]
+                cell = cells[slot.cell]
+                lo, hi = slot.lo, slot.hi
+                if hi - lo > w + 1e-6:
+                    # A band wider than this vehicle's footprint: sweep it in several lanes.
+                    y = _lane_centre(cell, lo, hi, w, inset_m)
+                    sub = _Slot(slot.cell, lo, min(hi, lo + w), slot.x0, slot.x1)
+                    rest = _Slot(slot.cell, lo + step, hi, slot.x0, slot.x1)
+                    cur.pending[0:1] = [sub, rest]
+                    continue
+                y = _lane_centre(cell, lo, hi, w, inset_m)
+                left, right = cell.chord(y)
+                x0 = max(slot.x0, float(left) + inset_m)
+                x1 = min(slot.x1, float(right) - inset_m)
+                if x1 - x0 < 1e-3:
+                    cur.pending.pop(0)
+                    continue
+                from_pending = True
+            else:
+                ci = cur.order[cur.k]
+                cell = cells[ci]
+                lo = cur.base
+                if lo >= cell.y_hi - 1e-6:
+                    cur.k += 1
+                    if cur.k < len(cur.order):
+                        cur.base = cells[cur.order[cur.k]].y_lo
+                    continue
+                hi = min(cell.y_hi, lo + w)
+                y = _lane_centre(cell, lo, hi, w, inset_m)
+                left, right = cell.chord(y)
+                x0, x1 = float(left) + inset_m, float(right) - inset_m
+                if x1 < x0:
+                    x0 = x1 = 0.5 * (float(left) + float(right))
+                slot = _Slot(ci, lo, hi, x0, x1)
+                from_pending = False
+            # Fly it from the end nearer to where the vehicle is (a partial lane's rest from its
+            # cut end, so that it ends on the boundary where the next lane begins).
+            if from_pending and slot.start_x is not None:
+                near_x0 = abs(slot.start_x - x0) <= abs(slot.start_x - x1)
+            else:
+                near_x0 = abs(pos[0] - x0) <= abs(pos[0] - x1)
+            xa, xb = (x0, x1) if near_x0 else (x1, x0)
+            start = np.array([xa, y])
+            link = float(np.linalg.norm(start - pos))
+            dt_link = kin.trap(link, speed_in, kin.u_corner) * r
+            length = abs(xb - xa)
+            dt_lane = kin.trap(length, kin.u_corner, kin.u_corner) * r
+            stop_extra = (
+                kin.trap(length, kin.u_corner, 0.0) - kin.trap(length, kin.u_corner, kin.u_corner)
+            ) * r
+            if t + dt_link + dt_lane + stop_extra <= budget:
+                band = (lo, hi)
+                pieces[i].append(LanePiece(slot.cell, y, xa, xb, w, band))
+                t += dt_link + dt_lane
+                pos = np.array([xb, y])
+                speed_in = kin.u_corner
+                if from_pending:
+                    cur.pending.pop(0)
+                else:
+                    cur.base = lo + step if hi - lo >= w - 1e-9 else cell.y_hi
+                continue
+            # Partial lane: as far as the budget allows, the rest goes to the next vehicle.
+            remaining = budget - t - dt_link
+            ell = kin.partial_length(remaining / r, length, kin.u_corner) if remaining > 0 else 0.0
+            if ell > 1.0:
+                direction = 1.0 if xb > xa else -1.0
+                xc = xa + direction * ell
+                if from_pending:
+                    band_hi = hi
+                else:
+                    band = _handoff_band(w, nxt_w, sidelap, ell, length - ell)
+                    band_hi = min(lo + band, cell.y_hi)
+                pieces[i].append(LanePiece(slot.cell, y, xa, xc, w, (lo, band_hi)))
+                t += dt_link + kin.trap(ell, kin.u_corner, 0.0) * r
+                pos = np.array([xc, y])
+                rest = _Slot(slot.cell, lo, band_hi, min(xc, xb), max(xc, xb), start_x=xc)
+                if from_pending:
+                    cur.pending[0] = rest
+                else:
+                    cur.pending.insert(0, rest)
+                    cur.base = (
+                        band_hi - sidelap * (band_hi - lo) if band_hi < cell.y_hi else cell.y_hi
+                    )
+            break
+        if pieces[i]:
+            last = pieces[i][-1]
+            t += (
+                kin.trap(last.length, kin.u_corner, 0.0)
+                - kin.trap(last.length, kin.u_corner, kin.u_corner)
+            ) * r
+        t_end[i] = t + offsets[i]
+    left = _remaining_area(cur)
+    return pieces, t_end, left
+
+
+def _remaining_area(cur: _Cursor) -> float:
+    area = 0.0
+    for s in cur.pending:
+        area += (s.hi - s.lo) * abs(s.x1 - s.x0)
+    if cur.k < len(cur.order):
+        area += cur.cells[cur.order[cur.k]].area_between(cur.base, 1e18)
+        for ci in cur.order[cur.k + 1 :]:
+            area += cur.cells[ci].area_m2
+    return area
+
+
+def balanced_fill(
+    cells: list[Cell],
+    cell_order: list[int],
+    vehicles: list[VehicleSpec],
+    vehicle_order: list[int],
+    starts: list[VehicleStart],
+    *,
+    sidelap: float,
+    inset_m: float,
+    offsets_s: np.ndarray | None = None,
+) -> tuple[list[list[LanePiece]], np.ndarray, float]:
+    """``fill`` with the common finishing time T found by bisection (smallest T leaving no
+    work). Returns (pieces, approximate finishing times, T)."""
+    n = len(vehicles)
+    total = sum(cells[c].area_m2 for c in cell_order)
+    t0 = max(s.t0_s for s in starts)
+    capacity = sum(v.scan_width_m * v.speed_mps for v in vehicles)
+    lo = t0
+    hi = t0 + 4.0 * total / max(capacity, 1e-9) + 600.0
+    # Make sure hi suffices.
+    for _ in range(20):
+        _, _, left = fill(
+            cells, cell_order, vehicles, vehicle_order, starts, np.full(n, hi),
+            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s,
+        )  # fmt: skip
+        if left <= 1e-3 * total + 1.0:
+            break
+        hi *= 2.0
+    best = None
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        res = fill(
+            cells, cell_order, vehicles, vehicle_order, starts, np.full(n, mid),
+            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s,
+        )  # fmt: skip
+        if res[2] <= 1e-6 * total + 0.5:
+            hi = mid
+            best = res
+        else:
+            lo = mid
+        if hi - lo < 0.05:
+            break
+    if best is None:
+        best = fill(
+            cells, cell_order, vehicles, vehicle_order, starts, np.full(n, hi),
+            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s,
+        )  # fmt: skip
+    pieces, t_end, _ = best
+    return pieces, t_end, hi
+
+
+def split_fixed(
+    cells: list[Cell],
+    cell_order: list[int],
+    vehicles: list[VehicleSpec],
+    vehicle_order: list[int],
+    starts: list[VehicleStart],
+    *,
+    mode: str,
+    sidelap: float,
+    inset_m: float,
+) -> list[list[LanePiece]]:
+    """The paper's proportional strips: cut the region across the lanes into one strip per
+    vehicle, heights ∝ wᵢ ("width") or areas ∝ wᵢ·vᵢ ("capability"), lanes evenly spaced."""
+    y_lo = min(cells[c].y_lo for c in cell_order)
+    y_hi = max(cells[c].y_hi for c in cell_order)
+    if mode == "width":
+        share = np.array([vehicles[i].scan_width_m for i in vehicle_order], float)
+    else:
+        share = np.array([vehicles[i].scan_width_m * vehicles[i].speed_mps for i in vehicle_order])
+    share = share / share.sum()
+    if mode == "width":
+        cuts = y_lo + np.concatenate([[0.0], np.cumsum(share)]) * (y_hi - y_lo)
+    else:
+        total = sum(cells[c].area_m2 for c in cell_order)
+        cuts = [y_lo]
+        for frac in np.cumsum(share)[:-1]:
+            target = frac * total
+            a, b = y_lo, y_hi
+            for _ in range(50):
+                m = 0.5 * (a + b)
+                if sum(cells[c].area_between(y_lo, m) for c in cell_order) < target:
+                    a = m
+                else:
+                    b = m
+            cuts.append(0.5 * (a + b))
+        cuts.append(y_hi)
+        cuts = np.array(cuts)
+    out: list[list[LanePiece]] = [[] for _ in vehicles]
+    for k, i in enumerate(vehicle_order):
+        w = vehicles[i].scan_width_m
+        step = w * (1 - sidelap)
+        lo, hi = float(cuts[k]), float(cuts[k + 1])
+        pos = starts[i].pos
+        for ci in cell_order:
+            cell = cells[ci]
+            a, b = max(lo, cell.y_lo), min(hi, cell.y_hi)
+            if b - a <= 1e-6:
+                continue
+            h = b - a
+            count = 1 if h <= w else math.ceil((h - w) / step - 1e-9) + 1
+            ys = [0.5 * (a + b)] if count == 1 else list(np.linspace(a + w / 2, b - w / 2, count))
+            for j, y in enumerate(ys):
+                left, right = cell.chord(y)
+                x0, x1 = float(left) + inset_m, float(right) - inset_m
+                if x1 < x0:
+                    continue
+                if abs(pos[0] - x0) > abs(pos[0] - x1):
+                    x0, x1 = x1, x0
+                band = (a + j * (h / count), a + (j + 1) * (h / count))
+                out[i].append(LanePiece(ci, float(y), x0, x1, w, band))
+                pos = np.array([x1, y])
+    return out

@@ -1,0 +1,213 @@
+"""Boustrophedon decomposition: split a polygon into cells that lanes can sweep in one pass.
+
+Everything here is in a *sweep frame*: the local ENU frame rotated so that lanes run along +x
+(east after rotation) and are stacked along y. A ``SweepFrame`` converts between the two.
+A ``Cell`` is y-monotone — every horizontal line meets it in at most one interval — described
+by its left and right boundary chains as piecewise-linear functions x(y), so chords, areas and
+lane extents are plain numpy interpolation. Holes, concave notches and no-fly zones only ever
+produce more cells, never a lane that crosses them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely import affinity
+from shapely.geometry import Polygon, box
+from shapely.geometry.base import BaseGeometry
+
+__all__ = ["Cell", "SweepFrame", "decompose"]
+
+_EPS = 1e-6
+
+
+@dataclass(frozen=True)
+class SweepFrame:
+    """Rotation of the ENU frame by ``-angle_rad`` about the origin: lanes run along +x."""
+
+    angle_rad: float
+
+    def to_sweep(self, pts: np.ndarray) -> np.ndarray:
+        c, s = math.cos(self.angle_rad), math.sin(self.angle_rad)
+        pts = np.asarray(pts, dtype=float)
+        return pts @ np.array([[c, -s], [s, c]])
+
+    def to_en(self, pts: np.ndarray) -> np.ndarray:
+        c, s = math.cos(self.angle_rad), math.sin(self.angle_rad)
+        pts = np.asarray(pts, dtype=float)
+        return pts @ np.array([[c, s], [-s, c]])
+
+    def geometry_to_sweep(self, geom: BaseGeometry) -> BaseGeometry:
+        return affinity.rotate(geom, -self.angle_rad, origin=(0, 0), use_radians=True)
+
+    def geometry_to_en(self, geom: BaseGeometry) -> BaseGeometry:
+        return affinity.rotate(geom, self.angle_rad, origin=(0, 0), use_radians=True)
+
+
+@dataclass(frozen=True, eq=False)
+class Cell:
+    """A y-monotone piece of the area in the sweep frame (metres).
+
+    ``ys`` is increasing; ``xl[k] <= xr[k]`` are the left and right boundary at ``ys[k]``.
+    """
+
+    ys: np.ndarray
+    xl: np.ndarray
+    xr: np.ndarray
+
+    @property
+    def y_lo(self) -> float:
+        return float(self.ys[0])
+
+    @property
+    def y_hi(self) -> float:
+        return float(self.ys[-1])
+
+    def chord(self, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Left and right x of the cell at height(s) ``y`` (clamped to the cell's y-range)."""
+        return np.interp(y, self.ys, self.xl), np.interp(y, self.ys, self.xr)
+
+    def area_between(self, y0: float, y1: float) -> float:
+        """Area of the cell between heights y0 < y1, m² (exact for the piecewise-linear chains)."""
+        y0, y1 = max(y0, self.y_lo), min(y1, self.y_hi)
+        if y1 <= y0:
+            return 0.0
+        inner = self.ys[(self.ys > y0) & (self.ys < y1)]
+        y = np.concatenate([[y0], inner, [y1]])
+        left, right = self.chord(y)
+        return float(np.trapezoid(right - left, y))
+
+    @property
+    def area_m2(self) -> float:
+        return self.area_between(self.y_lo, self.y_hi)
+
+    def extent_x(self, y0: float, y1: float) -> tuple[float, float]:
+        """Smallest left and largest right x of the cell over heights [y0, y1]."""
+        y0, y1 = max(y0, self.y_lo), min(y1, self.y_hi)
+        inner = self.ys[(self.ys > y0) & (self.ys < y1)]
+        y = np.concatenate([[y0], inner, [y1]])
+        left, right = self.chord(y)
+        return float(left.min()), float(right.max())
+
+    def polygon(self) -> Polygon:
+        """The cell as a polygon in the sweep frame."""
+        ring = np.vstack(
+            [np.column_stack([self.xl, self.ys]), np.column_stack([self.xr, self.ys])[::-1]]
+        )
+        return Polygon(ring).buffer(0)
+
+    @property
+    def centroid(self) -> np.ndarray:
+        mid = 0.5 * (self.y_lo + self.y_hi)
+        left, right = self.chord(mid)
+        return np.array([0.5 * (float(left) + float(right)), mid])
+
+
+def _trapezoid(piece: Polygon, y0: float, y1: float) -> tuple[float, float, float, float]:
+    """(x_left_bottom, x_right_bottom, x_left_top, x_right_top) of a slab component.
+
+    Chords are measured just inside the slab and extrapolated to its edges, so vertices that
+    were merged into a neighbouring height (closer than ``min_height_m``) do no harm.
+    """
+    h = y1 - y0
+    d = min(0.1, 0.25 * h)
+    minx, _, maxx, _ = piece.bounds
+    lines = shapely.linestrings(
+        [[(minx - 1, y0 + d), (maxx + 1, y0 + d)], [(minx - 1, y1 - d), (maxx + 1, y1 - d)]]
+    )
+    bot, top = shapely.bounds(shapely.intersection(piece, lines))
+    if np.isnan(bot[0]) or np.isnan(top[0]):
+        return minx, maxx, minx, maxx
+    f = d / (h - 2 * d) if h > 2 * d else 0.0
+    xlb = bot[0] - (top[0] - bot[0]) * f
+    xrb = bot[2] - (top[2] - bot[2]) * f
+    xlt = top[0] + (top[0] - bot[0]) * f
+    xrt = top[2] + (top[2] - bot[2]) * f
+    return float(xlb), float(xrb), float(xlt), float(xrt)
+
+
+def decompose(region_sweep: BaseGeometry, min_height_m: float = 0.05) -> list[Cell]:
+    """Boustrophedon cells of ``region_sweep`` (a (multi)polygon already in the sweep frame).
+
+    Slabs between consecutive vertex heights are cut out, each connected piece of a slab is a
+    trapezoid, and vertically adjacent trapezoids that meet one-to-one are chained into cells.
+    Slabs thinner than ``min_height_m`` are merged into their neighbours' heights.
+    """
+    if region_sweep.is_empty:
+        return []
+    coords = shapely.get_coordinates(region_sweep)
+    ys = np.unique(np.round(coords[:, 1], 6))
+    # Drop critical heights closer than min_height_m to the previous one.
+    keep = [ys[0]]
+    for y in ys[1:]:
+        if y - keep[-1] >= min_height_m:
+            keep.append(y)
+    if keep[-1] != ys[-1]:
+        keep[-1] = ys[-1]
+    ys = np.array(keep)
+    if len(ys) < 2:
+        return []
+    minx, _, maxx, _ = region_sweep.bounds
+    shapely.prepare(region_sweep)
+    slabs = [
+        shapely.intersection(region_sweep, box(minx - 1, ys[k], maxx + 1, ys[k + 1]))
+        for k in range(len(ys) - 1)
+    ]
+    # traps[k] = list of (xlb, xrb, xlt, xrt) for slab k, sorted by x.
+    traps: list[list[tuple[float, float, float, float]]] = []
+    for k, slab in enumerate(slabs):
+        parts = [p for p in shapely.get_parts(slab) if isinstance(p, Polygon) and p.area > _EPS]
+        tk = sorted((_trapezoid(p, ys[k], ys[k + 1]) for p in parts), key=lambda t: t[0] + t[2])
+        traps.append(tk)
+
+    def overlaps(a: tuple, b: tuple) -> bool:
+        # a below b: a's top interval against b's bottom interval.
+        return min(a[3], b[1]) - max(a[2], b[0]) > 1e-6
+
+    cells: list[Cell] = []
+    # open_chain[j] = (list of (k, trap)) for trapezoid j of the previous slab.
+    open_chains: list[list[tuple[int, tuple]]] = []
+    prev: list[tuple] = []
+    for k, tk in enumerate(traps):
+        links_up = [[j for j, b in enumerate(tk) if overlaps(a, b)] for a in prev]
+        links_down = [[i for i, a in enumerate(prev) if overlaps(a, b)] for b in tk]
+        new_chains: list[list[tuple[int, tuple]]] = []
+        continued = set()
+        for j, b in enumerate(tk):
+            down = links_down[j]
+            if len(down) == 1 and links_up[down[0]] == [j] and _same_interval(prev[down[0]], b):
+                chain = open_chains[down[0]]
+                chain.append((k, b))
+                continued.add(down[0])
+                new_chains.append(chain)
+            else:
+                new_chains.append([(k, b)])
+        for i, chain in enumerate(open_chains):
+            if i not in continued:
+                cells.append(_chain_to_cell(chain, ys))
+        open_chains = new_chains
+        prev = tk
+    for chain in open_chains:
+        cells.append(_chain_to_cell(chain, ys))
+    return [c for c in cells if c.area_m2 > _EPS]
+
+
+def _same_interval(a: tuple, b: tuple) -> bool:
+    """Does the top of trapezoid a coincide with the bottom of b (no horizontal step)?"""
+    return abs(a[2] - b[0]) < 1e-4 and abs(a[3] - b[1]) < 1e-4
+
+
+def _chain_to_cell(chain: list[tuple[int, tuple]], ys: np.ndarray) -> Cell:
+    yv, xl, xr = [], [], []
+    for n, (k, (xlb, xrb, xlt, xrt)) in enumerate(chain):
+        if n == 0:
+            yv.append(ys[k])
+            xl.append(xlb)
+            xr.append(xrb)
+        yv.append(ys[k + 1])
+        xl.append(xlt)
+        xr.append(xrt)
+    return Cell(np.array(yv), np.array(xl), np.array(xr))

@@ -1,0 +1,146 @@
+"""Rasterised evaluation of routes over the scan zone P: pass counts and time to coverage.
+
+A square grid (cell size ≤ the smallest scan width / 4, metres) covers P's bounds; a cell is in
+P when its centre is. Every scanning segment of every route sweeps a rectangle as wide as its
+vehicle's scan width (a line sensor across the track); one straight run of scanning segments is
+one pass, and a cell counts each pass that sweeps it. The earliest time a cell is swept gives
+the coverage curve, hence the time to reach the target coverage. Vectorised per segment over
+the cells of its bounding box; no per-cell Python loops.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from mission.model import CoverageReport, Route
+
+__all__ = ["evaluate_coverage", "grid_for"]
+
+MAX_CELLS = 6_000_000
+"""Upper bound on grid cells (memory/time guard); the cell grows if the area needs more."""
+
+_STRAIGHT_COS = math.cos(math.radians(5.0))
+
+
+def grid_for(
+    scan_en: BaseGeometry, min_width_m: float, cell_m: float | None = None
+) -> tuple[float, float, float, np.ndarray]:
+    """(cell_m, x0_m, y0_m, inside mask (rows, cols)) of the evaluation grid over P."""
+    minx, miny, maxx, maxy = scan_en.bounds
+    cell = cell_m or min_width_m / 4.0
+    while ((maxx - minx) / cell + 1) * ((maxy - miny) / cell + 1) > MAX_CELLS:
+        cell *= 1.25
+    cols = max(1, math.ceil((maxx - minx) / cell))
+    rows = max(1, math.ceil((maxy - miny) / cell))
+    xs = minx + (np.arange(cols) + 0.5) * cell
+    ys = miny + (np.arange(rows) + 0.5) * cell
+    gx, gy = np.meshgrid(xs, ys)
+    shapely.prepare(scan_en)
+    inside = shapely.contains_xy(scan_en, gx, gy)
+    return cell, minx, miny, inside
+
+
+def _passes(route: Route) -> list[list[int]]:
+    """Split a route's scanning segments into straight passes (lists of segment indices)."""
+    out: list[list[int]] = []
+    pts = route.points_en
+    run: list[int] = []
+
+    def flush() -> None:
+        if run:
+            out.append(list(run))
+            run.clear()
+
+    for i in range(route.segment_count):
+        if not route.scanning[i]:
+            flush()
+            continue
+        if run:
+            d0 = pts[i] - pts[i - 1]
+            d1 = pts[i + 1] - pts[i]
+            n0, n1 = np.linalg.norm(d0), np.linalg.norm(d1)
+            if n0 > 0 and n1 > 0 and float(d0 @ d1) / (n0 * n1) < _STRAIGHT_COS:
+                flush()
+        run.append(i)
+    flush()
+    return out
+
+
+def evaluate_coverage(
+    scan_en: BaseGeometry,
+    routes: list[tuple[Route, float]],
+    *,
+    target_coverage: float,
+    cell_m: float | None = None,
+) -> CoverageReport:
+    """Pass counts and coverage metrics of ``routes`` = [(route, scan width m), ...] over P."""
+    min_w = min((w for _, w in routes), default=10.0)
+    cell, x0, y0, inside = grid_for(scan_en, min_w, cell_m)
+    rows, cols = inside.shape
+    count = np.zeros((rows, cols), dtype=np.int32)
+    first = np.full((rows, cols), np.inf)
+    for route, width in routes:
+        half = width / 2.0
+        for run in _passes(route):
+            # Within one straight pass a cell counts once: accumulate into a pass mask.
+            touched = np.zeros((rows, cols), dtype=bool) if len(run) > 1 else None
+            for seg_index in run:
+                a, b = route.points_en[seg_index], route.points_en[seg_index + 1]
+                seg = b - a
+                length = float(np.linalg.norm(seg))
+                if length < 1e-9:
+                    continue
+                u = seg / length
+                lo = np.minimum(a, b) - half
+                hi = np.maximum(a, b) + half
+                c0 = max(int((lo[0] - x0) / cell), 0)
+                c1 = min(int((hi[0] - x0) / cell) + 1, cols)
+                r0 = max(int((lo[1] - y0) / cell), 0)
+                r1 = min(int((hi[1] - y0) / cell) + 1, rows)
+                if c0 >= c1 or r0 >= r1:
+                    continue
+                cx = x0 + (np.arange(c0, c1) + 0.5) * cell - a[0]
+                cy = y0 + (np.arange(r0, r1) + 0.5) * cell - a[1]
+                along = cy[:, None] * u[1] + cx[None, :] * u[0]
+                perp = cy[:, None] * u[0] - cx[None, :] * u[1]
+                hit = (along >= 0) & (along <= length) & (np.abs(perp) <= half)
+                ts, te = route.t_start_s[seg_index], route.t_end_s[seg_index]
+                t = ts + (te - ts) * np.clip(along / length, 0, 1)
+                sub = first[r0:r1, c0:c1]
+                np.minimum(sub, np.where(hit, t, np.inf), out=sub)
+                if touched is None:
+                    count[r0:r1, c0:c1] += hit
+                else:
+                    touched[r0:r1, c0:c1] |= hit
+            if touched is not None:
+                count += touched
+    count = np.where(inside, count, 0)
+    first = np.where(inside, first, np.inf)
+    n_in = int(inside.sum())
+    seen = count > 0
+    coverage = float(seen.sum()) / n_in if n_in else 0.0
+    overlap = float((count >= 2).sum()) / n_in if n_in else 0.0
+    gap = float((inside & ~seen).sum()) * cell * cell
+    times = np.sort(first[inside])
+    t_target = math.inf
+    if n_in and coverage >= target_coverage:
+        t_target = float(times[max(math.ceil(target_coverage * n_in) - 1, 0)])
+    t_full = float(times[int(seen.sum()) - 1]) if seen.any() else math.inf
+    return CoverageReport(
+        cell_m=cell,
+        x0_m=x0,
+        y0_m=y0,
+        inside=inside,
+        pass_count=count,
+        first_seen_s=first,
+        coverage=coverage,
+        overlap=overlap,
+        gap_area_m2=gap,
+        target_coverage=target_coverage,
+        time_to_target_s=t_target,
+        time_to_full_s=t_full,
+    )

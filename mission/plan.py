@@ -1,0 +1,511 @@
+"""The planner facade: ``plan(area, fleet, options) -> Plan``.
+
+Two strategies, both ending in one boustrophedon route per vehicle (ENU metres):
+
+* ``swarm`` — the paper's: KMeans subregions (made a true partition), visited by the whole
+  swarm together in a greedy + 2-opt tour from the entry point; inside each subregion every
+  vehicle gets a strip sized so that all of them finish it at the same predicted time
+  (or, as in the paper, strips ∝ scan width: ``split="width"``).
+* ``regions`` — beyond the paper: each vehicle gets its own capability-sized share of the whole
+  area, laid out along one sweep direction (long lanes, few turns), far work to fast vehicles,
+  shares sized by predicted time including its transit and turns.
+
+``strategy="auto"`` plans both and keeps the one predicted to reach the target coverage first;
+the other's time is reported in ``Plan.alternatives``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+from shapely.geometry import Point, Polygon
+from shapely.geometry.base import BaseGeometry
+from shapely.ops import unary_union
+
+from mission.allocate import LanePiece, VehicleStart, balanced_fill, split_fixed
+from mission.area import Area
+from mission.cells import Cell, SweepFrame, decompose
+from mission.coverage import evaluate_coverage
+from mission.errors import PlanError
+from mission.model import LegKind, Plan, Route, Subregion, TourReport, VehiclePlan
+from mission.order import plan_tour
+from mission.partition import kmeans_subregions
+from mission.recipes import Fleet, VehicleSpec
+from mission.sweep import RouteDraft, build_route, orient_pieces, pieces_footprint
+from mission.timing import lower_bound_time, segment_times, vertical_time
+from mission.transit import FreeSpace
+
+__all__ = ["SPLITS", "STRATEGIES", "PlanOptions", "plan"]
+
+STRATEGIES = ("auto", "regions", "swarm")
+SPLITS = ("time", "capability", "width")
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """Knobs of the planner (defaults are what ``fleetctl mission plan`` uses)."""
+
+    target_coverage: float = 0.95
+    """Fraction of P that counts as scanned (the paper: 95 %)."""
+    strategy: str = "auto"
+    split: str = "time"
+    """time: equal predicted finishing times; capability: area ∝ w·v; width: the paper's ∝ w."""
+    sidelap: float | None = None
+    """Fraction of scan width shared by neighbouring lanes; None = the fleet's."""
+    subregions: int | None = None
+    """Number of KMeans subregions for the swarm strategy; None = number of vehicles."""
+    sweep_angle_deg: float | None = None
+    """Fix the lane direction (degrees counter-clockwise from east); None = optimise it."""
+    angle_step_deg: float = 10.0
+    refine_candidates: int = 3
+    balance_iterations: int = 3
+    seed: int = 0
+    cell_m: float | None = None
+    """Evaluation grid cell (m); None = smallest scan width / 4."""
+    inset_m: float = 0.5
+    """Lanes end this far inside the area boundary (metres)."""
+
+
+# --------------------------------------------------------------------------------- context
+
+
+@dataclass
+class _Context:
+    area: Area
+    fleet: Fleet
+    vehicles: list[VehicleSpec]
+    home_en: np.ndarray
+    sidelap: float
+    inside: FreeSpace
+    outside: FreeSpace
+    climb_s: np.ndarray
+    opts: PlanOptions
+
+
+@dataclass
+class _Candidate:
+    """A finished strategy result before packaging: exact routes and their bookkeeping."""
+
+    strategy: str
+    routes: list[Route]
+    strips: list[list[BaseGeometry]]
+    subregions: list[BaseGeometry]
+    tour: TourReport | None
+    score_s: float
+    notes: list[str]
+    subregion_finish: list[dict[int, float]]
+
+
+def _candidate_angles(geom: BaseGeometry, opts: PlanOptions, full_turn: bool) -> list[float]:
+    """Lane directions to try (radians): a regular fan plus the area's hull edge directions."""
+    if opts.sweep_angle_deg is not None:
+        base = [math.radians(opts.sweep_angle_deg)]
+    else:
+        base = list(np.radians(np.arange(0.0, 180.0, opts.angle_step_deg)))
+        hull = np.asarray(geom.convex_hull.exterior.coords)
+        edges = np.diff(hull, axis=0)
+        lengths = np.linalg.norm(edges, axis=1)
+        for k in np.argsort(lengths)[::-1][:6]:
+            base.append(math.atan2(edges[k, 1], edges[k, 0]) % math.pi)
+    if full_turn:
+        base = base + [a + math.pi for a in base]
+    uniq: list[float] = []
+    for a in base:
+        if all(abs((a - b + math.pi) % (2 * math.pi) - math.pi) > 1e-3 for b in uniq):
+            uniq.append(a % (2 * math.pi))
+    return uniq
+
+
+def _cell_order(cells: list[Cell], start_sw: np.ndarray) -> list[int]:
+    """Cells in sweep order: start with the one nearest the start, then nearest neighbours."""
+    left = list(range(len(cells)))
+    order: list[int] = []
+    pos = start_sw
+    while left:
+        # Enter each cell at its bottom (the fill sweeps bottom to top).
+        d = [np.hypot(cells[c].centroid[0] - pos[0], cells[c].y_lo - pos[1]) for c in left]
+        c = left.pop(int(np.argmin(d)))
+        order.append(c)
+        pos = np.array([cells[c].centroid[0], cells[c].y_hi])
+    return order
+
+
+def _finish_route(draft: RouteDraft, vehicle: VehicleSpec, climb_s: float) -> Route:
+    """Attach predicted segment times (seconds from launch) to a drafted route."""
+    pts = np.array(draft.points) if draft.points else np.zeros((0, 2))
+    dt = segment_times(pts, vehicle) if len(pts) >= 2 else np.zeros(0)
+    t_end = climb_s + np.cumsum(dt)
+    t_start = t_end - dt
+    return Route(
+        points_en=pts,
+        kinds=tuple(draft.kinds),
+        scanning=np.array(draft.scanning, dtype=bool),
+        strip_index=np.array(draft.piece, dtype=int),
+        t_start_s=t_start,
+        t_end_s=t_end,
+    )
+
+
+def _scan_end(route: Route) -> float:
+    idx = np.flatnonzero(route.scanning)
+    return float(route.t_end_s[idx[-1]]) if len(idx) else 0.0
+
+
+# ------------------------------------------------------------------------ regions strategy
+
+
+def _vehicle_orders(vehicles: list[VehicleSpec]) -> list[list[int]]:
+    idx = list(range(len(vehicles)))
+    orders = [
+        sorted(idx, key=lambda i: (vehicles[i].speed_mps, vehicles[i].scan_width_m)),
+        sorted(idx, key=lambda i: (-vehicles[i].speed_mps, vehicles[i].scan_width_m)),
+        sorted(idx, key=lambda i: vehicles[i].scan_width_m),
+        sorted(idx, key=lambda i: -vehicles[i].scan_width_m),
+    ]
+    # Slow vehicles in the middle of the stack, fast ones at both ends: suits an entry point
+    # that faces the middle of the lanes' stack.
+    by_speed = sorted(idx, key=lambda i: (vehicles[i].speed_mps, -vehicles[i].scan_width_m))
+    for first_left in (True, False):
+        left: list[int] = []
+        right: list[int] = []
+        for k, i in enumerate(by_speed):
+            (left if (k % 2 == 0) == first_left else right).append(i)
+        orders.append(left[::-1] + right)
+    uniq: list[list[int]] = []
+    for o in orders:
+        if o not in uniq:
+            uniq.append(o)
+    return uniq
+
+
+def _exact_routes(
+    ctx: _Context,
+    frame: SweepFrame,
+    cells: list[Cell],
+    pieces: list[list[LanePiece]],
+) -> list[Route]:
+    routes = []
+    home_sw = frame.to_sweep(ctx.home_en[None])[0]
+    for i, veh in enumerate(ctx.vehicles):
+        pieces[i] = orient_pieces(pieces[i], home_sw)
+        draft = build_route(
+            pieces[i], cells, frame, ctx.home_en, ctx.home_en, ctx.inside, ctx.outside,
+            inset_m=ctx.opts.inset_m,
+        )  # fmt: skip
+        routes.append(_finish_route(draft, veh, ctx.climb_s[i]))
+    return routes
+
+
+def _plan_regions(ctx: _Context) -> _Candidate:
+    opts = ctx.opts
+    scan = ctx.area.scan_en
+    n = len(ctx.vehicles)
+    screened = []
+    cache: dict[float, tuple[SweepFrame, list[Cell], list[int], np.ndarray]] = {}
+    for angle in _candidate_angles(scan, opts, full_turn=True):
+        frame = SweepFrame(angle)
+        cells = decompose(frame.geometry_to_sweep(scan))
+        if not cells:
+            continue
+        home_sw = frame.to_sweep(ctx.home_en[None])[0]
+        order = _cell_order(cells, home_sw)
+        cache[angle] = (frame, cells, order, home_sw)
+        starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
+        for vorder in _vehicle_orders(ctx.vehicles):
+            if opts.split == "time":
+                _, _, t = balanced_fill(
+                    cells, order, ctx.vehicles, vorder, starts,
+                    sidelap=ctx.sidelap, inset_m=opts.inset_m,
+                )  # fmt: skip
+            else:
+                # Fixed splits do not balance; screen by lane count (fewest turns).
+                h = sum(c.y_hi - c.y_lo for c in cells)
+                t = h / min(v.scan_width_m for v in ctx.vehicles)
+            screened.append((t, angle, vorder))
+            if opts.split != "time":
+                break
+    if not screened:
+        raise PlanError("the scan zone has no sweepable area; check the area and no-fly zones")
+    screened.sort(key=lambda s: s[0])
+    best: tuple[float, list[Route], list[list[LanePiece]], float] | None = None
+    for _, angle, vorder in screened[: max(opts.refine_candidates, 1)]:
+        frame, cells, order, home_sw = cache[angle]
+        starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
+        offsets = np.zeros(n)
+        for _ in range(opts.balance_iterations if opts.split == "time" else 1):
+            if opts.split == "time":
+                pieces, approx, _ = balanced_fill(
+                    cells, order, ctx.vehicles, vorder, starts,
+                    sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets,
+                )  # fmt: skip
+            else:
+                pieces = split_fixed(
+                    cells, order, ctx.vehicles, vorder, starts,
+                    mode=opts.split, sidelap=ctx.sidelap, inset_m=opts.inset_m,
+                )  # fmt: skip
+                approx = None
+            routes = _exact_routes(ctx, frame, cells, pieces)
+            score = max(_scan_end(r) for r in routes)
+            if best is None or score < best[0]:
+                best = (score, routes, pieces, angle)
+            if approx is None:
+                break
+            for i in range(n):
+                if pieces[i]:
+                    offsets[i] += _scan_end(routes[i]) - approx[i]
+    assert best is not None
+    score, routes, pieces, angle = best
+    frame, cells, _, _ = cache[angle]
+    strips = [pieces_footprint(pieces[i], cells, frame, opts.inset_m) for i in range(n)]
+    regions = [unary_union(s) if s else Polygon() for s in strips]
+    finish = [{i: _scan_end(routes[i])} if pieces[i] else {} for i in range(n)]
+    notes = [f"regions: lanes at {math.degrees(angle) % 180:.0f}° from east"]
+    return _Candidate("regions", routes, strips, regions, None, score, notes, finish)
+
+
+# -------------------------------------------------------------------------- swarm strategy
+
+
+def _append_pieces(
+    ctx: _Context,
+    drafts: list[RouteDraft],
+    frame: SweepFrame,
+    cells: list[Cell],
+    pieces: list[list[LanePiece]],
+    pos_en: list[np.ndarray],
+    piece_offsets: list[int],
+) -> list[RouteDraft]:
+    out = []
+    for i in range(len(ctx.vehicles)):
+        d = RouteDraft(list(drafts[i].points), list(drafts[i].kinds), list(drafts[i].scanning),
+                       list(drafts[i].piece))  # fmt: skip
+        if pieces[i]:
+            pieces[i] = orient_pieces(pieces[i], frame.to_sweep(pos_en[i][None])[0])
+            build_route(
+                pieces[i], cells, frame, pos_en[i], None, ctx.inside, ctx.outside,
+                inset_m=ctx.opts.inset_m, draft=d, piece_offset=piece_offsets[i],
+            )  # fmt: skip
+        out.append(d)
+    return out
+
+
+def _draft_times(ctx: _Context, drafts: list[RouteDraft]) -> list[float]:
+    """Exact time (s from launch) at the end of each draft (vehicle stopping there)."""
+    out = []
+    for i, d in enumerate(drafts):
+        pts = np.array(d.points) if d.points else np.zeros((0, 2))
+        out.append(float(ctx.climb_s[i] + segment_times(pts, ctx.vehicles[i]).sum()))
+    return out
+
+
+def _plan_swarm(ctx: _Context) -> _Candidate:
+    opts = ctx.opts
+    scan = ctx.area.scan_en
+    n = len(ctx.vehicles)
+    k = opts.subregions or n
+    regions, hulls, _ = kmeans_subregions(scan, k, seed=opts.seed)
+    centroids = np.array([np.asarray(r.centroid.coords[0]) for r in regions])
+    tour = plan_tour(centroids, ctx.home_en)
+    drafts = [RouteDraft([], [], [], []) for _ in range(n)]
+    pos_en = [ctx.home_en.copy() for _ in range(n)]
+    t_free = [float(c) for c in ctx.climb_s]
+    moving = [False] * n
+    strips: list[list[BaseGeometry]] = [[] for _ in range(n)]
+    finish: list[dict[int, float]] = [{} for _ in range(n)]
+    hull_overlap = sum(
+        hulls[i].intersection(hulls[j]).area for i in range(len(hulls)) for j in range(i)
+    )
+    notes = [
+        f"swarm: {len(regions)} subregions; the paper's hulls ∩ P overlapped by "
+        f"{hull_overlap:.0f} m² and missed {scan.area - unary_union(hulls).area:.0f} m², "
+        "fixed by the Voronoi partition"
+    ]
+    piece_count = [0] * n
+    spans: list[dict[int, tuple[int, int]]] = [{} for _ in range(n)]
+    for j in tour.improved_order:
+        region = regions[j]
+        best = None
+        for angle in _candidate_angles(region, replace(opts, angle_step_deg=15.0), True):
+            frame = SweepFrame(angle)
+            cells = decompose(frame.geometry_to_sweep(region))
+            if not cells:
+                continue
+            pos_sw = [frame.to_sweep(p[None])[0] for p in pos_en]
+            mean_sw = np.mean(pos_sw, axis=0)
+            order = _cell_order(cells, mean_sw)
+            vorder = sorted(range(n), key=lambda i: (pos_sw[i][1], pos_sw[i][0]))
+            starts = [VehicleStart(pos_sw[i], t_free[i], moving[i]) for i in range(n)]
+            if opts.split == "time":
+                pieces, approx, t = balanced_fill(
+                    cells, order, ctx.vehicles, vorder, starts,
+                    sidelap=ctx.sidelap, inset_m=opts.inset_m,
+                )  # fmt: skip
+            else:
+                pieces = split_fixed(
+                    cells, order, ctx.vehicles, vorder, starts,
+                    mode=opts.split, sidelap=ctx.sidelap, inset_m=opts.inset_m,
+                )  # fmt: skip
+                approx = None
+                t = sum(c.y_hi - c.y_lo for c in cells)
+            if best is None or t < best[0]:
+                best = (t, frame, cells, order, vorder, starts, pieces, approx)
+        if best is None:
+            continue
+        _, frame, cells, order, vorder, starts, pieces, approx = best
+        offsets = np.zeros(n)
+        new = _append_pieces(ctx, drafts, frame, cells, pieces, pos_en, piece_count)
+        times = _draft_times(ctx, new)
+        if approx is not None:
+            for _ in range(max(opts.balance_iterations - 1, 0)):
+                for i in range(n):
+                    if pieces[i]:
+                        offsets[i] += times[i] - approx[i]
+                pieces, approx, _ = balanced_fill(
+                    cells, order, ctx.vehicles, vorder, starts,
+                    sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets,
+                )  # fmt: skip
+                new = _append_pieces(ctx, drafts, frame, cells, pieces, pos_en, piece_count)
+                times = _draft_times(ctx, new)
+        drafts = new
+        for i in range(n):
+            if pieces[i]:
+                pos_en[i] = frame.to_en(pieces[i][-1].end[None])[0]
+                t_free[i] = times[i]
+                moving[i] = True
+                strips[i].extend(pieces_footprint(pieces[i], cells, frame, opts.inset_m))
+                spans[i][j] = (piece_count[i], piece_count[i] + len(pieces[i]))
+                piece_count[i] += len(pieces[i])
+    routes = []
+    for i, veh in enumerate(ctx.vehicles):
+        d = drafts[i]
+        start = d.points[-1] if d.points else ctx.home_en
+        if not d.points:
+            d.add(np.array([ctx.home_en, ctx.home_en]), LegKind.TRANSIT, False, -1)
+        else:
+            d.add(ctx.outside.path(start, ctx.home_en), LegKind.TRANSIT, False, -1)
+        routes.append(_finish_route(d, veh, ctx.climb_s[i]))
+    # Re-time the subregion finishes on the final routes (corners at the joins included).
+    for i in range(n):
+        for j, (a, b) in spans[i].items():
+            mask = (routes[i].strip_index >= a) & (routes[i].strip_index < b)
+            finish[i][j] = float(routes[i].t_end_s[mask].max())
+    score = max(_scan_end(r) for r in routes)
+    return _Candidate("swarm", routes, strips, regions, tour, score, notes, finish)
+
+
+# ---------------------------------------------------------------------------------- facade
+
+
+def _package(ctx: _Context, cand: _Candidate, alternatives: dict[str, float], t0: float) -> Plan:
+    cov = evaluate_coverage(
+        ctx.area.scan_en,
+        [(r, v.scan_width_m) for r, v in zip(cand.routes, ctx.vehicles, strict=True)],
+        target_coverage=ctx.opts.target_coverage,
+        cell_m=ctx.opts.cell_m,
+    )
+    vplans = []
+    for i, veh in enumerate(ctx.vehicles):
+        r = cand.routes[i]
+        scan_end = _scan_end(r)
+        flight_end = float(r.t_end_s[-1]) if r.segment_count else float(ctx.climb_s[i])
+        land = vertical_time(ctx.fleet.altitude_m, veh)
+        total = flight_end + land
+        area_i = float(unary_union(cand.strips[i]).area) if cand.strips[i] else 0.0
+        vplans.append(
+            VehiclePlan(
+                vehicle=veh,
+                route=r,
+                strips=tuple(cand.strips[i]),
+                area_m2=area_i,
+                scan_end_s=scan_end,
+                return_s=total - scan_end,
+                energy_j=veh.cruise_power_w * total,
+            )
+        )
+    order_rank = {}
+    if cand.tour is not None:
+        order_rank = {j: r for r, j in enumerate(cand.tour.improved_order)}
+    subregions = tuple(
+        Subregion(id=j, order=order_rank.get(j, j), polygon_en=g)
+        for j, g in enumerate(cand.subregions)
+    )
+    lb = lower_bound_time(
+        ctx.area.scan_en, tuple(ctx.home_en), tuple(ctx.vehicles), ctx.fleet.altitude_m
+    )
+    alternatives = dict(alternatives)
+    alternatives[cand.strategy] = cov.time_to_target_s
+    notes = list(cand.notes)
+    idle = [v.vehicle.id for v in vplans if not np.any(v.route.scanning)]
+    if idle:
+        notes.append(f"no work for {', '.join(idle)}: the others finish sooner without them")
+    return Plan(
+        area=ctx.area,
+        fleet=ctx.fleet,
+        strategy=cand.strategy,
+        subregions=subregions,
+        tour=cand.tour,
+        vehicles=tuple(vplans),
+        coverage=cov,
+        predicted_mission_time_s=cov.time_to_target_s,
+        lower_bound_time_s=lb,
+        alternatives=alternatives,
+        planning_time_s=time.perf_counter() - t0,
+        notes=tuple(notes),
+        subregion_finish_s=tuple(cand.subregion_finish),
+    )
+
+
+def _context(area: Area, fleet: Fleet, opts: PlanOptions) -> _Context:
+    if opts.strategy not in STRATEGIES:
+        raise PlanError(
+            f"unknown strategy {opts.strategy!r}; choose one of {', '.join(STRATEGIES)}"
+        )
+    if opts.split not in SPLITS:
+        raise PlanError(f"unknown split {opts.split!r}; choose one of {', '.join(SPLITS)}")
+    if not 0.0 < opts.target_coverage <= 1.0:
+        raise PlanError(f"target coverage {opts.target_coverage} is outside (0, 1]; give e.g. 0.95")
+    sidelap = fleet.sidelap if opts.sidelap is None else opts.sidelap
+    if not 0.0 <= sidelap < 0.5:
+        raise PlanError(f"sidelap {sidelap} is outside [0, 0.5); give e.g. 0.05")
+    hx, hy = area.frame.to_en(fleet.home_lon_deg, fleet.home_lat_deg)
+    home = np.array([float(hx), float(hy)])
+    no_fly = area.no_fly_en
+    if not no_fly.is_empty and no_fly.contains(Point(home)):
+        raise PlanError(
+            f"{fleet.source}: home ({fleet.home_lat_deg}, {fleet.home_lon_deg}) lies inside a "
+            "no-fly zone; move home or the zone"
+        )
+    vehicles = list(fleet.vehicles)
+    climb = np.array([vertical_time(fleet.altitude_m, v) for v in vehicles])
+    return _Context(
+        area=area,
+        fleet=fleet,
+        vehicles=vehicles,
+        home_en=home,
+        sidelap=sidelap,
+        inside=FreeSpace(area.scan_en),
+        outside=FreeSpace(None, no_fly if not no_fly.is_empty else None),
+        climb_s=climb,
+        opts=opts,
+    )
+
+
+def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
+    """Plan the coverage mission of ``area`` by ``fleet`` (pure: no I/O)."""
+    t0 = time.perf_counter()
+    opts = options or PlanOptions()
+    ctx = _context(area, fleet, opts)
+    wanted = ("regions", "swarm") if opts.strategy == "auto" else (opts.strategy,)
+    candidates = []
+    for name in wanted:
+        cand = _plan_regions(ctx) if name == "regions" else _plan_swarm(ctx)
+        candidates.append(cand)
+    plans = []
+    for cand in candidates:
+        plans.append(_package(ctx, cand, {}, t0))
+    times = {p.strategy: p.predicted_mission_time_s for p in plans}
+    chosen = min(plans, key=lambda p: (p.predicted_mission_time_s, p.scan_complete_s))
+    return replace(chosen, alternatives=times, planning_time_s=time.perf_counter() - t0)

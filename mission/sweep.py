@@ -1,0 +1,210 @@
+"""Boustrophedon routes: turn a vehicle's allocated lane pieces into a flyable route.
+
+Lanes come from ``mission.allocate`` in the sweep frame. Consecutive lanes of one cell are
+joined by a connector that follows the cell's boundary (so it never cuts a concave corner);
+where a lane ends on a boundary slanted to it, the half of the connector next to that lane end
+scans too, covering the wedge a lane ending on a slanted edge would otherwise leave (the
+"uncovered triangles" of common survey tools). Everything else is joined by transits routed
+inside the area (``FreeSpace``), and the route starts and ends above the vehicle's launch
+point with transits that go around no-fly zones. Output is in local ENU metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from shapely.geometry import Polygon, box
+from shapely.ops import unary_union
+
+from mission.allocate import LanePiece
+from mission.cells import Cell, SweepFrame
+from mission.model import LegKind
+from mission.transit import FreeSpace
+
+__all__ = ["RouteDraft", "build_route", "orient_pieces", "pieces_footprint"]
+
+_SPUR_TOLERANCE_M = 0.5
+"""A lane-end wedge narrower than this is not worth scanning the connector for."""
+
+
+@dataclass
+class RouteDraft:
+    """A route under construction: ENU points and per-segment kind/scanning/piece index."""
+
+    points: list[np.ndarray]
+    kinds: list[LegKind]
+    scanning: list[bool]
+    piece: list[int]
+
+    def add(self, pts: np.ndarray, kind: LegKind, scanning: bool | list[bool], piece: int) -> None:
+        pts = np.asarray(pts, dtype=float)
+        if len(pts) == 0:
+            return
+        if not self.points:
+            self.points.append(pts[0])
+        flags = [scanning] * (len(pts) - 1) if isinstance(scanning, bool) else scanning
+        for p, f in zip(pts[1:], flags, strict=True):
+            if np.linalg.norm(p - self.points[-1]) < 1e-6:
+                continue
+            self.points.append(p)
+            self.kinds.append(kind)
+            self.scanning.append(bool(f))
+            self.piece.append(piece)
+
+
+def _side(cell: Cell, x: float, y: float, inset: float) -> int:
+    """+1 if (x, y) lies on the cell's right boundary, -1 on the left, 0 inside."""
+    left, right = cell.chord(y)
+    if abs(x - (float(right) - inset)) < 1e-3 + inset:
+        return 1
+    if abs(x - (float(left) + inset)) < 1e-3 + inset:
+        return -1
+    return 0
+
+
+def _needs_spur(cell: Cell, x: float, y0: float, y1: float, side: int, inset: float) -> bool:
+    """Does the cell reach beyond x (on ``side``) somewhere between heights y0 and y1?"""
+    lo, hi = min(y0, y1), max(y0, y1)
+    left, right = cell.extent_x(lo, hi)
+    if side > 0:
+        return right - inset > x + _SPUR_TOLERANCE_M
+    return left + inset < x - _SPUR_TOLERANCE_M
+
+
+def _connector(
+    cell: Cell, a: LanePiece, b: LanePiece, side: int, inset: float
+) -> tuple[np.ndarray, list[bool]]:
+    """Boundary-following connector from a's end to b's start (sweep frame) and scan flags."""
+    ya, yb = a.y, b.y
+    sgn = 1.0 if yb > ya else -1.0
+    inner = cell.ys[(cell.ys - min(ya, yb) > 1e-6) & (max(ya, yb) - cell.ys > 1e-6)]
+    inner = inner[:: int(sgn)] if sgn < 0 else inner
+    left, right = cell.chord(inner)
+    xs = (right - inset) if side > 0 else (left + inset)
+    pts = [a.end, *np.column_stack([xs, inner]), b.start]
+    half_a = a.width_m / 2
+    half_b = b.width_m / 2
+    spur_a = _needs_spur(cell, a.xb, ya, ya + sgn * half_a, side, inset)
+    spur_b = _needs_spur(cell, b.xa, yb - sgn * half_b, yb, side, inset)
+    cuts = []
+    if spur_a:
+        cuts.append(ya + sgn * half_a)
+    if spur_b:
+        cuts.append(yb - sgn * half_b)
+    # Insert points at the cut heights so the scanning part ends exactly there.
+    out = [np.asarray(pts[0], float)]
+    for p, q in zip(pts[:-1], pts[1:], strict=True):
+        p = np.asarray(p, float)
+        q = np.asarray(q, float)
+        ts = []
+        for c in cuts:
+            if (p[1] - c) * (q[1] - c) < 0:
+                ts.append((c - p[1]) / (q[1] - p[1]))
+        for t in sorted(ts):
+            out.append(p + t * (q - p))
+        out.append(q)
+    out = np.array(out)
+    flags = []
+    for p, q in zip(out[:-1], out[1:], strict=True):
+        m = 0.5 * (p[1] + q[1])
+        s = spur_a and (m - ya) * sgn >= 0 and (ya + sgn * half_a - m) * sgn >= 0
+        s = s or (spur_b and (yb - m) * sgn >= 0 and (m - (yb - sgn * half_b)) * sgn >= 0)
+        flags.append(bool(s))
+    return out, flags
+
+
+def build_route(
+    pieces: list[LanePiece],
+    cells: list[Cell],
+    frame: SweepFrame,
+    start_en: np.ndarray,
+    end_en: np.ndarray | None,
+    inside: FreeSpace,
+    outside: FreeSpace,
+    *,
+    inset_m: float,
+    draft: RouteDraft | None = None,
+    piece_offset: int = 0,
+) -> RouteDraft:
+    """Append to ``draft`` (or a new one) the flight from ``start_en`` through ``pieces``.
+
+    ``inside`` routes transits between pieces (inside the area, outside no-fly zones);
+    ``outside`` routes the approach from ``start_en`` and the return to ``end_en`` (if given).
+    """
+    draft = draft or RouteDraft([], [], [], [])
+    pos = np.asarray(start_en, float)
+    if not pieces:
+        if end_en is not None:
+            draft.add(outside.path(pos, end_en), LegKind.TRANSIT, False, -1)
+        return draft
+    first = frame.to_en(pieces[0].start[None])[0]
+    draft.add(outside.path(pos, first) if not draft.points else inside.path(pos, first),
+              LegKind.TRANSIT, False, -1)  # fmt: skip
+    for k, pc in enumerate(pieces):
+        if k > 0:
+            prev = pieces[k - 1]
+            joined = False
+            if prev.cell == pc.cell:
+                cell = cells[pc.cell]
+                side_a = _side(cell, prev.xb, prev.y, inset_m)
+                side_b = _side(cell, pc.xa, pc.y, inset_m)
+                gap = abs(pc.y - prev.y)
+                if side_a != 0 and side_a == side_b and gap <= 1.05 * max(prev.width_m, pc.width_m):
+                    pts_sw, flags = _connector(cell, prev, pc, side_a, inset_m)
+                    pts_en = frame.to_en(pts_sw)
+                    ok = inside.segments_ok(pts_en[:-1], pts_en[1:])
+                    if ok.all():
+                        draft.add(pts_en, LegKind.CONNECTOR, flags, piece_offset + k)
+                        joined = True
+            if not joined:
+                a = frame.to_en(prev.end[None])[0]
+                b = frame.to_en(pc.start[None])[0]
+                draft.add(inside.path(a, b), LegKind.TRANSIT, False, -1)
+        lane = frame.to_en(np.array([pc.start, pc.end]))
+        draft.add(lane, LegKind.LANE, True, piece_offset + k)
+    if end_en is not None:
+        last = frame.to_en(pieces[-1].end[None])[0]
+        draft.add(outside.path(last, end_en), LegKind.TRANSIT, False, -1)
+    return draft
+
+
+def orient_pieces(pieces: list[LanePiece], start_sw: np.ndarray) -> list[LanePiece]:
+    """The pieces in flight order, or all reversed when that puts the entry nearer to
+    ``start_sw`` (sweep frame): the zigzag is the same, flown from its other end."""
+    if len(pieces) == 0:
+        return pieces
+    fwd = float(np.linalg.norm(pieces[0].start - start_sw))
+    rev = float(np.linalg.norm(pieces[-1].end - start_sw))
+    if rev >= fwd:
+        return pieces
+    return [LanePiece(p.cell, p.y, p.xb, p.xa, p.width_m, p.band) for p in reversed(pieces)]
+
+
+def pieces_footprint(
+    pieces: list[LanePiece], cells: list[Cell], frame: SweepFrame, inset_m: float
+) -> list[Polygon]:
+    """The part of the area each run of pieces is responsible for, one polygon per cell (ENU).
+
+    Each piece owns its band across the lane and, where it reaches the cell boundary, the
+    cell out to that boundary.
+    """
+    by_cell: dict[int, list] = {}
+    for pc in pieces:
+        cell = cells[pc.cell]
+        lo, hi = pc.band
+        left, right = cell.chord(pc.y)
+        x_lo, x_hi = min(pc.xa, pc.xb), max(pc.xa, pc.xb)
+        ext_l, ext_r = cell.extent_x(lo, hi)
+        if x_lo <= float(left) + inset_m + 1e-6:
+            x_lo = ext_l
+        if x_hi >= float(right) - inset_m - 1e-6:
+            x_hi = ext_r
+        by_cell.setdefault(pc.cell, []).append(box(x_lo, lo, x_hi, hi))
+    out = []
+    for ci, boxes in by_cell.items():
+        geom = unary_union(boxes).intersection(cells[ci].polygon())
+        if not geom.is_empty and geom.area > 1e-6:
+            geom = frame.geometry_to_en(geom)
+            out.extend(g for g in getattr(geom, "geoms", [geom]) if isinstance(g, Polygon))
+    return out
