@@ -66,19 +66,20 @@ class Kinematics:
         return (peak - u0) / a + (peak - u1) / a + max(length - d_acc - d_dec, 0.0) / peak
 
     def partial_length(self, budget: float, full_length: float, u0: float) -> float:
-        """Longest ℓ ≤ full_length with trap(ℓ, u0, 0) ≤ budget (bisection; metres)."""
-        if budget <= 0:
+        """Longest ℓ ≤ full_length with trap(ℓ, u0, 0) ≤ budget (closed form; metres)."""
+        if budget <= 0 or full_length <= 0:
             return 0.0
-        if self.trap(full_length, u0, 0.0) <= budget:
-            return full_length
-        lo, hi = 0.0, full_length
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            if self.trap(mid, u0, 0.0) <= budget:
-                lo = mid
-            else:
-                hi = mid
-        return lo
+        v, a = self.v, self.a
+        d_acc = (v * v - u0 * u0) / (2 * a)
+        d_dec = v * v / (2 * a)
+        t_ramps = (v - u0) / a + v / a
+        if budget >= t_ramps:
+            ell = d_acc + d_dec + v * (budget - t_ramps)
+        else:
+            # Accelerate to a peak p then brake to rest: budget = (2p - u0) / a.
+            p = max((a * budget + u0) / 2, u0)
+            ell = (2 * p * p - u0 * u0) / (2 * a)
+        return float(min(max(ell, 0.0), full_length))
 
 
 @dataclass
@@ -141,6 +142,8 @@ class _Cursor:
     k: int = 0
     base: float = field(default=0.0)
     pending: list[_Slot] = field(default_factory=list)
+    top_cover: dict[int, float] = field(default_factory=dict)
+    """Per swept cell, the upper edge of the footprint of its highest lane so far."""
 
     def __post_init__(self) -> None:
         if self.order:
@@ -167,12 +170,38 @@ def _handoff_band(w: float, w_next: float, sidelap: float, done: float, rest: fl
     return w if waste_full <= waste_narrow else w_next
 
 
-def _lane_centre(cell: Cell, lo: float, hi: float, width: float, inset: float) -> float:
-    """Height of a lane whose footprint starts at ``lo`` in a band ending at ``hi``."""
-    y = lo + width / 2
-    if hi - lo < width:
-        y = 0.5 * (lo + hi)
+def _lane_centre(
+    cell: Cell, lo: float, hi: float, width: float, inset: float, *, centred: bool
+) -> float:
+    """Height of a lane covering the band [lo, hi] of ``cell``.
+
+    Its footprint starts at ``lo``; a band narrower than the footprint either gets the lane
+    in its middle (``centred``, for a partial lane's rest between two vehicles' work) or keeps
+    the footprint's lower edge at ``lo`` so the excess falls beyond the cell's top.
+    """
+    y = 0.5 * (lo + hi) if centred and hi - lo < width else lo + width / 2
     return min(max(y, cell.y_lo + inset), cell.y_hi - inset)
+
+
+def _entry_base(cur: _Cursor, ci: int, width: float, sidelap: float) -> float:
+    """Where the sweep of cell ``ci`` starts: its bottom, or — when it sits on top of one
+    already swept cell that spans its whole bottom — above that cell's last footprint."""
+    cell = cur.cells[ci]
+    below = []
+    for cj, top in cur.top_cover.items():
+        other = cur.cells[cj]
+        if abs(other.y_hi - cell.y_lo) > 1e-3:
+            continue
+        l_top, r_top = other.chord(other.y_hi)
+        l_bot, r_bot = cell.chord(cell.y_lo)
+        if min(r_top, r_bot) - max(l_top, l_bot) > 1e-6:
+            below.append((cj, top, float(l_top), float(r_top)))
+    if len(below) == 1:
+        _, top, l_top, r_top = below[0]
+        l_bot, r_bot = cell.chord(cell.y_lo)
+        if l_top <= float(l_bot) + 1e-3 and r_top >= float(r_bot) - 1e-3:
+            return max(cell.y_lo, top - sidelap * width)
+    return cell.y_lo
 
 
 def fill(
@@ -186,12 +215,15 @@ def fill(
     sidelap: float,
     inset_m: float,
     offsets_s: np.ndarray | None = None,
+    centre_last: bool = True,
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
     """Give each vehicle lanes until its predicted time reaches ``finish_s[i]``.
 
     Returns (pieces per vehicle in flight order, approximate finishing time per vehicle, area
     of the work left unassigned in m² — 0 when the budgets suffice). ``offsets_s`` are added
     to each vehicle's approximate time (exact − approximate, from a previous pass).
+    ``centre_last``: the last lane of a cell sits in the middle of what is left (else its
+    footprint starts at the previous lane's and overshoots the cell's top).
     """
     n = len(vehicles)
     offsets = np.zeros(n) if offsets_s is None else offsets_s
@@ -218,12 +250,12 @@ def fill(
                 lo, hi = slot.lo, slot.hi
                 if hi - lo > w + 1e-6:
                     # A band wider than this vehicle's footprint: sweep it in several lanes.
-                    y = _lane_centre(cell, lo, hi, w, inset_m)
+                    y = _lane_centre(cell, lo, hi, w, inset_m, centred=True)
                     sub = _Slot(slot.cell, lo, min(hi, lo + w), slot.x0, slot.x1)
                     rest = _Slot(slot.cell, lo + step, hi, slot.x0, slot.x1)
                     cur.pending[0:1] = [sub, rest]
                     continue
-                y = _lane_centre(cell, lo, hi, w, inset_m)
+                y = _lane_centre(cell, lo, hi, w, inset_m, centred=True)
                 left, right = cell.chord(y)
                 x0 = max(slot.x0, float(left) + inset_m)
                 x1 = min(slot.x1, float(right) - inset_m)
@@ -238,10 +270,10 @@ def fill(
                 if lo >= cell.y_hi - 1e-6:
                     cur.k += 1
                     if cur.k < len(cur.order):
-                        cur.base = cells[cur.order[cur.k]].y_lo
+                        cur.base = _entry_base(cur, cur.order[cur.k], w, sidelap)
                     continue
                 hi = min(cell.y_hi, lo + w)
-                y = _lane_centre(cell, lo, hi, w, inset_m)
+                y = _lane_centre(cell, lo, hi, w, inset_m, centred=centre_last)
                 left, right = cell.chord(y)
                 x0, x1 = float(left) + inset_m, float(right) - inset_m
                 if x1 < x0:
@@ -273,6 +305,7 @@ def fill(
                     cur.pending.pop(0)
                 else:
                     cur.base = lo + step if hi - lo >= w - 1e-9 else cell.y_hi
+                    cur.top_cover[slot.cell] = max(cur.top_cover.get(slot.cell, -1e18), y + w / 2)
                 continue
             # Partial lane: as far as the budget allows, the rest goes to the next vehicle.
             remaining = budget - t - dt_link
@@ -329,6 +362,7 @@ def balanced_fill(
     sidelap: float,
     inset_m: float,
     offsets_s: np.ndarray | None = None,
+    centre_last: bool = True,
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
     """``fill`` with the common finishing time T found by bisection (smallest T leaving no
     work). Returns (pieces, approximate finishing times, T)."""
@@ -342,7 +376,7 @@ def balanced_fill(
     for _ in range(20):
         _, _, left = fill(
             cells, cell_order, vehicles, vehicle_order, starts, np.full(n, hi),
-            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s,
+            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s, centre_last=centre_last,
         )  # fmt: skip
         if left <= 1e-3 * total + 1.0:
             break
@@ -352,19 +386,19 @@ def balanced_fill(
         mid = 0.5 * (lo + hi)
         res = fill(
             cells, cell_order, vehicles, vehicle_order, starts, np.full(n, mid),
-            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s,
+            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s, centre_last=centre_last,
         )  # fmt: skip
         if res[2] <= 1e-6 * total + 0.5:
             hi = mid
             best = res
         else:
             lo = mid
-        if hi - lo < 0.05:
+        if hi - lo < 0.25:
             break
     if best is None:
         best = fill(
             cells, cell_order, vehicles, vehicle_order, starts, np.full(n, hi),
-            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s,
+            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s, centre_last=centre_last,
         )  # fmt: skip
     pieces, t_end, _ = best
     return pieces, t_end, hi

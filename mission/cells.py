@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from shapely import affinity
-from shapely.geometry import Polygon, box
+from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 __all__ = ["Cell", "SweepFrame", "decompose"]
@@ -106,27 +106,42 @@ class Cell:
         return np.array([0.5 * (float(left) + float(right)), mid])
 
 
-def _trapezoid(piece: Polygon, y0: float, y1: float) -> tuple[float, float, float, float]:
-    """(x_left_bottom, x_right_bottom, x_left_top, x_right_top) of a slab component.
+def _intervals(line_hits: BaseGeometry) -> list[tuple[float, float]]:
+    """Sorted x-intervals of the intersection of a horizontal line with the region."""
+    out = []
+    for g in shapely.get_parts(line_hits):
+        if g.is_empty or g.geom_type not in ("LineString", "LinearRing"):
+            continue
+        xs = shapely.get_coordinates(g)[:, 0]
+        if xs.max() - xs.min() > 1e-9:
+            out.append((float(xs.min()), float(xs.max())))
+    out.sort()
+    return out
 
-    Chords are measured just inside the slab and extrapolated to its edges, so vertices that
-    were merged into a neighbouring height (closer than ``min_height_m``) do no harm.
-    """
+
+def _slab_trapezoids(
+    region: BaseGeometry, y0: float, y1: float, minx: float, maxx: float
+) -> list[tuple[float, float, float, float]]:
+    """Trapezoids (xlb, xrb, xlt, xrt) of the region between heights y0 < y1 with no vertex
+    strictly inside: one per interval of the mid-height chord. Chords are measured just
+    inside the slab and extrapolated to its edges, so vertices merged into a neighbouring
+    height (closer than ``min_height_m``) or pinch points on the slab's edges do no harm."""
     h = y1 - y0
     d = min(0.1, 0.25 * h)
-    minx, _, maxx, _ = piece.bounds
-    lines = shapely.linestrings(
-        [[(minx - 1, y0 + d), (maxx + 1, y0 + d)], [(minx - 1, y1 - d), (maxx + 1, y1 - d)]]
-    )
-    bot, top = shapely.bounds(shapely.intersection(piece, lines))
-    if np.isnan(bot[0]) or np.isnan(top[0]):
-        return minx, maxx, minx, maxx
+    ys = (y0 + d, 0.5 * (y0 + y1), y1 - d)
+    lines = shapely.linestrings([[(minx - 1, y), (maxx + 1, y)] for y in ys])
+    low, mid, high = (_intervals(g) for g in shapely.intersection(region, lines))
     f = d / (h - 2 * d) if h > 2 * d else 0.0
-    xlb = bot[0] - (top[0] - bot[0]) * f
-    xrb = bot[2] - (top[2] - bot[2]) * f
-    xlt = top[0] + (top[0] - bot[0]) * f
-    xrt = top[2] + (top[2] - bot[2]) * f
-    return float(xlb), float(xrb), float(xlt), float(xrt)
+    out = []
+    for m0, m1 in mid:
+        lo = [iv for iv in low if min(iv[1], m1) - max(iv[0], m0) > -1e-6]
+        hi = [iv for iv in high if min(iv[1], m1) - max(iv[0], m0) > -1e-6]
+        if not lo or not hi:
+            continue
+        b0, b1 = min(iv[0] for iv in lo), max(iv[1] for iv in lo)
+        t0, t1 = min(iv[0] for iv in hi), max(iv[1] for iv in hi)
+        out.append((b0 - (t0 - b0) * f, b1 - (t1 - b1) * f, t0 + (t0 - b0) * f, t1 + (t1 - b1) * f))
+    return out
 
 
 def decompose(region_sweep: BaseGeometry, min_height_m: float = 0.05) -> list[Cell]:
@@ -152,16 +167,10 @@ def decompose(region_sweep: BaseGeometry, min_height_m: float = 0.05) -> list[Ce
         return []
     minx, _, maxx, _ = region_sweep.bounds
     shapely.prepare(region_sweep)
-    slabs = [
-        shapely.intersection(region_sweep, box(minx - 1, ys[k], maxx + 1, ys[k + 1]))
+    traps = [
+        _slab_trapezoids(region_sweep, float(ys[k]), float(ys[k + 1]), minx, maxx)
         for k in range(len(ys) - 1)
     ]
-    # traps[k] = list of (xlb, xrb, xlt, xrt) for slab k, sorted by x.
-    traps: list[list[tuple[float, float, float, float]]] = []
-    for k, slab in enumerate(slabs):
-        parts = [p for p in shapely.get_parts(slab) if isinstance(p, Polygon) and p.area > _EPS]
-        tk = sorted((_trapezoid(p, ys[k], ys[k + 1]) for p in parts), key=lambda t: t[0] + t[2])
-        traps.append(tk)
 
     def overlaps(a: tuple, b: tuple) -> bool:
         # a below b: a's top interval against b's bottom interval.

@@ -18,7 +18,7 @@ class AreaError(MissionError):
 
 
 class FleetConfigError(MissionError):
-    """The fleet/recipes configuration is invalid (names the file, the key path, the allowed range)."""
+    """The fleet/recipes configuration is invalid (names the file, key path, allowed range)."""
 
 
 class PlanError(MissionError):

@@ -21,7 +21,7 @@ from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 from sklearn.cluster import KMeans
 
-__all__ = ["grid_points", "kmeans_subregions"]
+__all__ = ["exact_partition", "grid_points", "kmeans_subregions"]
 
 
 def grid_points(scan_en: BaseGeometry, step_m: float) -> np.ndarray:
@@ -36,6 +36,46 @@ def grid_points(scan_en: BaseGeometry, step_m: float) -> np.ndarray:
 
 def _polygons(geom: BaseGeometry) -> list[Polygon]:
     return [g for g in getattr(geom, "geoms", [geom]) if isinstance(g, Polygon) and g.area > 1e-6]
+
+
+def _absorb(main: list[list[Polygon]], strays: list[Polygon]) -> list[BaseGeometry]:
+    """Give each stray piece to the part it shares the longest border with (else the nearest)
+    and return one geometry per part."""
+    for s in strays:
+        best, best_len = None, 0.0
+        for i, parts in enumerate(main):
+            if not parts:
+                continue
+            shared = s.boundary.intersection(unary_union(parts).boundary).length
+            if shared > best_len:
+                best, best_len = i, shared
+        if best is None:
+            best = int(np.argmin([s.distance(unary_union(p)) if p else math.inf for p in main]))
+        main[best].append(s)
+    regions = []
+    for parts in main:
+        geom = unary_union(parts) if parts else Polygon()
+        if isinstance(geom, MultiPolygon) and len(geom.geoms) == 1:
+            geom = geom.geoms[0]
+        regions.append(geom)
+    return regions
+
+
+def exact_partition(scan_en: BaseGeometry, claims: list[BaseGeometry]) -> list[BaseGeometry]:
+    """Turn overlapping claims on P (e.g. vehicles' footprints) into a partition of P.
+
+    Overlaps go to the earlier claim; parts of P nobody claimed go to the neighbour they share
+    the longest border with. Empty claims stay empty.
+    """
+    taken: BaseGeometry = Polygon()
+    main: list[list[Polygon]] = []
+    for claim in claims:
+        mine = claim.intersection(scan_en).difference(taken) if not claim.is_empty else Polygon()
+        main.append(_polygons(mine))
+        if not mine.is_empty:
+            taken = taken.union(mine)
+    strays = _polygons(scan_en.difference(taken))
+    return _absorb(main, strays)
 
 
 def kmeans_subregions(
@@ -65,22 +105,6 @@ def kmeans_subregions(
         parts = sorted(_polygons(geom), key=lambda p: p.area, reverse=True)
         main.append(parts[:1])
         strays.extend(parts[1:])
-    for s in strays:
-        best, best_len = None, 0.0
-        for i, parts in enumerate(main):
-            if not parts:
-                continue
-            shared = s.boundary.intersection(unary_union(parts).boundary).length
-            if shared > best_len:
-                best, best_len = i, shared
-        if best is None:
-            best = int(np.argmin([s.distance(unary_union(p)) if p else math.inf for p in main]))
-        main[best].append(s)
-    regions = []
-    for parts in main:
-        geom = unary_union(parts) if parts else Polygon()
-        if isinstance(geom, MultiPolygon) and len(geom.geoms) == 1:
-            geom = geom.geoms[0]
-        regions.append(geom)
+    regions = _absorb(main, strays)
     keep = [i for i, g in enumerate(regions) if not g.is_empty and g.area > 1e-6]
     return [regions[i] for i in keep], [hulls[i] for i in keep], centres[keep]

@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
-from shapely.geometry import Point, Polygon
+from shapely.geometry import Point
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
@@ -32,7 +32,7 @@ from mission.coverage import evaluate_coverage
 from mission.errors import PlanError
 from mission.model import LegKind, Plan, Route, Subregion, TourReport, VehiclePlan
 from mission.order import plan_tour
-from mission.partition import kmeans_subregions
+from mission.partition import exact_partition, kmeans_subregions
 from mission.recipes import Fleet, VehicleSpec
 from mission.sweep import RouteDraft, build_route, orient_pieces, pieces_footprint
 from mission.timing import lower_bound_time, segment_times, vertical_time
@@ -59,7 +59,7 @@ class PlanOptions:
     """Number of KMeans subregions for the swarm strategy; None = number of vehicles."""
     sweep_angle_deg: float | None = None
     """Fix the lane direction (degrees counter-clockwise from east); None = optimise it."""
-    angle_step_deg: float = 10.0
+    angle_step_deg: float = 15.0
     refine_candidates: int = 3
     balance_iterations: int = 3
     seed: int = 0
@@ -149,6 +149,28 @@ def _finish_route(draft: RouteDraft, vehicle: VehicleSpec, climb_s: float) -> Ro
     )
 
 
+def _expected_target_time(routes: list[Route], widths: list[float], target: float) -> float:
+    """Cheap estimate of the time to reach ``target`` coverage: each vehicle's swept area
+    (scanning length × width) accrues linearly over its scanning span."""
+    spans = []
+    for r, w in zip(routes, widths, strict=True):
+        idx = np.flatnonzero(r.scanning)
+        if len(idx) == 0:
+            continue
+        lengths = np.linalg.norm(np.diff(r.points_en, axis=0), axis=1)[idx]
+        spans.append((float(r.t_start_s[idx[0]]), float(r.t_end_s[idx[-1]]), lengths.sum() * w))
+    if not spans:
+        return math.inf
+    s0, s1, amount = (np.array(x) for x in zip(*spans, strict=True))
+    goal = target * amount.sum()
+    lo, hi = float(s0.min()), float(s1.max())
+    for _ in range(50):
+        t = 0.5 * (lo + hi)
+        done = (amount * np.clip((t - s0) / np.maximum(s1 - s0, 1e-9), 0, 1)).sum()
+        lo, hi = (t, hi) if done < goal else (lo, t)
+    return hi
+
+
 def _scan_end(route: Route) -> float:
     idx = np.flatnonzero(route.scanning)
     return float(route.t_end_s[idx[-1]]) if len(idx) else 0.0
@@ -203,35 +225,57 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     opts = ctx.opts
     scan = ctx.area.scan_en
     n = len(ctx.vehicles)
-    screened = []
     cache: dict[float, tuple[SweepFrame, list[Cell], list[int], np.ndarray]] = {}
+    orders = _vehicle_orders(ctx.vehicles)
+    widths = [v.scan_width_m for v in ctx.vehicles]
+
+    def screen(angle: float, vorder: list[int], centre_last: bool) -> float:
+        _, cells, order, home_sw = cache[angle]
+        if opts.split != "time":
+            # Fixed splits do not balance; screen by lane count (fewest turns).
+            return sum(c.y_hi - c.y_lo for c in cells)
+        starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
+        _, _, t = balanced_fill(
+            cells, order, ctx.vehicles, vorder, starts,
+            sidelap=ctx.sidelap, inset_m=opts.inset_m, centre_last=centre_last,
+        )  # fmt: skip
+        return t
+
+    # Stage 1: every direction with two representative vehicle orders; stage 2: all orders
+    # for the best directions.
+    first = []
     for angle in _candidate_angles(scan, opts, full_turn=True):
         frame = SweepFrame(angle)
         cells = decompose(frame.geometry_to_sweep(scan))
         if not cells:
             continue
         home_sw = frame.to_sweep(ctx.home_en[None])[0]
-        order = _cell_order(cells, home_sw)
-        cache[angle] = (frame, cells, order, home_sw)
-        starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
-        for vorder in _vehicle_orders(ctx.vehicles):
-            if opts.split == "time":
-                _, _, t = balanced_fill(
-                    cells, order, ctx.vehicles, vorder, starts,
-                    sidelap=ctx.sidelap, inset_m=opts.inset_m,
-                )  # fmt: skip
-            else:
-                # Fixed splits do not balance; screen by lane count (fewest turns).
-                h = sum(c.y_hi - c.y_lo for c in cells)
-                t = h / min(v.scan_width_m for v in ctx.vehicles)
-            screened.append((t, angle, vorder))
-            if opts.split != "time":
+        cache[angle] = (frame, cells, _cell_order(cells, home_sw), home_sw)
+        for vorder in orders[:1] + orders[-1:] if opts.split == "time" else orders[:1]:
+            for centre_last in (True, False) if opts.split == "time" else (True,):
+                first.append((screen(angle, vorder, centre_last), angle, vorder, centre_last))
+    first.sort(key=lambda s: s[0])
+    screened = list(first)
+    if opts.split == "time":
+        top_angles = []
+        for _, angle, _, centre_last in first:
+            if (angle, centre_last) not in top_angles:
+                top_angles.append((angle, centre_last))
+            if len(top_angles) == 4:
                 break
+        for angle, centre_last in top_angles:
+            for vorder in orders[1:-1]:
+                screened.append((screen(angle, vorder, centre_last), angle, vorder, centre_last))
     if not screened:
         raise PlanError("the scan zone has no sweepable area; check the area and no-fly zones")
     screened.sort(key=lambda s: s[0])
+    # Refine the best few of each last-lane policy (the screen's estimate can misjudge them).
+    picked = []
+    for policy in (True, False):
+        picked += [c for c in screened if c[3] == policy][: max(opts.refine_candidates - 1, 1)]
+    screened = sorted(picked, key=lambda s: s[0])
     best: tuple[float, list[Route], list[list[LanePiece]], float] | None = None
-    for _, angle, vorder in screened[: max(opts.refine_candidates, 1)]:
+    for _, angle, vorder, centre_last in screened:
         frame, cells, order, home_sw = cache[angle]
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
         offsets = np.zeros(n)
@@ -240,6 +284,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 pieces, approx, _ = balanced_fill(
                     cells, order, ctx.vehicles, vorder, starts,
                     sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets,
+                    centre_last=centre_last,
                 )  # fmt: skip
             else:
                 pieces = split_fixed(
@@ -248,7 +293,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 )  # fmt: skip
                 approx = None
             routes = _exact_routes(ctx, frame, cells, pieces)
-            score = max(_scan_end(r) for r in routes)
+            score = _expected_target_time(routes, widths, opts.target_coverage)
             if best is None or score < best[0]:
                 best = (score, routes, pieces, angle)
             if approx is None:
@@ -259,8 +304,11 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     assert best is not None
     score, routes, pieces, angle = best
     frame, cells, _, _ = cache[angle]
-    strips = [pieces_footprint(pieces[i], cells, frame, opts.inset_m) for i in range(n)]
-    regions = [unary_union(s) if s else Polygon() for s in strips]
+    claims = [
+        unary_union(pieces_footprint(pieces[i], cells, frame, opts.inset_m)) for i in range(n)
+    ]
+    regions = exact_partition(scan, claims)
+    strips = [[g for g in getattr(r, "geoms", [r]) if not g.is_empty] for r in regions]
     finish = [{i: _scan_end(routes[i])} if pieces[i] else {} for i in range(n)]
     notes = [f"regions: lanes at {math.degrees(angle) % 180:.0f}° from east"]
     return _Candidate("regions", routes, strips, regions, None, score, notes, finish)
@@ -431,6 +479,7 @@ def _package(ctx: _Context, cand: _Candidate, alternatives: dict[str, float], t0
     subregions = tuple(
         Subregion(id=j, order=order_rank.get(j, j), polygon_en=g)
         for j, g in enumerate(cand.subregions)
+        if not g.is_empty
     )
     lb = lower_bound_time(
         ctx.area.scan_en, tuple(ctx.home_en), tuple(ctx.vehicles), ctx.fleet.altitude_m

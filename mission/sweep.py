@@ -11,6 +11,7 @@ point with transits that go around no-fly zones. Output is in local ENU metres.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,7 +95,7 @@ def _connector(
         cuts.append(yb - sgn * half_b)
     # Insert points at the cut heights so the scanning part ends exactly there.
     out = [np.asarray(pts[0], float)]
-    for p, q in zip(pts[:-1], pts[1:], strict=True):
+    for p, q in itertools.pairwise(pts):
         p = np.asarray(p, float)
         q = np.asarray(q, float)
         ts = []
@@ -106,12 +107,52 @@ def _connector(
         out.append(q)
     out = np.array(out)
     flags = []
-    for p, q in zip(out[:-1], out[1:], strict=True):
+    for p, q in itertools.pairwise(out):
         m = 0.5 * (p[1] + q[1])
         s = spur_a and (m - ya) * sgn >= 0 and (ya + sgn * half_a - m) * sgn >= 0
         s = s or (spur_b and (yb - m) * sgn >= 0 and (m - (yb - sgn * half_b)) * sgn >= 0)
         flags.append(bool(s))
     return out, flags
+
+
+_OUT_AND_BACK_FRACTION = 1.0
+"""Wedges reaching further than this fraction of the scan width beyond a lane end that no
+connector sweeps get an out-and-back spur along the boundary (smaller ones are left)."""
+
+
+def _out_and_back(
+    cell: Cell, x: float, y: float, direction: float, width: float, inset: float
+) -> np.ndarray | None:
+    """Boundary path (sweep frame) from a lane end (x, y) out to the far edge of the half
+    band on ``direction`` (+1 up, -1 down) when the cell reaches well beyond x there."""
+    side = _side(cell, x, y, inset)
+    if side == 0:
+        return None
+    y_far = y + direction * (width / 2 - inset)
+    y_far = min(max(y_far, cell.y_lo + inset), cell.y_hi - inset)
+    if abs(y_far - y) < 1e-3:
+        return None
+    left, right = cell.extent_x(min(y, y_far), max(y, y_far))
+    beyond = (right - inset - x) if side > 0 else (x - left - inset)
+    if beyond < _OUT_AND_BACK_FRACTION * width:
+        return None
+    lo, hi = min(y, y_far), max(y, y_far)
+    inner = cell.ys[(cell.ys > lo + 1e-6) & (cell.ys < hi - 1e-6)]
+    ys = np.concatenate([[y], inner if direction > 0 else inner[::-1], [y_far]])
+    cl, cr = cell.chord(ys)
+    xs = (cr - inset) if side > 0 else (cl + inset)
+    xs[0] = x
+    return np.column_stack([xs, ys])
+
+
+def _add_spur(draft: RouteDraft, path_sw: np.ndarray, frame: SweepFrame, inside: FreeSpace,
+              piece: int) -> None:  # fmt: skip
+    path = frame.to_en(path_sw)
+    back = path[::-1]
+    if not inside.segments_ok(path[:-1], path[1:]).all():
+        return
+    draft.add(path, LegKind.CONNECTOR, True, piece)
+    draft.add(back, LegKind.CONNECTOR, False, piece)
 
 
 def build_route(
@@ -142,9 +183,10 @@ def build_route(
     draft.add(outside.path(pos, first) if not draft.points else inside.path(pos, first),
               LegKind.TRANSIT, False, -1)  # fmt: skip
     for k, pc in enumerate(pieces):
+        joined = False
         if k > 0:
             prev = pieces[k - 1]
-            joined = False
+            connector = None
             if prev.cell == pc.cell:
                 cell = cells[pc.cell]
                 side_a = _side(cell, prev.xb, prev.y, inset_m)
@@ -153,16 +195,30 @@ def build_route(
                 if side_a != 0 and side_a == side_b and gap <= 1.05 * max(prev.width_m, pc.width_m):
                     pts_sw, flags = _connector(cell, prev, pc, side_a, inset_m)
                     pts_en = frame.to_en(pts_sw)
-                    ok = inside.segments_ok(pts_en[:-1], pts_en[1:])
-                    if ok.all():
-                        draft.add(pts_en, LegKind.CONNECTOR, flags, piece_offset + k)
+                    if inside.segments_ok(pts_en[:-1], pts_en[1:]).all():
+                        connector = (pts_en, flags)
                         joined = True
-            if not joined:
+            # The previous lane's far end: half bands no connector sweeps.
+            _end_spurs(draft, pieces, k - 1, joined, cells, frame, inside, inset_m,
+                       piece_offset)  # fmt: skip
+            if connector is not None:
+                draft.add(connector[0], LegKind.CONNECTOR, connector[1], piece_offset + k)
+            else:
                 a = frame.to_en(prev.end[None])[0]
                 b = frame.to_en(pc.start[None])[0]
                 draft.add(inside.path(a, b), LegKind.TRANSIT, False, -1)
+        cell = cells[pc.cell]
+        toward_prev = np.sign(pieces[k - 1].y - pc.y) if joined else 0.0
+        for d in (1.0, -1.0):
+            if d == toward_prev:
+                continue
+            spur = _out_and_back(cell, pc.xa, pc.y, d, pc.width_m, inset_m)
+            if spur is not None:
+                _add_spur(draft, spur, frame, inside, piece_offset + k)
         lane = frame.to_en(np.array([pc.start, pc.end]))
         draft.add(lane, LegKind.LANE, True, piece_offset + k)
+    _end_spurs(draft, pieces, len(pieces) - 1, False, cells, frame, inside, inset_m,
+               piece_offset)  # fmt: skip
     if end_en is not None:
         last = frame.to_en(pieces[-1].end[None])[0]
         draft.add(outside.path(last, end_en), LegKind.TRANSIT, False, -1)
@@ -179,6 +235,30 @@ def orient_pieces(pieces: list[LanePiece], start_sw: np.ndarray) -> list[LanePie
     if rev >= fwd:
         return pieces
     return [LanePiece(p.cell, p.y, p.xb, p.xa, p.width_m, p.band) for p in reversed(pieces)]
+
+
+def _end_spurs(
+    draft: RouteDraft,
+    pieces: list[LanePiece],
+    k: int,
+    joined: bool,
+    cells: list[Cell],
+    frame: SweepFrame,
+    inside: FreeSpace,
+    inset: float,
+    offset: int,
+) -> None:
+    """Out-and-back spurs at the end of lane k for the half bands its connector misses.
+
+    Must be called right after lane k was added (the route is at its end point)."""
+    pc = pieces[k]
+    toward_next = np.sign(pieces[k + 1].y - pc.y) if joined else 0.0
+    for d in (1.0, -1.0):
+        if d == toward_next:
+            continue
+        spur = _out_and_back(cells[pc.cell], pc.xb, pc.y, d, pc.width_m, inset)
+        if spur is not None:
+            _add_spur(draft, spur, frame, inside, offset + k)
 
 
 def pieces_footprint(

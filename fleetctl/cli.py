@@ -1,0 +1,330 @@
+"""The operator's command line: ``fleetctl <group> <command>``.
+
+Command groups are typer apps mounted on ``app``: ``mission`` (``plan`` now; ``fly``,
+``optimize``, ``watch`` and ``cmd`` later) and, later, ``fleet`` (``status``, ``keys``) — a new
+group is one more ``typer.Typer()`` added with ``app.add_typer``.
+
+Errors the operator can fix (a ``mission.errors.MissionError``, or an ``OSError`` on an input
+or output path) are printed as ONE line ``error: ...`` on stderr with exit status 2, never a
+traceback. Typer's own usage errors (unknown option, bad choice, ...) are left as typer prints
+them (also exit status 2).
+
+Start-up is kept fast: the planning library (shapely, pyproj, scikit-learn), the exporters and
+matplotlib are imported inside the commands, not at module import, so ``--help`` is instant.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from enum import StrEnum
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, NoReturn
+
+import typer
+
+if TYPE_CHECKING:
+    from mission.model import Plan
+
+__all__ = ["EXIT_ERROR", "Split", "Strategy", "app", "main", "mission_app"]
+
+EXIT_ERROR = 2
+"""Exit status of every operator-fixable error (the same as typer's usage errors)."""
+
+
+class Strategy(StrEnum):
+    """Mirror of ``mission.plan.STRATEGIES`` (kept here so ``--help`` needs no heavy import)."""
+
+    auto = "auto"
+    regions = "regions"
+    swarm = "swarm"
+
+
+class Split(StrEnum):
+    """Mirror of ``mission.plan.SPLITS``."""
+
+    time = "time"
+    capability = "capability"
+    width = "width"
+
+
+app = typer.Typer(
+    name="fleetctl",
+    help="Ground-control orchestrator for heterogeneous drone swarms scanning disaster areas.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+mission_app = typer.Typer(
+    help="Plan coverage missions for a fleet over an area.",
+    no_args_is_help=True,
+)
+app.add_typer(mission_app, name="mission")
+
+
+# ------------------------------------------------------------------------------------ helpers
+
+
+class _Failure(Exception):
+    """An operator-fixable problem; ``str()`` is the one line printed after ``error: ``."""
+
+
+def _fail(message: str) -> NoReturn:
+    """Print ``error: <message>`` as one line on stderr and exit with status 2."""
+    line = " ".join(str(message).split())  # guarantee one line
+    typer.echo(f"error: {line}", err=True)
+    raise typer.Exit(code=EXIT_ERROR)
+
+
+def _os_reason(exc: OSError) -> str:
+    return exc.strerror or exc.__class__.__name__
+
+
+def _read_text(path: Path, what: str) -> str:
+    """The UTF-8 text of an input file; a problem → _Failure naming the path."""
+    try:
+        if path.is_dir():
+            raise _Failure(f"{path}: the {what} is a directory, not a file; give the file's path")
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise _Failure(f"{path}: no such {what} file; check the path") from None
+    except PermissionError:
+        raise _Failure(f"{path}: permission denied reading the {what} file") from None
+    except IsADirectoryError:
+        raise _Failure(
+            f"{path}: the {what} is a directory, not a file; give the file's path"
+        ) from None
+    except UnicodeDecodeError as exc:
+        raise _Failure(
+            f"{path}: the {what} file is not UTF-8 text (byte {exc.start}); give a text file"
+        ) from None
+    except OSError as exc:
+        raise _Failure(f"{path}: cannot read the {what} file: {_os_reason(exc)}") from None
+
+
+def _fmt_s(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "never"
+    minutes, secs = divmod(round(seconds), 60)
+    return f"{seconds:,.1f} s ({minutes} min {secs:02d} s)"
+
+
+def _pct(fraction: float) -> str:
+    return f"{100.0 * fraction:.2f} %"
+
+
+def _print_plan(plan: Plan, out_dir: Path, written: int) -> None:
+    """The vehicle table and the summary figures, with rich, on stdout."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(highlight=False)
+    table = Table(title=f"mission plan: {plan.area.source} × {plan.fleet.source}")
+    table.add_column("vehicle")
+    table.add_column("recipe")
+    for name in ("area m²", "path length m", "predicted time s", "return s"):
+        table.add_column(name, justify="right")
+    for vp in plan.vehicles:
+        table.add_row(
+            vp.vehicle.id,
+            vp.vehicle.recipe_name,
+            f"{vp.area_m2:,.0f}",
+            f"{vp.path_length_m:,.0f}",
+            f"{vp.scan_end_s:,.1f}",
+            f"{vp.return_s:,.1f}",
+        )
+    console.print(table)
+
+    cov = plan.coverage
+    others = [
+        f"{name} {_fmt_s(t)}"
+        for name, t in sorted(plan.alternatives.items())
+        if name != plan.strategy
+    ]
+    strategy = plan.strategy + (f" (other: {', '.join(others)})" if others else "")
+    rows = [
+        ("strategy", strategy),
+        ("coverage", f"{_pct(cov.coverage)} (target {_pct(cov.target_coverage)})"),
+        ("overlap", _pct(cov.overlap)),
+        ("gap", f"{cov.gap_area_m2:,.0f} m²"),
+        ("predicted mission time", _fmt_s(plan.predicted_mission_time_s)),
+        ("lower bound", _fmt_s(plan.lower_bound_time_s)),
+        ("efficiency", f"{plan.efficiency:.3f}"),
+        ("planning time", f"{plan.planning_time_s:.2f} s"),
+        ("output", f"{out_dir} ({written} files)"),
+    ]
+    summary = Table.grid(padding=(0, 2))
+    summary.add_column(style="bold")
+    summary.add_column()
+    for key, value in rows:
+        summary.add_row(key, value)
+    console.print(summary)
+    for note in plan.notes:
+        console.print(f"note: {note}")
+
+
+# ----------------------------------------------------------------------------- mission plan
+
+
+@mission_app.command("plan")
+def mission_plan(
+    area: Annotated[
+        Path, typer.Option("--area", help="Scan area: GeoJSON polygon(s), WGS84 lon/lat.")
+    ],
+    fleet: Annotated[
+        Path, typer.Option("--fleet", help="Fleet YAML: home, altitude, recipes, vehicles.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output directory (created if needed).")],
+    no_fly: Annotated[
+        Path | None,
+        typer.Option("--no-fly", help="No-fly zones: GeoJSON polygon(s), WGS84 lon/lat."),
+    ] = None,
+    target_coverage: Annotated[
+        float,
+        typer.Option(
+            "--target-coverage", help="Fraction of the area that counts as scanned, in (0, 1]."
+        ),
+    ] = 0.95,
+    strategy: Annotated[
+        Strategy,
+        typer.Option(
+            "--strategy",
+            help="swarm: subregions visited together; regions: one region per drone; "
+            "auto: whichever is predicted faster.",
+        ),
+    ] = Strategy.auto,
+    split: Annotated[
+        Split,
+        typer.Option(
+            "--split",
+            help="How lanes are shared: time (equal finishing times), capability "
+            "(area ∝ width·speed) or width (the paper's, ∝ width).",
+        ),
+    ] = Split.time,
+    sidelap: Annotated[
+        float | None,
+        typer.Option(
+            "--sidelap",
+            help="Fraction of scan width shared by neighbouring lanes (default: the fleet's).",
+        ),
+    ] = None,
+    subregions: Annotated[
+        int | None,
+        typer.Option(
+            "--subregions",
+            min=1,
+            help="Subregions for the swarm strategy (default: one per vehicle).",
+        ),
+    ] = None,
+    sweep_angle: Annotated[
+        float | None,
+        typer.Option(
+            "--sweep-angle",
+            metavar="DEG",
+            help="Fix the lane direction, degrees counter-clockwise from east "
+            "(default: optimised).",
+        ),
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed (KMeans).")] = 0,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print summary.json to stdout instead of the table.")
+    ] = False,
+) -> None:
+    """Plan per-vehicle coverage missions for an area and a fleet, and write them to --out.
+
+    Writes summary.json, plan.geojson, heatmap.png and per vehicle .plan and .waypoints files.
+    """
+    from mission.errors import MissionError
+
+    try:
+        plan, written = _plan_and_write(
+            area_path=area,
+            fleet_path=fleet,
+            no_fly_path=no_fly,
+            out_dir=out,
+            target_coverage=target_coverage,
+            strategy=str(strategy.value),
+            split=str(split.value),
+            sidelap=sidelap,
+            subregions=subregions,
+            sweep_angle_deg=sweep_angle,
+            seed=seed,
+        )
+    except (MissionError, _Failure) as exc:
+        _fail(str(exc))
+
+    if as_json:
+        from fleetctl.export import summary_dict
+
+        typer.echo(json.dumps(summary_dict(plan), indent=2, allow_nan=False, ensure_ascii=False))
+    else:
+        _print_plan(plan, out, len(written))
+
+
+def _plan_and_write(
+    *,
+    area_path: Path,
+    fleet_path: Path,
+    no_fly_path: Path | None,
+    out_dir: Path,
+    target_coverage: float,
+    strategy: str,
+    split: str,
+    sidelap: float | None,
+    subregions: int | None,
+    sweep_angle_deg: float | None,
+    seed: int,
+) -> tuple[Plan, list[Path]]:
+    """Read, validate, plan and write; raises MissionError or _Failure (one line)."""
+    area_text = _read_text(area_path, "area")
+    fleet_text = _read_text(fleet_path, "fleet")
+    no_fly_text = _read_text(no_fly_path, "no-fly zone") if no_fly_path is not None else None
+    if out_dir.exists() and not out_dir.is_dir():
+        raise _Failure(f"{out_dir}: the output path exists and is not a directory; give --out DIR")
+
+    from mission.area import build_area, check_coverable, parse_geojson_polygons
+    from mission.recipes import parse_fleet
+
+    fleet = parse_fleet(fleet_text, str(fleet_path))
+    area_lonlat = parse_geojson_polygons(area_text, str(area_path), role="area")
+    no_fly_lonlat = None
+    if no_fly_text is not None:
+        no_fly_lonlat = parse_geojson_polygons(no_fly_text, str(no_fly_path), role="no-fly zone")
+    scan_area = build_area(
+        area_lonlat, no_fly_lonlat, source=str(area_path), reference_lonlat=fleet.home_lonlat
+    )
+    check_coverable(scan_area, fleet)
+
+    from mission.plan import PlanOptions
+    from mission.plan import plan as make_plan
+
+    options = PlanOptions(
+        target_coverage=target_coverage,
+        strategy=strategy,
+        split=split,
+        sidelap=sidelap,
+        subregions=subregions,
+        sweep_angle_deg=sweep_angle_deg,
+        seed=seed,
+    )
+    result = make_plan(scan_area, fleet, options)
+
+    from fleetctl.export import write_plan_outputs
+
+    try:
+        written = write_plan_outputs(result, out_dir)
+    except OSError as exc:
+        where = exc.filename or out_dir
+        raise _Failure(f"{where}: cannot write the plan outputs: {_os_reason(exc)}") from None
+    return result, written
+
+
+def main() -> None:
+    """Console-script entry point (``fleetctl``, ``python -m fleetctl``)."""
+    app(prog_name="fleetctl")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
