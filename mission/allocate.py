@@ -180,6 +180,8 @@ def _lane_centre(
     the footprint's lower edge at ``lo`` so the excess falls beyond the cell's top.
     """
     y = 0.5 * (lo + hi) if centred and hi - lo < width else lo + width / 2
+    if cell.y_hi - cell.y_lo <= 2 * inset:
+        return 0.5 * (cell.y_lo + cell.y_hi)
     return min(max(y, cell.y_lo + inset), cell.y_hi - inset)
 
 

@@ -22,6 +22,8 @@ from shapely.geometry.base import BaseGeometry
 __all__ = ["Cell", "SweepFrame", "decompose"]
 
 _EPS = 1e-6
+_MIN_CELL_AREA_M2 = 1.0
+"""Slivers smaller than this are left to the neighbouring lanes' footprints."""
 
 
 @dataclass(frozen=True)
@@ -144,7 +146,7 @@ def _slab_trapezoids(
     return out
 
 
-def decompose(region_sweep: BaseGeometry, min_height_m: float = 0.05) -> list[Cell]:
+def decompose(region_sweep: BaseGeometry, min_height_m: float = 1e-6) -> list[Cell]:
     """Boustrophedon cells of ``region_sweep`` (a (multi)polygon already in the sweep frame).
 
     Slabs between consecutive vertex heights are cut out, each connected piece of a slab is a
@@ -201,7 +203,7 @@ def decompose(region_sweep: BaseGeometry, min_height_m: float = 0.05) -> list[Ce
         prev = tk
     for chain in open_chains:
         cells.append(_chain_to_cell(chain, ys))
-    return [c for c in cells if c.area_m2 > _EPS]
+    return [c for c in cells if c.area_m2 > _MIN_CELL_AREA_M2]
 
 
 def _same_interval(a: tuple, b: tuple) -> bool:

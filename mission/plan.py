@@ -34,7 +34,13 @@ from mission.model import LegKind, Plan, Route, Subregion, TourReport, VehiclePl
 from mission.order import plan_tour
 from mission.partition import exact_partition, kmeans_subregions
 from mission.recipes import Fleet, VehicleSpec
-from mission.sweep import RouteDraft, build_route, orient_pieces, pieces_footprint
+from mission.sweep import (
+    WEDGE_SPUR_FRACTION,
+    RouteDraft,
+    build_route,
+    orient_pieces,
+    pieces_footprint,
+)
 from mission.timing import lower_bound_time, segment_times, vertical_time
 from mission.transit import FreeSpace
 
@@ -67,6 +73,9 @@ class PlanOptions:
     """Evaluation grid cell (m); None = smallest scan width / 4."""
     inset_m: float = 0.5
     """Lanes end this far inside the area boundary (metres)."""
+    min_plan_coverage: float = 0.995
+    """Plans first leave the small wedges at slanted lane ends; if the coverage falls below this,
+    the strategy is planned again with boundary spurs over those wedges."""
 
 
 # --------------------------------------------------------------------------------- context
@@ -83,6 +92,7 @@ class _Context:
     outside: FreeSpace
     climb_s: np.ndarray
     opts: PlanOptions
+    spur_fraction: float = math.inf
 
 
 @dataclass
@@ -215,7 +225,7 @@ def _exact_routes(
         pieces[i] = orient_pieces(pieces[i], home_sw)
         draft = build_route(
             pieces[i], cells, frame, ctx.home_en, ctx.home_en, ctx.inside, ctx.outside,
-            inset_m=ctx.opts.inset_m,
+            inset_m=ctx.opts.inset_m, wedge_spur_fraction=ctx.spur_fraction,
         )  # fmt: skip
         routes.append(_finish_route(draft, veh, ctx.climb_s[i]))
     return routes
@@ -335,6 +345,7 @@ def _append_pieces(
             build_route(
                 pieces[i], cells, frame, pos_en[i], None, ctx.inside, ctx.outside,
                 inset_m=ctx.opts.inset_m, draft=d, piece_offset=piece_offsets[i],
+                wedge_spur_fraction=ctx.spur_fraction,
             )  # fmt: skip
         out.append(d)
     return out
@@ -548,13 +559,19 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
     opts = options or PlanOptions()
     ctx = _context(area, fleet, opts)
     wanted = ("regions", "swarm") if opts.strategy == "auto" else (opts.strategy,)
-    candidates = []
-    for name in wanted:
-        cand = _plan_regions(ctx) if name == "regions" else _plan_swarm(ctx)
-        candidates.append(cand)
     plans = []
-    for cand in candidates:
-        plans.append(_package(ctx, cand, {}, t0))
+    for name in wanted:
+        make = _plan_regions if name == "regions" else _plan_swarm
+        ctx.spur_fraction = math.inf
+        best = _package(ctx, make(ctx), {}, t0)
+        if best.coverage.coverage < opts.min_plan_coverage:
+            ctx.spur_fraction = WEDGE_SPUR_FRACTION
+            spurred = _package(ctx, make(ctx), {}, t0)
+            if spurred.coverage.coverage > best.coverage.coverage:
+                best = replace(
+                    spurred, notes=(*spurred.notes, "boundary spurs cover lane-end wedges")
+                )
+        plans.append(best)
     times = {p.strategy: p.predicted_mission_time_s for p in plans}
     chosen = min(plans, key=lambda p: (p.predicted_mission_time_s, p.scan_complete_s))
     return replace(chosen, alternatives=times, planning_time_s=time.perf_counter() - t0)

@@ -23,7 +23,7 @@ from mission.cells import Cell, SweepFrame
 from mission.model import LegKind
 from mission.transit import FreeSpace
 
-__all__ = ["RouteDraft", "build_route", "orient_pieces", "pieces_footprint"]
+__all__ = ["WEDGE_SPUR_FRACTION", "RouteDraft", "build_route", "orient_pieces", "pieces_footprint"]
 
 _SPUR_TOLERANCE_M = 0.5
 """A lane-end wedge narrower than this is not worth scanning the connector for."""
@@ -115,13 +115,13 @@ def _connector(
     return out, flags
 
 
-_OUT_AND_BACK_FRACTION = 1.0
-"""Wedges reaching further than this fraction of the scan width beyond a lane end that no
-connector sweeps get an out-and-back spur along the boundary (smaller ones are left)."""
+WEDGE_SPUR_FRACTION = 1.0
+"""Default: wedges reaching further than this fraction of the scan width beyond a lane end that
+no connector sweeps get a spur along the boundary (smaller ones are left)."""
 
 
 def _out_and_back(
-    cell: Cell, x: float, y: float, direction: float, width: float, inset: float
+    cell: Cell, x: float, y: float, direction: float, width: float, inset: float, fraction: float
 ) -> np.ndarray | None:
     """Boundary path (sweep frame) from a lane end (x, y) out to the far edge of the half
     band on ``direction`` (+1 up, -1 down) when the cell reaches well beyond x there."""
@@ -134,7 +134,7 @@ def _out_and_back(
         return None
     left, right = cell.extent_x(min(y, y_far), max(y, y_far))
     beyond = (right - inset - x) if side > 0 else (x - left - inset)
-    if beyond < _OUT_AND_BACK_FRACTION * width:
+    if beyond < fraction * width:
         return None
     lo, hi = min(y, y_far), max(y, y_far)
     inner = cell.ys[(cell.ys > lo + 1e-6) & (cell.ys < hi - 1e-6)]
@@ -145,14 +145,50 @@ def _out_and_back(
     return np.column_stack([xs, ys])
 
 
-def _add_spur(draft: RouteDraft, path_sw: np.ndarray, frame: SweepFrame, inside: FreeSpace,
-              piece: int) -> None:  # fmt: skip
+def _spurs_at(
+    cell: Cell, pc: LanePiece, at_start: bool, covered: float, inset: float, fraction: float
+) -> list[np.ndarray]:
+    """Spur paths (sweep frame, from the lane end outward) needed at one end of a piece.
+
+    ``covered`` is the direction (+1/-1) whose half band a connector already sweeps (0: none).
+    """
+    x = pc.xa if at_start else pc.xb
+    out = []
+    for d in (1.0, -1.0):
+        if d == covered:
+            continue
+        spur = _out_and_back(cell, x, pc.y, d, pc.width_m, inset, fraction)
+        if spur is not None:
+            out.append(spur)
+    return out
+
+
+def _fits(path_sw: np.ndarray, frame: SweepFrame, inside: FreeSpace) -> np.ndarray | None:
     path = frame.to_en(path_sw)
-    back = path[::-1]
-    if not inside.segments_ok(path[:-1], path[1:]).all():
-        return
-    draft.add(path, LegKind.CONNECTOR, True, piece)
-    draft.add(back, LegKind.CONNECTOR, False, piece)
+    return path if inside.segments_ok(path[:-1], path[1:]).all() else None
+
+
+def _connectors(
+    pieces: list[LanePiece], cells: list[Cell], frame: SweepFrame, inside: FreeSpace, inset: float
+) -> list[tuple[np.ndarray, list[bool]] | None]:
+    """connectors[k] joins piece k-1 to piece k along the cell boundary (None: transit)."""
+    out: list[tuple[np.ndarray, list[bool]] | None] = [None] * len(pieces)
+    for k in range(1, len(pieces)):
+        prev, pc = pieces[k - 1], pieces[k]
+        if prev.cell != pc.cell:
+            continue
+        cell = cells[pc.cell]
+        side_a = _side(cell, prev.xb, prev.y, inset)
+        side_b = _side(cell, pc.xa, pc.y, inset)
+        if side_a == 0 or side_a != side_b:
+            continue
+        if abs(pc.y - prev.y) > 1.05 * max(prev.width_m, pc.width_m):
+            continue
+        pts_sw, flags = _connector(cell, prev, pc, side_a, inset)
+        pts_en = frame.to_en(pts_sw)
+        if inside.segments_ok(pts_en[:-1], pts_en[1:]).all():
+            out[k] = (pts_en, flags)
+    return out
 
 
 def build_route(
@@ -167,11 +203,16 @@ def build_route(
     inset_m: float,
     draft: RouteDraft | None = None,
     piece_offset: int = 0,
+    wedge_spur_fraction: float = WEDGE_SPUR_FRACTION,
 ) -> RouteDraft:
     """Append to ``draft`` (or a new one) the flight from ``start_en`` through ``pieces``.
 
     ``inside`` routes transits between pieces (inside the area, outside no-fly zones);
     ``outside`` routes the approach from ``start_en`` and the return to ``end_en`` (if given).
+    Where a lane end leaves a wedge no connector sweeps, a spur follows the boundary: one way
+    when the route arrives or leaves there by transit (the transit uses the spur's tip), out
+    and back otherwise; ``wedge_spur_fraction`` (× scan width) is the smallest wedge worth it
+    (``math.inf``: no spurs).
     """
     draft = draft or RouteDraft([], [], [], [])
     pos = np.asarray(start_en, float)
@@ -179,49 +220,46 @@ def build_route(
         if end_en is not None:
             draft.add(outside.path(pos, end_en), LegKind.TRANSIT, False, -1)
         return draft
-    first = frame.to_en(pieces[0].start[None])[0]
-    draft.add(outside.path(pos, first) if not draft.points else inside.path(pos, first),
-              LegKind.TRANSIT, False, -1)  # fmt: skip
+    links = _connectors(pieces, cells, frame, inside, inset_m)
+    approach = outside if not draft.points else inside
     for k, pc in enumerate(pieces):
-        joined = False
-        if k > 0:
-            prev = pieces[k - 1]
-            connector = None
-            if prev.cell == pc.cell:
-                cell = cells[pc.cell]
-                side_a = _side(cell, prev.xb, prev.y, inset_m)
-                side_b = _side(cell, pc.xa, pc.y, inset_m)
-                gap = abs(pc.y - prev.y)
-                if side_a != 0 and side_a == side_b and gap <= 1.05 * max(prev.width_m, pc.width_m):
-                    pts_sw, flags = _connector(cell, prev, pc, side_a, inset_m)
-                    pts_en = frame.to_en(pts_sw)
-                    if inside.segments_ok(pts_en[:-1], pts_en[1:]).all():
-                        connector = (pts_en, flags)
-                        joined = True
-            # The previous lane's far end: half bands no connector sweeps.
-            _end_spurs(draft, pieces, k - 1, joined, cells, frame, inside, inset_m,
-                       piece_offset)  # fmt: skip
-            if connector is not None:
-                draft.add(connector[0], LegKind.CONNECTOR, connector[1], piece_offset + k)
-            else:
-                a = frame.to_en(prev.end[None])[0]
-                b = frame.to_en(pc.start[None])[0]
-                draft.add(inside.path(a, b), LegKind.TRANSIT, False, -1)
         cell = cells[pc.cell]
-        toward_prev = np.sign(pieces[k - 1].y - pc.y) if joined else 0.0
-        for d in (1.0, -1.0):
-            if d == toward_prev:
+        tag = piece_offset + k
+        # Arrive: by connector (already flown), or by transit — to a lead-in spur if any.
+        covered = float(np.sign(pieces[k - 1].y - pc.y)) if links[k] is not None else 0.0
+        spurs = [p for p in (_fits(sp, frame, inside) for sp in _spurs_at(cell, pc, True, covered,
+                 inset_m, wedge_spur_fraction)) if p is not None]  # fmt: skip
+        if links[k] is None:
+            lead = max(spurs, key=len) if spurs else None
+            target = lead[-1] if lead is not None else frame.to_en(pc.start[None])[0]
+            here = draft.points[-1] if draft.points else pos
+            draft.add((approach if k == 0 else inside).path(here, target),
+                      LegKind.TRANSIT, False, -1)  # fmt: skip
+            if lead is not None:
+                draft.add(lead[::-1], LegKind.CONNECTOR, True, tag)
+                spurs = [p for p in spurs if p is not lead]
+        for sp in spurs:
+            draft.add(sp, LegKind.CONNECTOR, True, tag)
+            draft.add(sp[::-1], LegKind.CONNECTOR, False, tag)
+        draft.add(frame.to_en(np.array([pc.start, pc.end])), LegKind.LANE, True, tag)
+        # Leave: out-and-back spurs for what the next connector misses, or a one-way trailing
+        # spur from which the transit departs.
+        nxt = links[k + 1] if k + 1 < len(pieces) else None
+        covered = float(np.sign(pieces[k + 1].y - pc.y)) if nxt is not None else 0.0
+        spurs = [p for p in (_fits(sp, frame, inside) for sp in _spurs_at(cell, pc, False,
+                 covered, inset_m, wedge_spur_fraction)) if p is not None]  # fmt: skip
+        trail = max(spurs, key=len) if spurs and nxt is None else None
+        for sp in spurs:
+            if sp is trail:
                 continue
-            spur = _out_and_back(cell, pc.xa, pc.y, d, pc.width_m, inset_m)
-            if spur is not None:
-                _add_spur(draft, spur, frame, inside, piece_offset + k)
-        lane = frame.to_en(np.array([pc.start, pc.end]))
-        draft.add(lane, LegKind.LANE, True, piece_offset + k)
-    _end_spurs(draft, pieces, len(pieces) - 1, False, cells, frame, inside, inset_m,
-               piece_offset)  # fmt: skip
+            draft.add(sp, LegKind.CONNECTOR, True, tag)
+            draft.add(sp[::-1], LegKind.CONNECTOR, False, tag)
+        if trail is not None:
+            draft.add(trail, LegKind.CONNECTOR, True, tag)
+        if nxt is not None:
+            draft.add(nxt[0], LegKind.CONNECTOR, nxt[1], piece_offset + k + 1)
     if end_en is not None:
-        last = frame.to_en(pieces[-1].end[None])[0]
-        draft.add(outside.path(last, end_en), LegKind.TRANSIT, False, -1)
+        draft.add(outside.path(draft.points[-1], end_en), LegKind.TRANSIT, False, -1)
     return draft
 
 
@@ -235,30 +273,6 @@ def orient_pieces(pieces: list[LanePiece], start_sw: np.ndarray) -> list[LanePie
     if rev >= fwd:
         return pieces
     return [LanePiece(p.cell, p.y, p.xb, p.xa, p.width_m, p.band) for p in reversed(pieces)]
-
-
-def _end_spurs(
-    draft: RouteDraft,
-    pieces: list[LanePiece],
-    k: int,
-    joined: bool,
-    cells: list[Cell],
-    frame: SweepFrame,
-    inside: FreeSpace,
-    inset: float,
-    offset: int,
-) -> None:
-    """Out-and-back spurs at the end of lane k for the half bands its connector misses.
-
-    Must be called right after lane k was added (the route is at its end point)."""
-    pc = pieces[k]
-    toward_next = np.sign(pieces[k + 1].y - pc.y) if joined else 0.0
-    for d in (1.0, -1.0):
-        if d == toward_next:
-            continue
-        spur = _out_and_back(cells[pc.cell], pc.xb, pc.y, d, pc.width_m, inset)
-        if spur is not None:
-            _add_spur(draft, spur, frame, inside, offset + k)
 
 
 def pieces_footprint(
