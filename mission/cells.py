@@ -135,14 +135,23 @@ def _slab_trapezoids(
     low, mid, high = (_intervals(g) for g in shapely.intersection(region, lines))
     f = d / (h - 2 * d) if h > 2 * d else 0.0
     out = []
-    for m0, m1 in mid:
-        lo = [iv for iv in low if min(iv[1], m1) - max(iv[0], m0) > -1e-6]
-        hi = [iv for iv in high if min(iv[1], m1) - max(iv[0], m0) > -1e-6]
-        if not lo or not hi:
+    if not (len(low) == len(mid) == len(high)):
+        # A vertex closer to the slab's edge than d: match each mid chord to the chords
+        # nearest to it (no vertex lies inside the slab, so chords move continuously).
+        def nearest(ivs: list[tuple[float, float]], c: float) -> tuple[float, float] | None:
+            return min(ivs, key=lambda iv: abs(0.5 * (iv[0] + iv[1]) - c)) if ivs else None
+
+        pairs = [(nearest(low, 0.5 * (m0 + m1)), nearest(high, 0.5 * (m0 + m1))) for m0, m1 in mid]
+    else:
+        pairs = list(zip(low, high, strict=True))
+    for lo, hi in pairs:
+        if lo is None or hi is None:
             continue
-        b0, b1 = min(iv[0] for iv in lo), max(iv[1] for iv in lo)
-        t0, t1 = min(iv[0] for iv in hi), max(iv[1] for iv in hi)
-        out.append((b0 - (t0 - b0) * f, b1 - (t1 - b1) * f, t0 + (t0 - b0) * f, t1 + (t1 - b1) * f))
+        b0, b1 = lo
+        t0, t1 = hi
+        out.append(
+            (b0 - (t0 - b0) * f, b1 - (t1 - b1) * f, t0 + (t0 - b0) * f, t1 + (t1 - b1) * f)
+        )
     return out
 
 
@@ -221,4 +230,5 @@ def _chain_to_cell(chain: list[tuple[int, tuple]], ys: np.ndarray) -> Cell:
         yv.append(ys[k + 1])
         xl.append(xlt)
         xr.append(xrt)
-    return Cell(np.array(yv), np.array(xl), np.array(xr))
+    left = np.array(xl)
+    return Cell(np.array(yv), left, np.maximum(np.array(xr), left))

@@ -181,6 +181,15 @@ def _expected_target_time(routes: list[Route], widths: list[float], target: floa
     return hi
 
 
+_MAX_BALANCE_ITERATIONS = 8
+_BALANCED_SPREAD = 0.02
+"""Balancing stops once the vehicles' predicted finishing times agree within this fraction."""
+
+
+def _spread(ends: np.ndarray) -> float:
+    return float((ends.max() - ends.min()) / ends.max()) if len(ends) and ends.max() > 0 else 0.0
+
+
 def _scan_end(route: Route) -> float:
     idx = np.flatnonzero(route.scanning)
     return float(route.t_end_s[idx[-1]]) if len(idx) else 0.0
@@ -284,12 +293,12 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     for policy in (True, False):
         picked += [c for c in screened if c[3] == policy][: max(opts.refine_candidates - 1, 1)]
     screened = sorted(picked, key=lambda s: s[0])
-    best: tuple[float, list[Route], list[list[LanePiece]], float] | None = None
+    best: tuple[tuple[bool, float], list[Route], list[list[LanePiece]], float] | None = None
     for _, angle, vorder, centre_last in screened:
         frame, cells, order, home_sw = cache[angle]
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
         offsets = np.zeros(n)
-        for _ in range(opts.balance_iterations if opts.split == "time" else 1):
+        for it in range(_MAX_BALANCE_ITERATIONS if opts.split == "time" else 1):
             if opts.split == "time":
                 pieces, approx, _ = balanced_fill(
                     cells, order, ctx.vehicles, vorder, starts,
@@ -303,10 +312,17 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 )  # fmt: skip
                 approx = None
             routes = _exact_routes(ctx, frame, cells, pieces)
-            score = _expected_target_time(routes, widths, opts.target_coverage)
+            ends = np.array([_scan_end(r) for r, p in zip(routes, pieces, strict=True) if p])
+            # Prefer balanced plans: equal finishing times is the allocation's contract.
+            score = (
+                _spread(ends) > 2 * _BALANCED_SPREAD,
+                _expected_target_time(routes, widths, opts.target_coverage),
+            )
             if best is None or score < best[0]:
                 best = (score, routes, pieces, angle)
             if approx is None:
+                break
+            if it + 1 >= opts.balance_iterations and _spread(ends) <= _BALANCED_SPREAD:
                 break
             for i in range(n):
                 if pieces[i]:
@@ -418,7 +434,14 @@ def _plan_swarm(ctx: _Context) -> _Candidate:
         new = _append_pieces(ctx, drafts, frame, cells, pieces, pos_en, piece_count)
         times = _draft_times(ctx, new)
         if approx is not None:
-            for _ in range(max(opts.balance_iterations - 1, 0)):
+
+            def spread_of(pcs: list[list[LanePiece]], ts: list[float]) -> float:
+                return _spread(np.array([t for t, p in zip(ts, pcs, strict=True) if p]))
+
+            kept = (spread_of(pieces, times), pieces, new, times)
+            for it in range(1, _MAX_BALANCE_ITERATIONS):
+                if it >= opts.balance_iterations and kept[0] <= _BALANCED_SPREAD:
+                    break
                 for i in range(n):
                     if pieces[i]:
                         offsets[i] += times[i] - approx[i]
@@ -428,6 +451,9 @@ def _plan_swarm(ctx: _Context) -> _Candidate:
                 )  # fmt: skip
                 new = _append_pieces(ctx, drafts, frame, cells, pieces, pos_en, piece_count)
                 times = _draft_times(ctx, new)
+                if spread_of(pieces, times) < kept[0]:
+                    kept = (spread_of(pieces, times), pieces, new, times)
+            _, pieces, new, times = kept
         drafts = new
         for i in range(n):
             if pieces[i]:
@@ -564,13 +590,14 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
         make = _plan_regions if name == "regions" else _plan_swarm
         ctx.spur_fraction = math.inf
         best = _package(ctx, make(ctx), {}, t0)
-        if best.coverage.coverage < opts.min_plan_coverage:
-            ctx.spur_fraction = WEDGE_SPUR_FRACTION
+        for fraction in (WEDGE_SPUR_FRACTION, WEDGE_SPUR_FRACTION / 3):
+            if best.coverage.coverage >= opts.min_plan_coverage:
+                break
+            ctx.spur_fraction = fraction
             spurred = _package(ctx, make(ctx), {}, t0)
             if spurred.coverage.coverage > best.coverage.coverage:
-                best = replace(
-                    spurred, notes=(*spurred.notes, "boundary spurs cover lane-end wedges")
-                )
+                note = f"boundary spurs cover lane-end wedges over {fraction:.2g} scan widths"
+                best = replace(spurred, notes=(*spurred.notes, note))
         plans.append(best)
     times = {p.strategy: p.predicted_mission_time_s for p in plans}
     chosen = min(plans, key=lambda p: (p.predicted_mission_time_s, p.scan_complete_s))
