@@ -81,7 +81,10 @@ def load_area(case: AreaCase, fleet: Fleet) -> Area:
             case.no_fly_file,
             role="no-fly zone",
         )
-    return build_area(area_ll, no_fly_ll, source=case.area_file, reference_lonlat=fleet.home_lonlat)
+    return build_area(
+        area_ll, no_fly_ll, source=case.area_file, reference_lonlat=fleet.home_lonlat,
+        no_fly_source=case.no_fly_file,
+    )  # fmt: skip
 
 
 def load_fleet(name: str) -> Fleet:

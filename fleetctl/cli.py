@@ -293,7 +293,11 @@ def _plan_and_write(
     if no_fly_text is not None:
         no_fly_lonlat = parse_geojson_polygons(no_fly_text, str(no_fly_path), role="no-fly zone")
     scan_area = build_area(
-        area_lonlat, no_fly_lonlat, source=str(area_path), reference_lonlat=fleet.home_lonlat
+        area_lonlat,
+        no_fly_lonlat,
+        source=str(area_path),
+        reference_lonlat=fleet.home_lonlat,
+        no_fly_source=str(no_fly_path) if no_fly_path is not None else None,
     )
     check_coverable(scan_area, fleet)
 

@@ -211,7 +211,7 @@ def summary_dict(plan: Plan) -> dict[str, Any]:
         "vehicles": vehicles,
         "area_m2": _num(plan.area.scan_en.area, 1),
         "altitude_m": _num(plan.fleet.altitude_m, 2),
-        "sidelap": _num(plan.fleet.sidelap, 4),
+        "sidelap": _num(plan.sidelap, 4),
         "notes": [str(n) for n in plan.notes],
     }
     return _clean(summary)
@@ -687,6 +687,22 @@ def _unique_stems(ids: Sequence[str]) -> list[str]:
     return stems
 
 
+def _remove_previous_missions(out: Path, keep_ids: set[str]) -> None:
+    """Delete the mission files of vehicles that an earlier plan in ``out`` wrote and this one
+    does not, so no stale ``.plan``/``.waypoints`` can be uploaded by mistake. Only files named
+    in that earlier summary.json are touched."""
+    try:
+        previous = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+        old_ids = [str(v["id"]) for v in previous.get("vehicles", [])]
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return
+    for stem, vid in zip(_unique_stems(old_ids), old_ids, strict=True):
+        if vid in keep_ids:
+            continue
+        for suffix in (".plan", ".waypoints"):
+            (out / f"{stem}{suffix}").unlink(missing_ok=True)
+
+
 def write_plan_outputs(plan: Plan, out_dir: Path) -> list[Path]:
     """Write summary.json, plan.geojson, <vehicle>.plan, <vehicle>.waypoints and heatmap.png
     into ``out_dir`` (created if needed); return the paths written, in that order."""
@@ -694,6 +710,7 @@ def write_plan_outputs(plan: Plan, out_dir: Path) -> list[Path]:
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    _remove_previous_missions(out, {vp.vehicle.id for vp in plan.vehicles})
     written: list[Path] = []
 
     def write(name: str, text: str) -> None:

@@ -65,6 +65,12 @@ class Kinematics:
         d_dec = (peak * peak - u1 * u1) / (2 * a)
         return (peak - u0) / a + (peak - u1) / a + max(length - d_acc - d_dec, 0.0) / peak
 
+    def lane_costs(self, length: float) -> tuple[float, float]:
+        """(seconds to fly a lane between two corners, extra seconds if it ends at rest)."""
+        u = self.u_corner
+        through = self.trap(length, u, u)
+        return through, self.trap(length, u, 0.0) - through
+
     def partial_length(self, budget: float, full_length: float, u0: float) -> float:
         """Longest ℓ ≤ full_length with trap(ℓ, u0, 0) ≤ budget (closed form; metres)."""
         if budget <= 0 or full_length <= 0:
@@ -153,6 +159,52 @@ class _Cursor:
         return not self.pending and self.k >= len(self.order)
 
 
+@dataclass
+class _Entry:
+    """A vehicle's approach to its work. The route may be flown from either end
+    (``mission.sweep.orient_pieces``): ``first_link`` is the approach to the first piece, and
+    approaching the last piece's end instead saves the difference."""
+
+    kin: Kinematics
+    x: float
+    y: float
+    speed: float
+    first_link: float | None = None
+
+    def saving(self, x: float, y: float) -> float:
+        """Seconds saved by entering at (x, y) rather than at the first piece."""
+        if self.first_link is None:
+            return 0.0
+        back = self.kin.trap(math.hypot(x - self.x, y - self.y), self.speed, self.kin.u_corner)
+        return max(0.0, self.first_link - back)
+
+
+def _partial_with_entry(
+    kin: Kinematics, entry: _Entry, budget: float, xa: float, xb: float, y: float, length: float
+) -> float:
+    """Longest part ℓ of the lane xa → xb (at height y) flown to a stop within ``budget``
+    seconds, counting that the route may then be entered at its end (bisection; metres)."""
+    direction = 1.0 if xb > xa else -1.0
+
+    def fits(ell: float) -> bool:
+        return kin.trap(ell, kin.u_corner, 0.0) - entry.saving(xa + direction * ell, y) <= budget
+
+    if not fits(0.0):
+        return 0.0
+    hi = kin.partial_length(
+        budget + entry.saving(xa, y) + entry.saving(xb, y), length, kin.u_corner
+    )
+    if fits(hi):
+        return hi
+    lo = 0.0
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+        if hi - lo < 0.5:
+            break
+    return lo
+
+
 def _handoff_band(w: float, w_next: float, sidelap: float, done: float, rest: float) -> float:
     """Height of the band shared by a partial lane (width w, ``done`` metres flown) and the
     next vehicle (width w_next, ``rest`` metres to fly): whichever wastes less footprint.
@@ -235,15 +287,20 @@ def fill(
     for pos_in_order, i in enumerate(vehicle_order):
         veh = vehicles[i]
         kin = Kinematics.of(veh)
-        r = 1.0
+        u_c = kin.u_corner
         w = veh.scan_width_m
         step = w * (1.0 - sidelap)
         nxt = vehicle_order[pos_in_order + 1] if pos_in_order + 1 < len(vehicle_order) else None
         nxt_w = vehicles[nxt].scan_width_m if nxt is not None else w
-        pos = starts[i].pos.astype(float)
-        speed_in = kin.u_corner if starts[i].moving else 0.0
+        px, py = float(starts[i].pos[0]), float(starts[i].pos[1])
+        speed_in = u_c if starts[i].moving else 0.0
         t = starts[i].t0_s
         budget = finish_s[i] - offsets[i]
+        # The route may be flown from either end (mission.sweep.orient_pieces): ``first_link``
+        # is the approach to the first piece, and reaching the last piece's end instead saves
+        # the difference.
+        entry = _Entry(kin, px, py, speed_in)
+        ended_at_rest = False  # True when the last piece is a partial lane (timed to a stop)
         while not cur.done():
             # Next slot: a pending partial band first, else the next band of the cursor.
             if cur.pending:
@@ -258,9 +315,9 @@ def fill(
                     cur.pending[0:1] = [sub, rest]
                     continue
                 y = _lane_centre(cell, lo, hi, w, inset_m, centred=True)
-                left, right = cell.chord(y)
-                x0 = max(slot.x0, float(left) + inset_m)
-                x1 = min(slot.x1, float(right) - inset_m)
+                left, right = cell.chord_at(y)
+                x0 = max(slot.x0, left + inset_m)
+                x1 = min(slot.x1, right - inset_m)
                 if x1 - x0 < 1e-3:
                     cur.pending.pop(0)
                     continue
@@ -276,10 +333,10 @@ def fill(
                     continue
                 hi = min(cell.y_hi, lo + w)
                 y = _lane_centre(cell, lo, hi, w, inset_m, centred=centre_last)
-                left, right = cell.chord(y)
-                x0, x1 = float(left) + inset_m, float(right) - inset_m
+                left, right = cell.chord_at(y)
+                x0, x1 = left + inset_m, right - inset_m
                 if x1 < x0:
-                    x0 = x1 = 0.5 * (float(left) + float(right))
+                    x0 = x1 = 0.5 * (left + right)
                 slot = _Slot(ci, lo, hi, x0, x1)
                 from_pending = False
             # Fly it from the end nearer to where the vehicle is (a partial lane's rest from its
@@ -287,22 +344,19 @@ def fill(
             if from_pending and slot.start_x is not None:
                 near_x0 = abs(slot.start_x - x0) <= abs(slot.start_x - x1)
             else:
-                near_x0 = abs(pos[0] - x0) <= abs(pos[0] - x1)
+                near_x0 = abs(px - x0) <= abs(px - x1)
             xa, xb = (x0, x1) if near_x0 else (x1, x0)
-            start = np.array([xa, y])
-            link = float(np.linalg.norm(start - pos))
-            dt_link = kin.trap(link, speed_in, kin.u_corner) * r
+            dt_link = kin.trap(math.hypot(xa - px, y - py), speed_in, u_c)
             length = abs(xb - xa)
-            dt_lane = kin.trap(length, kin.u_corner, kin.u_corner) * r
-            stop_extra = (
-                kin.trap(length, kin.u_corner, 0.0) - kin.trap(length, kin.u_corner, kin.u_corner)
-            ) * r
-            if t + dt_link + dt_lane + stop_extra <= budget:
+            dt_lane, stop_extra = kin.lane_costs(length)
+            if entry.first_link is None:
+                entry.first_link = dt_link
+            if t + dt_link + dt_lane + stop_extra - entry.saving(xb, y) <= budget:
                 band = (lo, hi)
                 pieces[i].append(LanePiece(slot.cell, y, xa, xb, w, band))
                 t += dt_link + dt_lane
-                pos = np.array([xb, y])
-                speed_in = kin.u_corner
+                px, py = xb, y
+                speed_in = u_c
                 if from_pending:
                     cur.pending.pop(0)
                 else:
@@ -310,8 +364,7 @@ def fill(
                     cur.top_cover[slot.cell] = max(cur.top_cover.get(slot.cell, -1e18), y + w / 2)
                 continue
             # Partial lane: as far as the budget allows, the rest goes to the next vehicle.
-            remaining = budget - t - dt_link
-            ell = kin.partial_length(remaining / r, length, kin.u_corner) if remaining > 0 else 0.0
+            ell = _partial_with_entry(kin, entry, budget - t - dt_link, xa, xb, y, length)
             if ell > 1.0:
                 direction = 1.0 if xb > xa else -1.0
                 xc = xa + direction * ell
@@ -321,8 +374,8 @@ def fill(
                     band = _handoff_band(w, nxt_w, sidelap, ell, length - ell)
                     band_hi = min(lo + band, cell.y_hi)
                 pieces[i].append(LanePiece(slot.cell, y, xa, xc, w, (lo, band_hi)))
-                t += dt_link + kin.trap(ell, kin.u_corner, 0.0) * r
-                pos = np.array([xc, y])
+                t += dt_link + kin.trap(ell, u_c, 0.0)
+                ended_at_rest = True
                 rest = _Slot(slot.cell, lo, band_hi, min(xc, xb), max(xc, xb), start_x=xc)
                 if from_pending:
                     cur.pending[0] = rest
@@ -334,10 +387,9 @@ def fill(
             break
         if pieces[i]:
             last = pieces[i][-1]
-            t += (
-                kin.trap(last.length, kin.u_corner, 0.0)
-                - kin.trap(last.length, kin.u_corner, kin.u_corner)
-            ) * r
+            if not ended_at_rest:
+                t += kin.lane_costs(last.length)[1]
+            t -= entry.saving(last.xb, last.y)
         t_end[i] = t + offsets[i]
     left = _remaining_area(cur)
     return pieces, t_end, left
@@ -366,44 +418,68 @@ def balanced_fill(
     offsets_s: np.ndarray | None = None,
     centre_last: bool = True,
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
-    """``fill`` with the common finishing time T found by bisection (smallest T leaving no
-    work). Returns (pieces, approximate finishing times, T)."""
+    """``fill`` with the common finishing time T that leaves no work and no idle vehicle.
+
+    Solved by the secant method (Illinois variant, bracketed) on the balance
+    g(T) = work left over − idle capacity (Σ wᵢ·vᵢ × time vehicle i would wait for T), which
+    is close to linear in T and zero at the balanced T. Returns (pieces, approximate
+    finishing times, T).
+    """
     n = len(vehicles)
     total = sum(cells[c].area_m2 for c in cell_order)
-    t0 = max(s.t0_s for s in starts)
-    capacity = sum(v.scan_width_m * v.speed_mps for v in vehicles)
-    lo = t0
-    hi = t0 + 4.0 * total / max(capacity, 1e-9) + 600.0
-    # Make sure hi suffices.
-    for _ in range(20):
-        _, _, left = fill(
-            cells, cell_order, vehicles, vehicle_order, starts, np.full(n, hi),
-            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s, centre_last=centre_last,
-        )  # fmt: skip
-        if left <= 1e-3 * total + 1.0:
-            break
-        hi *= 2.0
-    best = None
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
+    rate = np.array([v.scan_width_m * v.speed_mps for v in vehicles])
+    t_start = np.array([s.t0_s for s in starts])
+    tol_area = 1e-6 * total + 0.5
+
+    def run(t: float) -> tuple[tuple, float]:
         res = fill(
-            cells, cell_order, vehicles, vehicle_order, starts, np.full(n, mid),
+            cells, cell_order, vehicles, vehicle_order, starts, np.full(n, t),
             sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s, centre_last=centre_last,
         )  # fmt: skip
-        if res[2] <= 1e-6 * total + 0.5:
-            hi = mid
-            best = res
-        else:
-            lo = mid
+        idle = float((rate * np.maximum(t - res[1], 0.0)).sum())
+        return res, res[2] - idle
+
+    lo = float((total + (rate * t_start).sum()) / rate.sum())  # no faster than ideal
+    _, g_lo = run(lo)
+    hi = lo * 1.5 + 300.0
+    res_hi, g_hi = run(hi)
+    for _ in range(30):
+        if res_hi[2] <= tol_area:
+            break
+        lo, g_lo = hi, g_hi
+        hi = hi * 2.0
+        res_hi, g_hi = run(hi)
+    best = res_hi if res_hi[2] <= tol_area else None
+    best_t = hi
+    side = 0
+    for _ in range(40):
         if hi - lo < 0.25:
             break
+        if g_lo > 0 > g_hi:
+            t = hi - g_hi * (hi - lo) / (g_hi - g_lo)
+            t = min(max(t, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo))
+        else:
+            t = 0.5 * (lo + hi)
+        res, g = run(t)
+        feasible = res[2] <= tol_area
+        if feasible and t < best_t:
+            best, best_t = res, t
+        if feasible and -g < 0.25 * rate.sum():
+            break  # less than a quarter second of idle capacity: balanced
+        if feasible:
+            hi, res_hi, g_hi = t, res, min(g, -1e-9)
+            if side == -1:
+                g_lo *= 0.5
+            side = -1
+        else:
+            lo, g_lo = t, max(g, 1e-9)
+            if side == 1:
+                g_hi *= 0.5
+            side = 1
     if best is None:
-        best = fill(
-            cells, cell_order, vehicles, vehicle_order, starts, np.full(n, hi),
-            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s, centre_last=centre_last,
-        )  # fmt: skip
+        best, best_t = res_hi, hi
     pieces, t_end, _ = best
-    return pieces, t_end, hi
+    return pieces, t_end, best_t
 
 
 def split_fixed(

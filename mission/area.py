@@ -535,8 +535,12 @@ def build_area(
     *,
     source: str = "area",
     reference_lonlat: tuple[float, float] | None = None,
+    no_fly_source: str | None = None,
 ) -> Area:
     """Validate the area and no-fly zones (WGS84 lon/lat degrees) and build the Area.
+
+    ``source`` and ``no_fly_source`` name the files in messages (the latter defaults to the
+    former).
 
     The local frame is ``LocalFrame.around(area_lonlat)``; the no-fly zones are subtracted in
     metres. ``reference_lonlat`` = (lon, lat) of home, when known, lets a [lat, lon]-swapped
@@ -546,16 +550,17 @@ def build_area(
 
     Raises AreaError (one line) for invalid polygons or an empty scan zone.
     """
+    nf_source = no_fly_source or source
     area_ll = _validated(area_lonlat, source, "area")
     if no_fly_lonlat is None or no_fly_lonlat.is_empty:
         no_fly_ll = MultiPolygon()
     else:
-        no_fly_ll = _validated(no_fly_lonlat, source, "no-fly zone")
+        no_fly_ll = _validated(no_fly_lonlat, nf_source, "no-fly zone")
     if reference_lonlat is not None:
         ref = (float(reference_lonlat[0]), float(reference_lonlat[1]))
         _check_not_swapped(area_ll, ref, source, "area")
         if not no_fly_ll.is_empty:
-            _check_not_swapped(no_fly_ll, ref, source, "no-fly zone")
+            _check_not_swapped(no_fly_ll, ref, nf_source, "no-fly zone")
 
     frame = LocalFrame.around(area_ll)
     boundary_en = _clean(frame.geometry_to_en(area_ll))
@@ -592,8 +597,8 @@ def check_coverable(area: Area, fleet: Fleet) -> None:
     finite = math.isfinite(home_en.x) and math.isfinite(home_en.y)
     if finite and not area.no_fly_en.is_empty and area.no_fly_en.intersects(home_en):
         raise AreaError(
-            f"{fleet.source}: home (lat {lat:.6f}, lon {lon:.6f}) lies inside a no-fly zone of "
-            f"{area.source}; move home outside the no-fly zones"
+            f"{fleet.source}: home (lat {lat:.6f}, lon {lon:.6f}) lies inside a no-fly zone; "
+            "move home outside the no-fly zones"
         )
     dist = float(area.scan_en.distance(home_en)) if finite else math.inf
     if not dist <= SWAP_DISTANCE_M:  # far from the frame's origin: measure geodesically

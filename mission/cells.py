@@ -10,8 +10,10 @@ produce more cells, never a lane that crosses them.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import shapely
@@ -71,6 +73,22 @@ class Cell:
     def chord(self, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Left and right x of the cell at height(s) ``y`` (clamped to the cell's y-range)."""
         return np.interp(y, self.ys, self.xl), np.interp(y, self.ys, self.xr)
+
+    @cached_property
+    def _chains(self) -> tuple[list[float], list[float], list[float]]:
+        return self.ys.tolist(), self.xl.tolist(), self.xr.tolist()
+
+    def chord_at(self, y: float) -> tuple[float, float]:
+        """``chord`` for one height, without numpy overhead (the allocator's hot path)."""
+        ys, xl, xr = self._chains
+        if y <= ys[0]:
+            return xl[0], xr[0]
+        if y >= ys[-1]:
+            return xl[-1], xr[-1]
+        k = bisect.bisect_right(ys, y) - 1
+        y0, y1 = ys[k], ys[k + 1]
+        f = (y - y0) / (y1 - y0) if y1 > y0 else 0.0
+        return xl[k] + f * (xl[k + 1] - xl[k]), xr[k] + f * (xr[k + 1] - xr[k])
 
     def area_between(self, y0: float, y1: float) -> float:
         """Area of the cell between heights y0 < y1, m² (exact for the piecewise-linear chains)."""
@@ -149,9 +167,7 @@ def _slab_trapezoids(
             continue
         b0, b1 = lo
         t0, t1 = hi
-        out.append(
-            (b0 - (t0 - b0) * f, b1 - (t1 - b1) * f, t0 + (t0 - b0) * f, t1 + (t1 - b1) * f)
-        )
+        out.append((b0 - (t0 - b0) * f, b1 - (t1 - b1) * f, t0 + (t0 - b0) * f, t1 + (t1 - b1) * f))
     return out
 
 

@@ -174,6 +174,8 @@ class Plan:
     lower_bound_time_s: float
     alternatives: dict[str, float] = field(default_factory=dict)
     planning_time_s: float = 0.0
+    sidelap: float = 0.0
+    """Fraction of scan width shared by neighbouring lanes that the plan used."""
     notes: tuple[str, ...] = ()
     subregion_finish_s: tuple[dict[int, float], ...] = ()
     """Per vehicle (fleet order): subregion id → predicted time its last lane there ends."""

@@ -181,9 +181,17 @@ def _expected_target_time(routes: list[Route], widths: list[float], target: floa
     return hi
 
 
+_QUICK_MARGIN = 1.15
+"""A quick swarm plan this much slower than the regions plan is not searched further."""
 _MAX_BALANCE_ITERATIONS = 8
 _BALANCED_SPREAD = 0.02
 """Balancing stops once the vehicles' predicted finishing times agree within this fraction."""
+
+
+def _damping(iteration: int) -> float:
+    """Share of the exact-minus-estimate error fed back per balancing pass: all of it at
+    first, then half (the fill is piecewise, so full feedback can oscillate)."""
+    return 1.0 if iteration == 0 else 0.5
 
 
 def _spread(ends: np.ndarray) -> float:
@@ -263,7 +271,9 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     # Stage 1: every direction with two representative vehicle orders; stage 2: all orders
     # for the best directions.
     first = []
-    for angle in _candidate_angles(scan, opts, full_turn=True):
+    # Large fleets: a coarser fan of directions (each fill is proportionally dearer).
+    fan = opts if n <= 10 else replace(opts, angle_step_deg=max(opts.angle_step_deg, 30.0))
+    for angle in _candidate_angles(scan, fan, full_turn=True):
         frame = SweepFrame(angle)
         cells = decompose(frame.geometry_to_sweep(scan))
         if not cells:
@@ -271,20 +281,24 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         home_sw = frame.to_sweep(ctx.home_en[None])[0]
         cache[angle] = (frame, cells, _cell_order(cells, home_sw), home_sw)
         for vorder in orders[:1] + orders[-1:] if opts.split == "time" else orders[:1]:
-            for centre_last in (True, False) if opts.split == "time" else (True,):
-                first.append((screen(angle, vorder, centre_last), angle, vorder, centre_last))
+            first.append((screen(angle, vorder, True), angle, vorder, True))
     first.sort(key=lambda s: s[0])
     screened = list(first)
     if opts.split == "time":
         top_angles = []
-        for _, angle, _, centre_last in first:
-            if (angle, centre_last) not in top_angles:
-                top_angles.append((angle, centre_last))
+        for _, angle, _, _ in first:
+            if angle not in top_angles:
+                top_angles.append(angle)
             if len(top_angles) == 4:
                 break
-        for angle, centre_last in top_angles:
-            for vorder in orders[1:-1]:
-                screened.append((screen(angle, vorder, centre_last), angle, vorder, centre_last))
+        for angle in top_angles:
+            for k, vorder in enumerate(orders):
+                for centre_last in (True, False):
+                    if centre_last and (k == 0 or k == len(orders) - 1):
+                        continue  # screened in stage 1
+                    screened.append(
+                        (screen(angle, vorder, centre_last), angle, vorder, centre_last)
+                    )
     if not screened:
         raise PlanError("the scan zone has no sweepable area; check the area and no-fly zones")
     screened.sort(key=lambda s: s[0])
@@ -326,7 +340,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 break
             for i in range(n):
                 if pieces[i]:
-                    offsets[i] += _scan_end(routes[i]) - approx[i]
+                    offsets[i] += _damping(it) * (_scan_end(routes[i]) - approx[i])
     assert best is not None
     score, routes, pieces, angle = best
     frame, cells, _, _ = cache[angle]
@@ -376,7 +390,61 @@ def _draft_times(ctx: _Context, drafts: list[RouteDraft]) -> list[float]:
     return out
 
 
-def _plan_swarm(ctx: _Context) -> _Candidate:
+def _swarm_angles(region: BaseGeometry) -> list[float]:
+    """A quick plan's lane directions: along the long side of the minimum rotated rectangle."""
+    rect = np.asarray(region.minimum_rotated_rectangle.exterior.coords)
+    edges = np.diff(rect[:3], axis=0)
+    k = int(np.argmax(np.linalg.norm(edges, axis=1)))
+    a = math.atan2(edges[k, 1], edges[k, 0]) % math.pi
+    return [a, a + math.pi]
+
+
+def _spread_of(pieces: list[list[LanePiece]], times: list[float]) -> float:
+    """Spread of the finishing times of the vehicles that have work."""
+    return _spread(np.array([t for t, p in zip(times, pieces, strict=True) if p]))
+
+
+def _balance_subregion(
+    ctx: _Context,
+    drafts: list[RouteDraft],
+    frame: SweepFrame,
+    cells: list[Cell],
+    order: list[int],
+    vorder: list[int],
+    starts: list[VehicleStart],
+    pieces: list[list[LanePiece]],
+    approx: np.ndarray,
+    new: list[RouteDraft],
+    times: list[float],
+    pos_en: list[np.ndarray],
+    piece_count: list[int],
+) -> tuple:
+    """Feed the exact route times back into the fill until the vehicles finish the subregion
+    together; returns the most balanced (spread, frame, cells, pieces, drafts, times)."""
+    opts = ctx.opts
+    n = len(ctx.vehicles)
+    offsets = np.zeros(n)
+    kept = (_spread_of(pieces, times), frame, cells, pieces, new, times)
+    for it in range(1, _MAX_BALANCE_ITERATIONS):
+        if it >= opts.balance_iterations and kept[0] <= _BALANCED_SPREAD:
+            break
+        for i in range(n):
+            if pieces[i]:
+                offsets[i] += _damping(it - 1) * (times[i] - approx[i])
+        pieces, approx, _ = balanced_fill(
+            cells, order, ctx.vehicles, vorder, starts,
+            sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets,
+        )  # fmt: skip
+        new = _append_pieces(ctx, drafts, frame, cells, pieces, pos_en, piece_count)
+        times = _draft_times(ctx, new)
+        if _spread_of(pieces, times) < kept[0]:
+            kept = (_spread_of(pieces, times), frame, cells, pieces, new, times)
+    return kept
+
+
+def _plan_swarm(ctx: _Context, quick: bool = False) -> _Candidate:
+    """The paper's strategy. ``quick``: one lane direction per subregion and one balancing
+    pass, to estimate whether the full search is worth it."""
     opts = ctx.opts
     scan = ctx.area.scan_en
     n = len(ctx.vehicles)
@@ -402,8 +470,13 @@ def _plan_swarm(ctx: _Context) -> _Candidate:
     spans: list[dict[int, tuple[int, int]]] = [{} for _ in range(n)]
     for j in tour.improved_order:
         region = regions[j]
-        best = None
-        for angle in _candidate_angles(region, replace(opts, angle_step_deg=15.0), True):
+        angles = (
+            _swarm_angles(region)
+            if quick
+            else _candidate_angles(region, replace(opts, angle_step_deg=45.0), True)
+        )
+        options = []
+        for angle in angles:
             frame = SweepFrame(angle)
             cells = decompose(frame.geometry_to_sweep(region))
             if not cells:
@@ -425,35 +498,33 @@ def _plan_swarm(ctx: _Context) -> _Candidate:
                 )  # fmt: skip
                 approx = None
                 t = sum(c.y_hi - c.y_lo for c in cells)
-            if best is None or t < best[0]:
-                best = (t, frame, cells, order, vorder, starts, pieces, approx)
-        if best is None:
+            # Prefer directions whose fill balances (the sequential fill can leave the last
+            # vehicle short where lanes end awkwardly), then the earliest finish.
+            unbalanced = (
+                approx is not None
+                and _spread(np.array([a for a, p in zip(approx, pieces, strict=True) if p]))
+                > 2 * _BALANCED_SPREAD
+            )
+            options.append(((unbalanced, t), frame, cells, order, vorder, starts, pieces, approx))
+        if not options:
             continue
-        _, frame, cells, order, vorder, starts, pieces, approx = best
-        offsets = np.zeros(n)
-        new = _append_pieces(ctx, drafts, frame, cells, pieces, pos_en, piece_count)
-        times = _draft_times(ctx, new)
-        if approx is not None:
-
-            def spread_of(pcs: list[list[LanePiece]], ts: list[float]) -> float:
-                return _spread(np.array([t for t, p in zip(ts, pcs, strict=True) if p]))
-
-            kept = (spread_of(pieces, times), pieces, new, times)
-            for it in range(1, _MAX_BALANCE_ITERATIONS):
-                if it >= opts.balance_iterations and kept[0] <= _BALANCED_SPREAD:
-                    break
-                for i in range(n):
-                    if pieces[i]:
-                        offsets[i] += times[i] - approx[i]
-                pieces, approx, _ = balanced_fill(
-                    cells, order, ctx.vehicles, vorder, starts,
-                    sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets,
+        options.sort(key=lambda o: o[0])
+        chosen = None
+        for _, frame, cells, order, vorder, starts, pieces, approx in options[:3]:
+            new = _append_pieces(ctx, drafts, frame, cells, pieces, pos_en, piece_count)
+            times = _draft_times(ctx, new)
+            result = (_spread_of(pieces, times), frame, cells, pieces, new, times)
+            if approx is not None and not quick:
+                result = _balance_subregion(
+                    ctx, drafts, frame, cells, order, vorder, starts, pieces, approx, new,
+                    times, pos_en, piece_count,
                 )  # fmt: skip
-                new = _append_pieces(ctx, drafts, frame, cells, pieces, pos_en, piece_count)
-                times = _draft_times(ctx, new)
-                if spread_of(pieces, times) < kept[0]:
-                    kept = (spread_of(pieces, times), pieces, new, times)
-            _, pieces, new, times = kept
+            if chosen is None or result[0] < chosen[0]:
+                chosen = result
+            if chosen[0] <= 2 * _BALANCED_SPREAD or approx is None or quick:
+                break
+        assert chosen is not None
+        _, frame, cells, pieces, new, times = chosen
         drafts = new
         for i in range(n):
             if pieces[i]:
@@ -539,6 +610,7 @@ def _package(ctx: _Context, cand: _Candidate, alternatives: dict[str, float], t0
         lower_bound_time_s=lb,
         alternatives=alternatives,
         planning_time_s=time.perf_counter() - t0,
+        sidelap=ctx.sidelap,
         notes=tuple(notes),
         subregion_finish_s=tuple(cand.subregion_finish),
     )
@@ -553,6 +625,8 @@ def _context(area: Area, fleet: Fleet, opts: PlanOptions) -> _Context:
         raise PlanError(f"unknown split {opts.split!r}; choose one of {', '.join(SPLITS)}")
     if not 0.0 < opts.target_coverage <= 1.0:
         raise PlanError(f"target coverage {opts.target_coverage} is outside (0, 1]; give e.g. 0.95")
+    if opts.subregions is not None and opts.subregions < 1:
+        raise PlanError(f"subregions = {opts.subregions}; give a count of at least 1")
     sidelap = fleet.sidelap if opts.sidelap is None else opts.sidelap
     if not 0.0 <= sidelap < 0.5:
         raise PlanError(f"sidelap {sidelap} is outside [0, 0.5); give e.g. 0.05")
@@ -585,13 +659,24 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
     opts = options or PlanOptions()
     ctx = _context(area, fleet, opts)
     wanted = ("regions", "swarm") if opts.strategy == "auto" else (opts.strategy,)
-    plans = []
+    plans: list[Plan] = []
     for name in wanted:
         make = _plan_regions if name == "regions" else _plan_swarm
         ctx.spur_fraction = math.inf
+        if name == "swarm" and plans:
+            # The paper's strategy as the alternative: a quick plan first; the full search
+            # only when it could compete.
+            quick = _package(ctx, _plan_swarm(ctx, quick=True), {}, t0)
+            if quick.predicted_mission_time_s > _QUICK_MARGIN * plans[0].predicted_mission_time_s:
+                plans.append(replace(quick, notes=(*quick.notes, "estimated by a quick plan")))
+                continue
         best = _package(ctx, make(ctx), {}, t0)
         for fraction in (WEDGE_SPUR_FRACTION, WEDGE_SPUR_FRACTION / 3):
             if best.coverage.coverage >= opts.min_plan_coverage:
+                break
+            if any(p.predicted_mission_time_s <= best.predicted_mission_time_s for p in plans):
+                # Spurs only add flight time: this strategy cannot win any more.
+                best = replace(best, notes=(*best.notes, "not refined with coverage spurs"))
                 break
             ctx.spur_fraction = fraction
             spurred = _package(ctx, make(ctx), {}, t0)

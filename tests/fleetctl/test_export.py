@@ -7,6 +7,7 @@ small coverage grid with one overlap strip and one gap.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -538,3 +539,19 @@ def test_outputs_are_all_written(plan: Plan, outputs: dict[str, Path]) -> None:
         expected |= {f"{vp.vehicle.id}.plan", f"{vp.vehicle.id}.waypoints"}
     assert set(outputs) == expected
     assert all(p.is_file() and p.stat().st_size > 0 for p in outputs.values())
+
+
+def test_rewriting_an_output_dir_removes_stale_missions(plan: Plan, tmp_path: Path) -> None:
+    """A second plan into the same directory leaves no mission of a vehicle it no longer has,
+    and never deletes files it did not write."""
+    out = tmp_path / "out"
+    write_plan_outputs(plan, out)
+    (out / "notes.txt").write_text("operator notes", encoding="utf-8")
+    stale = plan.vehicles[1].vehicle.id
+    assert (out / f"{stale}.plan").exists() and (out / f"{stale}.waypoints").exists()
+    fewer = dataclasses.replace(plan, vehicles=plan.vehicles[:1])
+    write_plan_outputs(fewer, out)
+    assert not (out / f"{stale}.plan").exists()
+    assert not (out / f"{stale}.waypoints").exists()
+    assert (out / f"{plan.vehicles[0].vehicle.id}.plan").exists()
+    assert (out / "notes.txt").read_text(encoding="utf-8") == "operator notes"
