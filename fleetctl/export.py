@@ -178,7 +178,7 @@ def summary_dict(plan: Plan) -> dict[str, Any]:
             "id": vp.vehicle.id,
             "recipe": vp.vehicle.recipe_name,
             "autopilot": vp.vehicle.autopilot,
-            "waypoint_count": len(vp.route.points_en) + 2,
+            "waypoint_count": len(build_mission_items(plan, vp)),
             "path_length_m": _num(vp.path_length_m, 1),
             "predicted_time_s": _num(vp.scan_end_s, 1),
             "return_s": _num(vp.return_s, 1),
@@ -336,7 +336,7 @@ def plan_geojson(plan: Plan) -> dict[str, Any]:
                     length_m=_num(vp.path_length_m, 1),
                     predicted_time_s=_num(vp.scan_end_s, 1),
                     return_s=_num(vp.return_s, 1),
-                    waypoint_count=len(pts) + 2,
+                    waypoint_count=len(build_mission_items(plan, vp)),
                 )
             )
         runs = [r for r in _scanning_runs(vp) if len(r) >= 2]

@@ -8,12 +8,15 @@ A vehicle's mission is::
 
     NAV_TAKEOFF        above the route's first point (the launch point above home), at the
                        fleet's mission altitude
-    DO_CHANGE_SPEED    ground speed = the vehicle's cruise speed
+    DO_CHANGE_SPEED    ground speed of the first leg
     NAV_WAYPOINT × n   one per remaining route point, hold 0 s, acceptance radius = the
-                       vehicle's corner tolerance (the corner cut the timing model assumes)
+                       vehicle's corner tolerance (the corner cut the timing model assumes);
+                       after a waypoint where the planned cruise speed changes (transits fly at
+                       the vehicle's maximum speed, scanning at its scan speed), a
+                       DO_CHANGE_SPEED to the next leg's speed
     NAV_RETURN_TO_LAUNCH
 
-so ``len(items) == len(route.points_en) + 2``. Positioned items use
+so ``len(items) == len(route.points_en) + 2 + (number of speed changes)``. Positioned items use
 ``MAV_FRAME_GLOBAL_RELATIVE_ALT`` (WGS84 lat/lon, altitude above home); the two commands without
 a position use ``MAV_FRAME_MISSION`` with lat/lon/alt 0, as QGroundControl writes them.
 Parameters the MAVLink spec marks "NaN to use the current system default" (the yaw angles) are
@@ -174,7 +177,7 @@ def return_to_launch_item() -> MissionItem:
 
 def build_mission_items(plan: Plan, vehicle_plan: VehiclePlan) -> list[MissionItem]:
     """The mission of one vehicle of ``plan``: takeoff, speed, one waypoint per route point after
-    the first, return to launch (``len(route.points_en) + 2`` items)."""
+    the first (with a speed change wherever the planned speed changes), return to launch."""
     points = vehicle_plan.route.points_en
     if len(points) == 0:
         raise ValueError(f"vehicle {vehicle_plan.vehicle.id}: the route has no points")
@@ -184,14 +187,16 @@ def build_mission_items(plan: Plan, vehicle_plan: VehiclePlan) -> list[MissionIt
     lon = lon.reshape(-1)
     lat = lat.reshape(-1)
 
+    speeds = vehicle_plan.route.segment_speeds(vehicle.speed_mps)
+    first_speed = float(speeds[0]) if len(speeds) else float(vehicle.speed_mps)
     items = [
         takeoff_item(lat[0], lon[0], altitude_m),
-        change_speed_item(vehicle.speed_mps),
+        change_speed_item(first_speed),
     ]
     radius = float(vehicle.corner_tolerance_m)
-    items.extend(
-        waypoint_item(lat[i], lon[i], altitude_m, acceptance_radius_m=radius)
-        for i in range(1, len(points))
-    )
+    for i in range(1, len(points)):
+        items.append(waypoint_item(lat[i], lon[i], altitude_m, acceptance_radius_m=radius))
+        if i < len(speeds) and abs(speeds[i] - speeds[i - 1]) > 1e-6:
+            items.append(change_speed_item(float(speeds[i])))
     items.append(return_to_launch_item())
     return items

@@ -25,6 +25,7 @@ from mission.cells import Cell
 from mission.recipes import VehicleSpec
 
 __all__ = [
+    "FillStyle",
     "Kinematics",
     "LanePiece",
     "VehicleStart",
@@ -46,11 +47,13 @@ class Kinematics:
     """Speed through a 90° corner with the vehicle's corner tolerance (see mission.timing)."""
 
     @classmethod
-    def of(cls, vehicle: VehicleSpec) -> Kinematics:
+    def of(cls, vehicle: VehicleSpec, transit: bool = False) -> Kinematics:
+        """Scan flight, or (``transit``) flight at the vehicle's maximum speed."""
         s = math.sin(math.pi / 4)
         radius = max(vehicle.corner_tolerance_m, 1e-3) * s / (1 - s)
         u = min(vehicle.speed_mps, math.sqrt(vehicle.accel_mps2 * radius))
-        return cls(vehicle.speed_mps, vehicle.accel_mps2, u)
+        v = max(vehicle.max_speed_mps, vehicle.speed_mps) if transit else vehicle.speed_mps
+        return cls(v, vehicle.accel_mps2, u)
 
     def trap(self, length: float, u0: float, u1: float) -> float:
         """Seconds to fly ``length`` m entering at u0 and leaving at u1 (trapezoidal profile)."""
@@ -86,6 +89,20 @@ class Kinematics:
             p = max((a * budget + u0) / 2, u0)
             ell = (2 * p * p - u0 * u0) / (2 * a)
         return float(min(max(ell, 0.0), full_length))
+
+
+@dataclass(frozen=True)
+class FillStyle:
+    """Equally valid ways to lay the lanes; the planner tries several and keeps the fastest.
+
+    ``centre_last``: the last lane of a cell sits in the middle of what is left (else its
+    footprint starts where the previous lane's ends and overshoots the cell's top).
+    ``reversible``: budget each vehicle as if its route may be flown from its far end when
+    that is nearer to where it starts (else as laid, first piece first).
+    """
+
+    centre_last: bool = True
+    reversible: bool = True
 
 
 @dataclass
@@ -169,11 +186,12 @@ class _Entry:
     x: float
     y: float
     speed: float
+    reversible: bool = True
     first_link: float | None = None
 
     def saving(self, x: float, y: float) -> float:
         """Seconds saved by entering at (x, y) rather than at the first piece."""
-        if self.first_link is None:
+        if self.first_link is None or not self.reversible:
             return 0.0
         back = self.kin.trap(math.hypot(x - self.x, y - self.y), self.speed, self.kin.u_corner)
         return max(0.0, self.first_link - back)
@@ -269,15 +287,14 @@ def fill(
     sidelap: float,
     inset_m: float,
     offsets_s: np.ndarray | None = None,
-    centre_last: bool = True,
+    style: FillStyle = FillStyle(),
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
     """Give each vehicle lanes until its predicted time reaches ``finish_s[i]``.
 
     Returns (pieces per vehicle in flight order, approximate finishing time per vehicle, area
     of the work left unassigned in m² — 0 when the budgets suffice). ``offsets_s`` are added
     to each vehicle's approximate time (exact − approximate, from a previous pass).
-    ``centre_last``: the last lane of a cell sits in the middle of what is left (else its
-    footprint starts at the previous lane's and overshoots the cell's top).
+    ``style`` chooses between equally valid ways to lay lanes (see ``FillStyle``).
     """
     n = len(vehicles)
     offsets = np.zeros(n) if offsets_s is None else offsets_s
@@ -287,6 +304,7 @@ def fill(
     for pos_in_order, i in enumerate(vehicle_order):
         veh = vehicles[i]
         kin = Kinematics.of(veh)
+        fast = Kinematics.of(veh, transit=True)
         u_c = kin.u_corner
         w = veh.scan_width_m
         step = w * (1.0 - sidelap)
@@ -299,7 +317,7 @@ def fill(
         # The route may be flown from either end (mission.sweep.orient_pieces): ``first_link``
         # is the approach to the first piece, and reaching the last piece's end instead saves
         # the difference.
-        entry = _Entry(kin, px, py, speed_in)
+        entry = _Entry(fast, px, py, speed_in, reversible=style.reversible)
         ended_at_rest = False  # True when the last piece is a partial lane (timed to a stop)
         while not cur.done():
             # Next slot: a pending partial band first, else the next band of the cursor.
@@ -332,7 +350,7 @@ def fill(
                         cur.base = _entry_base(cur, cur.order[cur.k], w, sidelap)
                     continue
                 hi = min(cell.y_hi, lo + w)
-                y = _lane_centre(cell, lo, hi, w, inset_m, centred=centre_last)
+                y = _lane_centre(cell, lo, hi, w, inset_m, centred=style.centre_last)
                 left, right = cell.chord_at(y)
                 x0, x1 = left + inset_m, right - inset_m
                 if x1 < x0:
@@ -346,7 +364,9 @@ def fill(
             else:
                 near_x0 = abs(px - x0) <= abs(px - x1)
             xa, xb = (x0, x1) if near_x0 else (x1, x0)
-            dt_link = kin.trap(math.hypot(xa - px, y - py), speed_in, u_c)
+            link = math.hypot(xa - px, y - py)
+            # Next lane over: a connector at scan speed; anything further: a fast transit.
+            dt_link = (kin if link <= 1.5 * w else fast).trap(link, speed_in, u_c)
             length = abs(xb - xa)
             dt_lane, stop_extra = kin.lane_costs(length)
             if entry.first_link is None:
@@ -416,7 +436,7 @@ def balanced_fill(
     sidelap: float,
     inset_m: float,
     offsets_s: np.ndarray | None = None,
-    centre_last: bool = True,
+    style: FillStyle = FillStyle(),
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
     """``fill`` with the common finishing time T that leaves no work and no idle vehicle.
 
@@ -434,7 +454,7 @@ def balanced_fill(
     def run(t: float) -> tuple[tuple, float]:
         res = fill(
             cells, cell_order, vehicles, vehicle_order, starts, np.full(n, t),
-            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s, centre_last=centre_last,
+            sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s, style=style,
         )  # fmt: skip
         idle = float((rate * np.maximum(t - res[1], 0.0)).sum())
         return res, res[2] - idle

@@ -59,10 +59,19 @@ class Route:
     strip_index: np.ndarray
     t_start_s: np.ndarray
     t_end_s: np.ndarray
+    speeds_mps: np.ndarray | None = None
+    """Commanded cruise speed per segment (m/s): scan speed on lanes and connectors, the
+    vehicle's maximum speed on transits. None: the scan speed everywhere."""
 
     @property
     def segment_count(self) -> int:
         return len(self.kinds)
+
+    def segment_speeds(self, scan_speed_mps: float) -> np.ndarray:
+        """Cruise speed of every segment (m/s)."""
+        if self.speeds_mps is None:
+            return np.full(self.segment_count, float(scan_speed_mps))
+        return np.asarray(self.speeds_mps, dtype=float)
 
     @property
     def length_m(self) -> float:

@@ -25,7 +25,7 @@ from shapely.geometry import Point
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
-from mission.allocate import LanePiece, VehicleStart, balanced_fill, split_fixed
+from mission.allocate import FillStyle, LanePiece, VehicleStart, balanced_fill, split_fixed
 from mission.area import Area
 from mission.cells import Cell, SweepFrame, decompose
 from mission.coverage import evaluate_coverage
@@ -143,10 +143,18 @@ def _cell_order(cells: list[Cell], start_sw: np.ndarray) -> list[int]:
     return order
 
 
+def _speeds(kinds: list[LegKind], vehicle: VehicleSpec) -> np.ndarray:
+    """Cruise speed per segment: transits at the vehicle's maximum speed (nothing is scanned
+    there, so the sensor's speed limit does not apply), everything else at its scan speed."""
+    transit = np.array([k == LegKind.TRANSIT for k in kinds], dtype=bool)
+    return np.where(transit, max(vehicle.max_speed_mps, vehicle.speed_mps), vehicle.speed_mps)
+
+
 def _finish_route(draft: RouteDraft, vehicle: VehicleSpec, climb_s: float) -> Route:
     """Attach predicted segment times (seconds from launch) to a drafted route."""
     pts = np.array(draft.points) if draft.points else np.zeros((0, 2))
-    dt = segment_times(pts, vehicle) if len(pts) >= 2 else np.zeros(0)
+    speeds = _speeds(draft.kinds, vehicle)
+    dt = segment_times(pts, vehicle, speeds) if len(pts) >= 2 else np.zeros(0)
     t_end = climb_s + np.cumsum(dt)
     t_start = t_end - dt
     return Route(
@@ -156,6 +164,7 @@ def _finish_route(draft: RouteDraft, vehicle: VehicleSpec, climb_s: float) -> Ro
         strip_index=np.array(draft.piece, dtype=int),
         t_start_s=t_start,
         t_end_s=t_end,
+        speeds_mps=speeds,
     )
 
 
@@ -181,6 +190,12 @@ def _expected_target_time(routes: list[Route], widths: list[float], target: floa
     return hi
 
 
+_FILL_STYLES = (
+    FillStyle(centre_last=True, reversible=True),
+    FillStyle(centre_last=False, reversible=True),
+    FillStyle(centre_last=True, reversible=False),
+    FillStyle(centre_last=False, reversible=False),
+)
 _QUICK_MARGIN = 1.15
 """A quick swarm plan this much slower than the regions plan is not searched further."""
 _MAX_BALANCE_ITERATIONS = 8
@@ -235,11 +250,13 @@ def _exact_routes(
     frame: SweepFrame,
     cells: list[Cell],
     pieces: list[list[LanePiece]],
+    reversible: bool = True,
 ) -> list[Route]:
     routes = []
     home_sw = frame.to_sweep(ctx.home_en[None])[0]
     for i, veh in enumerate(ctx.vehicles):
-        pieces[i] = orient_pieces(pieces[i], home_sw)
+        if reversible:
+            pieces[i] = orient_pieces(pieces[i], home_sw)
         draft = build_route(
             pieces[i], cells, frame, ctx.home_en, ctx.home_en, ctx.inside, ctx.outside,
             inset_m=ctx.opts.inset_m, wedge_spur_fraction=ctx.spur_fraction,
@@ -256,7 +273,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     orders = _vehicle_orders(ctx.vehicles)
     widths = [v.scan_width_m for v in ctx.vehicles]
 
-    def screen(angle: float, vorder: list[int], centre_last: bool) -> float:
+    def screen(angle: float, vorder: list[int], style: FillStyle) -> float:
         _, cells, order, home_sw = cache[angle]
         if opts.split != "time":
             # Fixed splits do not balance; screen by lane count (fewest turns).
@@ -264,7 +281,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
         _, _, t = balanced_fill(
             cells, order, ctx.vehicles, vorder, starts,
-            sidelap=ctx.sidelap, inset_m=opts.inset_m, centre_last=centre_last,
+            sidelap=ctx.sidelap, inset_m=opts.inset_m, style=style,
         )  # fmt: skip
         return t
 
@@ -281,7 +298,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         home_sw = frame.to_sweep(ctx.home_en[None])[0]
         cache[angle] = (frame, cells, _cell_order(cells, home_sw), home_sw)
         for vorder in orders[:1] + orders[-1:] if opts.split == "time" else orders[:1]:
-            first.append((screen(angle, vorder, True), angle, vorder, True))
+            first.append((screen(angle, vorder, FillStyle()), angle, vorder, FillStyle()))
     first.sort(key=lambda s: s[0])
     screened = list(first)
     if opts.split == "time":
@@ -291,24 +308,24 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 top_angles.append(angle)
             if len(top_angles) == 4:
                 break
-        for angle in top_angles:
+        for rank, angle in enumerate(top_angles):
+            # The best two directions also try budgeting routes as laid (not reversible).
+            styles = _FILL_STYLES if rank < 2 else _FILL_STYLES[:2]
             for k, vorder in enumerate(orders):
-                for centre_last in (True, False):
-                    if centre_last and (k == 0 or k == len(orders) - 1):
+                for style in styles:
+                    if style == FillStyle() and (k == 0 or k == len(orders) - 1):
                         continue  # screened in stage 1
-                    screened.append(
-                        (screen(angle, vorder, centre_last), angle, vorder, centre_last)
-                    )
+                    screened.append((screen(angle, vorder, style), angle, vorder, style))
     if not screened:
         raise PlanError("the scan zone has no sweepable area; check the area and no-fly zones")
     screened.sort(key=lambda s: s[0])
-    # Refine the best few of each last-lane policy (the screen's estimate can misjudge them).
+    # Refine the best few of each fill style (the screen's estimate can misjudge them).
     picked = []
-    for policy in (True, False):
-        picked += [c for c in screened if c[3] == policy][: max(opts.refine_candidates - 1, 1)]
+    for style in _FILL_STYLES:
+        picked += [c for c in screened if c[3] == style][: max(opts.refine_candidates - 1, 1)]
     screened = sorted(picked, key=lambda s: s[0])
     best: tuple[tuple[bool, float], list[Route], list[list[LanePiece]], float] | None = None
-    for _, angle, vorder, centre_last in screened:
+    for _, angle, vorder, style in screened:
         frame, cells, order, home_sw = cache[angle]
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
         offsets = np.zeros(n)
@@ -316,8 +333,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
             if opts.split == "time":
                 pieces, approx, _ = balanced_fill(
                     cells, order, ctx.vehicles, vorder, starts,
-                    sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets,
-                    centre_last=centre_last,
+                    sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, style=style,
                 )  # fmt: skip
             else:
                 pieces = split_fixed(
@@ -325,7 +341,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                     mode=opts.split, sidelap=ctx.sidelap, inset_m=opts.inset_m,
                 )  # fmt: skip
                 approx = None
-            routes = _exact_routes(ctx, frame, cells, pieces)
+            routes = _exact_routes(ctx, frame, cells, pieces, style.reversible)
             ends = np.array([_scan_end(r) for r, p in zip(routes, pieces, strict=True) if p])
             # Prefer balanced plans: equal finishing times is the allocation's contract.
             score = (
@@ -386,7 +402,8 @@ def _draft_times(ctx: _Context, drafts: list[RouteDraft]) -> list[float]:
     out = []
     for i, d in enumerate(drafts):
         pts = np.array(d.points) if d.points else np.zeros((0, 2))
-        out.append(float(ctx.climb_s[i] + segment_times(pts, ctx.vehicles[i]).sum()))
+        speeds = _speeds(d.kinds, ctx.vehicles[i])
+        out.append(float(ctx.climb_s[i] + segment_times(pts, ctx.vehicles[i], speeds).sum()))
     return out
 
 

@@ -1,7 +1,8 @@
 """Predicted flight time and energy of a route, and the physical lower bound of a mission.
 
 Kinematic model of a multirotor flying a waypoint route (the same model the simulators use):
-horizontal speed is capped at the vehicle's cruise speed ``v`` (m/s) and changes at most at
+horizontal speed is capped at each segment's cruise speed ``v`` (m/s: the scan speed on lanes
+and connectors, the vehicle's maximum speed on transits) and changes at most at
 ``a`` (m/s², ``accel_mps2``). At an interior waypoint the vehicle turns on an arc that cuts the
 corner by at most ``corner_tolerance_m`` (its acceptance radius), so it passes the corner at
 ``sqrt(a · R)`` where R is that arc's radius (a U-turn stops; a straight-through waypoint is not
@@ -34,13 +35,25 @@ def vertical_time(altitude_m: float, vehicle: VehicleSpec) -> float:
     return altitude_m / c + c / a
 
 
-def corner_speeds(points: np.ndarray, vehicle: VehicleSpec) -> np.ndarray:
-    """Speed (m/s) at each point of the polyline ``points`` (N, 2): 0 at both ends."""
+def _cruise(points: np.ndarray, vehicle: VehicleSpec, speeds: np.ndarray | None) -> np.ndarray:
+    if speeds is None:
+        return np.full(max(len(points) - 1, 0), vehicle.speed_mps)
+    return np.asarray(speeds, dtype=float)
+
+
+def corner_speeds(
+    points: np.ndarray, vehicle: VehicleSpec, speeds: np.ndarray | None = None
+) -> np.ndarray:
+    """Speed (m/s) at each point of the polyline ``points`` (N, 2): 0 at both ends.
+
+    ``speeds`` are the segments' cruise speeds (default: the vehicle's scan speed)."""
     n = len(points)
     u = np.zeros(n)
     if n < 3:
         return u
-    v, a, d = vehicle.speed_mps, vehicle.accel_mps2, max(vehicle.corner_tolerance_m, 1e-3)
+    cruise = _cruise(points, vehicle, speeds)
+    v = np.minimum(cruise[:-1], cruise[1:])
+    a, d = vehicle.accel_mps2, max(vehicle.corner_tolerance_m, 1e-3)
     seg = np.diff(points, axis=0)
     length = np.linalg.norm(seg, axis=1)
     din = seg[:-1] / np.maximum(length[:-1, None], 1e-12)
@@ -64,12 +77,15 @@ def corner_speeds(points: np.ndarray, vehicle: VehicleSpec) -> np.ndarray:
     return u
 
 
-def segment_times(points: np.ndarray, vehicle: VehicleSpec) -> np.ndarray:
-    """Seconds to fly each segment of ``points`` (N, 2) → array (N-1,), trapezoidal profile."""
+def segment_times(
+    points: np.ndarray, vehicle: VehicleSpec, speeds: np.ndarray | None = None
+) -> np.ndarray:
+    """Seconds to fly each segment of ``points`` (N, 2) → array (N-1,), trapezoidal profile;
+    ``speeds`` are the segments' cruise speeds (default: the vehicle's scan speed)."""
     if len(points) < 2:
         return np.zeros(0)
-    u = corner_speeds(points, vehicle)
-    v, a = vehicle.speed_mps, vehicle.accel_mps2
+    u = corner_speeds(points, vehicle, speeds)
+    v, a = _cruise(points, vehicle, speeds), vehicle.accel_mps2
     length = np.linalg.norm(np.diff(points, axis=0), axis=1)
     u0, u1 = u[:-1], u[1:]
     peak = np.minimum(v, np.sqrt(np.maximum((2 * a * length + u0**2 + u1**2) / 2.0, 0.0)))

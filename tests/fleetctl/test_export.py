@@ -130,6 +130,8 @@ def _route(points: list[tuple[float, float]], kinds: list[LegKind], speed: float
         strip_index=strip,
         t_start_s=t_start,
         t_end_s=t_end,
+        # Transits faster than scanning, as the planner does: exports must carry the changes.
+        speeds_mps=np.where([k is LegKind.TRANSIT for k in kinds], 1.5 * speed, speed),
     )
 
 
@@ -282,12 +284,27 @@ def test_mission_items_follow_the_route(plan: Plan) -> None:
     vp = plan.vehicles[0]
     items = build_mission_items(plan, vp)
     pts = vp.route.points_en
-    assert len(items) == len(pts) + 2
     commands = [it.command for it in items]
     assert commands[0] == mavlink.MAV_CMD_NAV_TAKEOFF
     assert commands[1] == mavlink.MAV_CMD_DO_CHANGE_SPEED
-    assert set(commands[2:-1]) == {mavlink.MAV_CMD_NAV_WAYPOINT}
     assert commands[-1] == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH
+    # Speed changes sit right after the waypoint where the planned leg speed changes.
+    speeds = vp.route.segment_speeds(vp.vehicle.speed_mps)
+    changes = int((np.abs(np.diff(speeds)) > 1e-6).sum())
+    assert len(items) == len(pts) + 2 + changes
+    assert items[1].param2 == speeds[0]
+    leg = 0
+    for it in items[2:-1]:
+        if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+            assert it.param2 == speeds[leg]
+        else:
+            assert it.command == mavlink.MAV_CMD_NAV_WAYPOINT
+            leg += 1
+    items = (
+        [items[0], items[1]]
+        + [it for it in items[2:-1] if it.command == mavlink.MAV_CMD_NAV_WAYPOINT]
+        + [items[-1]]
+    )
 
     lon, lat = plan.area.frame.to_lonlat(pts[:, 0], pts[:, 1])
     takeoff = items[0]
@@ -298,7 +315,6 @@ def test_mission_items_follow_the_route(plan: Plan) -> None:
 
     speed = items[1]
     assert speed.param1 == mavlink.SPEED_TYPE_GROUNDSPEED
-    assert speed.param2 == vp.vehicle.speed_mps
 
     for k, wp in enumerate(items[2:-1], start=1):
         assert wp.frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
@@ -335,7 +351,7 @@ def test_plan_file_structure_is_what_qgc_and_mavsdk_load(
         assert m["globalPlanAltitudeMode"] == 1
         home = m["plannedHomePosition"]
         assert len(home) == 3 and home[2] == plan.fleet.home_alt_m
-        assert len(m["items"]) == len(vp.route.points_en) + 2
+        assert len(m["items"]) == len(build_mission_items(plan, vp))
         for n, it in enumerate(m["items"], start=1):
             # MissionItem::load + MAVSDK import_simple_mission_item
             assert it["type"] == "SimpleItem"

@@ -716,6 +716,22 @@ PLAN_REGRESSIONS: list[tuple[str, Scenario, PlanOptions, str]] = [
         _opts("regions"),
         "partition",
     ),
+    # test_finishing_times_agree (7b0fa25 + edits), shrunk by hypothesis: scan end times
+    # 576.0, 546.2, 561.2 s (5.2 % apart; 5.4 % a few edits later).
+    (
+        "finish_random_3_regions",
+        Scenario(
+            "POLYGON ((74 556.4, 240.3 624.3, 323.7 384.3, 332.2 -162.9, 343 -265.2, "
+            "105.3 -405, 22.5 -660.6, -156.1 -616.9, -312.7 -534.5, -359.2 -189.8, "
+            "-297.5 58.2, -187.4 380.2, -100.1 667.4, -29.1 456.1, 74 556.4))",
+            None,
+            (-136.4, 723.6),
+            ((53.0, 15.0), (51.0, 6.0), (36.0, 12.0)),
+            0.05,
+        ),
+        _opts("regions"),
+        "finish",
+    ),
     # test_default_plans_cover_99_percent on 98139e2: coverage 0.9892 with default options.
     (
         "default_coverage_no_fly_regions",
