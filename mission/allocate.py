@@ -201,7 +201,10 @@ def _partial_with_entry(
     kin: Kinematics, entry: _Entry, budget: float, xa: float, xb: float, y: float, length: float
 ) -> float:
     """Longest part ℓ of the lane xa → xb (at height y) flown to a stop within ``budget``
-    seconds, counting that the route may then be entered at its end (bisection; metres)."""
+    seconds, counting that the route may then be entered at its end (metres).
+
+    A few fixed-point steps on the entry saving at the candidate end, then a short bisection
+    if they overshoot."""
     direction = 1.0 if xb > xa else -1.0
 
     def fits(ell: float) -> bool:
@@ -209,17 +212,17 @@ def _partial_with_entry(
 
     if not fits(0.0):
         return 0.0
-    hi = kin.partial_length(
-        budget + entry.saving(xa, y) + entry.saving(xb, y), length, kin.u_corner
-    )
-    if fits(hi):
-        return hi
-    lo = 0.0
-    for _ in range(30):
+    ell = kin.partial_length(budget + entry.saving(xa, y), length, kin.u_corner)
+    for _ in range(3):
+        if fits(ell):
+            return ell
+        ell = kin.partial_length(
+            budget + entry.saving(xa + direction * ell, y), length, kin.u_corner
+        )
+    lo, hi = 0.0, ell
+    while hi - lo > 1.0:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if fits(mid) else (lo, mid)
-        if hi - lo < 0.5:
-            break
     return lo
 
 
@@ -440,9 +443,9 @@ def balanced_fill(
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
     """``fill`` with the common finishing time T that leaves no work and no idle vehicle.
 
-    Solved by the secant method (Illinois variant, bracketed) on the balance
-    g(T) = work left over − idle capacity (Σ wᵢ·vᵢ × time vehicle i would wait for T), which
-    is close to linear in T and zero at the balanced T. Returns (pieces, approximate
+    Bracketed from the ideal time (all capacity busy), one secant step on the balance
+    g(T) = work left over − idle capacity (Σ wᵢ·vᵢ × time vehicle i would wait for T), then
+    bisection on feasibility to half a second. Returns (pieces, approximate
     finishing times, T).
     """
     n = len(vehicles)
@@ -471,31 +474,26 @@ def balanced_fill(
         res_hi, g_hi = run(hi)
     best = res_hi if res_hi[2] <= tol_area else None
     best_t = hi
-    side = 0
-    for _ in range(40):
-        if hi - lo < 0.25:
-            break
-        if g_lo > 0 > g_hi:
+    # One secant step on g narrows the bracket; the fill is piecewise (a lane more or less
+    # for someone), so then plain bisection, to half a second.
+    first = True
+    while hi - lo > 0.5:
+        if first and g_lo > 0 > g_hi:
             t = hi - g_hi * (hi - lo) / (g_hi - g_lo)
-            t = min(max(t, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo))
+            t = min(max(t, lo + 0.05 * (hi - lo)), hi - 0.05 * (hi - lo))
         else:
             t = 0.5 * (lo + hi)
+        first = False
         res, g = run(t)
         feasible = res[2] <= tol_area
-        if feasible and t < best_t:
-            best, best_t = res, t
-        if feasible and -g < 0.25 * rate.sum():
-            break  # less than a quarter second of idle capacity: balanced
         if feasible:
-            hi, res_hi, g_hi = t, res, min(g, -1e-9)
-            if side == -1:
-                g_lo *= 0.5
-            side = -1
+            if t < best_t:
+                best, best_t = res, t
+            if -g < 0.25 * rate.sum():
+                break  # less than a quarter second of idle capacity: balanced
+            hi, res_hi, g_hi = t, res, g
         else:
-            lo, g_lo = t, max(g, 1e-9)
-            if side == 1:
-                g_hi *= 0.5
-            side = 1
+            lo, g_lo = t, g
     if best is None:
         best, best_t = res_hi, hi
     pieces, t_end, _ = best

@@ -92,7 +92,7 @@ def kmeans_subregions(
         step /= 2
         pts = grid_points(scan_en, step)
     k = min(k, len(pts))
-    km = KMeans(n_clusters=k, n_init=4, random_state=seed).fit(pts)
+    km = KMeans(n_clusters=k, n_init=4 if k <= 10 else 2, random_state=seed).fit(pts)
     centres = km.cluster_centers_
     hulls = [MultiPoint(pts[km.labels_ == i]).convex_hull.intersection(scan_en) for i in range(k)]
     envelope = scan_en.envelope.buffer(max(scan_en.length, 1.0))

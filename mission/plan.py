@@ -297,7 +297,8 @@ def _plan_regions(ctx: _Context) -> _Candidate:
             continue
         home_sw = frame.to_sweep(ctx.home_en[None])[0]
         cache[angle] = (frame, cells, _cell_order(cells, home_sw), home_sw)
-        for vorder in orders[:1] + orders[-1:] if opts.split == "time" else orders[:1]:
+        stage1 = orders[:1] + orders[-1:] if opts.split == "time" and n <= 10 else orders[:1]
+        for vorder in stage1:
             first.append((screen(angle, vorder, FillStyle()), angle, vorder, FillStyle()))
     first.sort(key=lambda s: s[0])
     screened = list(first)
@@ -313,7 +314,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
             styles = _FILL_STYLES if rank < 2 else _FILL_STYLES[:2]
             for k, vorder in enumerate(orders):
                 for style in styles:
-                    if style == FillStyle() and (k == 0 or k == len(orders) - 1):
+                    if style == FillStyle() and orders[k] in stage1:
                         continue  # screened in stage 1
                     screened.append((screen(angle, vorder, style), angle, vorder, style))
     if not screened:
@@ -413,7 +414,7 @@ def _swarm_angles(region: BaseGeometry) -> list[float]:
     edges = np.diff(rect[:3], axis=0)
     k = int(np.argmax(np.linalg.norm(edges, axis=1)))
     a = math.atan2(edges[k, 1], edges[k, 0]) % math.pi
-    return [a, a + math.pi]
+    return [a]
 
 
 def _spread_of(pieces: list[list[LanePiece]], times: list[float]) -> float:
