@@ -1,0 +1,1 @@
+"""The planning library: geometry in, geometry out (local ENU metres); no I/O, no asyncio."""
