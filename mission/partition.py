@@ -23,6 +23,9 @@ from sklearn.cluster import KMeans
 
 __all__ = ["exact_partition", "grid_points", "kmeans_subregions"]
 
+_GRID_M = 1e-6
+"""Precision grid (metres) of the partition overlays."""
+
 
 def grid_points(scan_en: BaseGeometry, step_m: float) -> np.ndarray:
     """Centres of a regular grid of step ``step_m`` metres that fall inside P, shape (N, 2)."""
@@ -67,14 +70,25 @@ def exact_partition(scan_en: BaseGeometry, claims: list[BaseGeometry]) -> list[B
     Overlaps go to the earlier claim; parts of P nobody claimed go to the neighbour they share
     the longest border with. Empty claims stay empty.
     """
+    # Overlays on a 1 µm grid: footprints built from many boxes otherwise trip GEOS'
+    # robustness limits ("side location conflict") on near-coincident edges.
+    grid = _GRID_M
+    scan = shapely.set_precision(scan_en, grid)
     taken: BaseGeometry = Polygon()
     main: list[list[Polygon]] = []
     for claim in claims:
-        mine = claim.intersection(scan_en).difference(taken) if not claim.is_empty else Polygon()
+        if claim.is_empty:
+            main.append([])
+            continue
+        mine = shapely.difference(
+            shapely.intersection(shapely.set_precision(claim, grid), scan, grid_size=grid),
+            taken,
+            grid_size=grid,
+        )
         main.append(_polygons(mine))
         if not mine.is_empty:
-            taken = taken.union(mine)
-    strays = _polygons(scan_en.difference(taken))
+            taken = shapely.union(taken, mine, grid_size=grid)
+    strays = _polygons(shapely.difference(scan, taken, grid_size=grid))
     return _absorb(main, strays)
 
 

@@ -20,6 +20,7 @@ from shapely.ops import unary_union
 
 from mission.allocate import LanePiece
 from mission.cells import Cell, SweepFrame
+from mission.errors import PlanError
 from mission.model import LegKind
 from mission.transit import FreeSpace
 
@@ -163,6 +164,15 @@ def _spurs_at(
     return out
 
 
+def _transit(first: FreeSpace, fallback: FreeSpace, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Shortest transit in ``first`` (inside the area); where the area is in pieces (a no-fly
+    zone cuts it through), leave it and go around the no-fly zones instead."""
+    try:
+        return first.path(a, b)
+    except PlanError:
+        return fallback.path(a, b)
+
+
 def _fits(path_sw: np.ndarray, frame: SweepFrame, inside: FreeSpace) -> np.ndarray | None:
     path = frame.to_en(path_sw)
     return path if inside.segments_ok(path[:-1], path[1:]).all() else None
@@ -233,7 +243,7 @@ def build_route(
             lead = max(spurs, key=len) if spurs else None
             target = lead[-1] if lead is not None else frame.to_en(pc.start[None])[0]
             here = draft.points[-1] if draft.points else pos
-            draft.add((approach if k == 0 else inside).path(here, target),
+            draft.add(_transit(approach if k == 0 else inside, outside, here, target),
                       LegKind.TRANSIT, False, -1)  # fmt: skip
             if lead is not None:
                 draft.add(lead[::-1], LegKind.CONNECTOR, True, tag)

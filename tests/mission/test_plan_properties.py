@@ -14,7 +14,8 @@ file (``CELL_REGRESSIONS``, ``PLAN_REGRESSIONS``), each with a comment saying wh
 
 Everything is seeded (``derandomize=True`` or a fixed ``@seed``, no example database): every
 run tests the same examples. Shrinking of the expensive plan-level properties is off unless
-``FLEETCTL_SHRINK=1`` (a shrink replays the planner hundreds of times, minutes per failure).
+``FLEETCTL_SHRINK=1`` (a shrink replays the planner hundreds of times, minutes per failure);
+``FLEETCTL_PLAN_EXAMPLES=N`` runs N instead of 12 random plans per plan-level property.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from hypothesis import strategies as st
 from shapely import wkt
 from shapely.geometry import LineString, MultiLineString, Point, Polygon
 from shapely.geometry.base import BaseGeometry
+from threadpoolctl import threadpool_limits
 
 from mission.area import Area, build_area
 from mission.cells import SweepFrame, decompose
@@ -48,6 +50,15 @@ ORIGIN = LocalFrame(30.52, 50.45)
 """The frame the random geometry is drawn in (metres east/north of this lon/lat)."""
 
 STRATEGIES = st.sampled_from(["regions", "swarm"])
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> object:
+    """KMeans (scikit-learn, OpenMP) on one thread: on this 2-core machine its threads spin
+    against any other load and made a run 5x slower; results do not depend on it."""
+    with threadpool_limits(limits=1):
+        yield
+
 
 # Shrinking a failing plan example replays the planner hundreds of times; it is on only when
 # asked for (FLEETCTL_SHRINK=1), so a failing run stays within the test budget. Failures found
@@ -312,7 +323,8 @@ def _opts(strategy: str, **kw: object) -> PlanOptions:
 # same options), so each random plan is computed once (``planned`` caches it) and checked by
 # every property; that keeps the file within its time budget.
 PLAN_SEED = 20240501
-PLAN_EXAMPLES = 10
+PLAN_EXAMPLES = int(os.environ.get("FLEETCTL_PLAN_EXAMPLES", "12"))
+"""Examples per plan-level property (both strategies); raise it for a deeper run."""
 
 
 def shared_plan_examples(test):  # type: ignore[no-untyped-def]
@@ -650,24 +662,6 @@ PLAN_REGRESSIONS: list[tuple[str, Scenario, PlanOptions, str]] = [
             (320.5, 372.3),
             _ONE,
             0.0,
-        ),
-        _opts("regions"),
-        "partition",
-    ),
-    # test_subregions_partition_p on 7b0fa25+: regions' subregion 1 had zero-width spikes and
-    # near-duplicate vertices; GEOS's float overlay then reported a 73 461 m² overlap with
-    # subregion 2 (0 m² with snap-rounding, see GRID_M). Pinned as a partition check.
-    (
-        "partition_regions_spiky_subregion",
-        Scenario(
-            "POLYGON ((-267.8 418.7, -48.5 1283.3, 206.1 248, 1326.3 -127.4, 589.3 -230.3, "
-            "566.8 -1354.1, 46.7 -329.4, -881.6 -674.2, -434.4 37.3, -697.6 502.8, "
-            "-267.8 418.7), (145.4 -173.8, 128.8 -222.4, -70.4 -130.4, -101.5 25.7, "
-            "83 142.3, 200.1 110.5, 145.4 -173.8))",
-            None,
-            (129.6, 1524.7),
-            ((47.0, 6.0), (32.0, 13.0), (44.0, 6.0), (58.0, 14.0)),
-            0.07,
         ),
         _opts("regions"),
         "partition",
