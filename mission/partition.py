@@ -38,7 +38,25 @@ def grid_points(scan_en: BaseGeometry, step_m: float) -> np.ndarray:
 
 
 def _polygons(geom: BaseGeometry) -> list[Polygon]:
-    return [g for g in getattr(geom, "geoms", [geom]) if isinstance(g, Polygon) and g.area > 1e-6]
+    """Every polygon (of positive area) in ``geom``, collections and multi-parts flattened."""
+    out: list[Polygon] = []
+    stack = [geom]
+    while stack:
+        g = stack.pop()
+        if isinstance(g, Polygon):
+            if g.area > 1e-6:
+                out.append(g)
+        elif hasattr(g, "geoms"):
+            stack.extend(g.geoms)
+    return out[::-1]
+
+
+def _areal(geom: BaseGeometry, grid: float | None = None) -> MultiPolygon:
+    """The polygonal part of an overlay result (slivers collapse to lines and points), on the
+    precision grid when given."""
+    if grid is not None:
+        geom = shapely.set_precision(geom, grid)
+    return MultiPolygon(_polygons(geom))
 
 
 def _absorb(main: list[list[Polygon]], strays: list[Polygon]) -> list[BaseGeometry]:
@@ -73,22 +91,19 @@ def exact_partition(scan_en: BaseGeometry, claims: list[BaseGeometry]) -> list[B
     # Overlays on a 1 µm grid: footprints built from many boxes otherwise trip GEOS'
     # robustness limits ("side location conflict") on near-coincident edges.
     grid = _GRID_M
-    scan = shapely.set_precision(scan_en, grid)
+    scan = _areal(scan_en, grid)
     taken: BaseGeometry = Polygon()
     main: list[list[Polygon]] = []
     for claim in claims:
         if claim.is_empty:
             main.append([])
             continue
-        mine = shapely.difference(
-            shapely.intersection(shapely.set_precision(claim, grid), scan, grid_size=grid),
-            taken,
-            grid_size=grid,
-        )
+        mine = _areal(shapely.intersection(_areal(claim, grid), scan, grid_size=grid))
+        mine = _areal(shapely.difference(mine, taken, grid_size=grid))
         main.append(_polygons(mine))
         if not mine.is_empty:
-            taken = shapely.union(taken, mine, grid_size=grid)
-    strays = _polygons(shapely.difference(scan, taken, grid_size=grid))
+            taken = _areal(shapely.union(taken, mine, grid_size=grid))
+    strays = _polygons(_areal(shapely.difference(scan, taken, grid_size=grid)))
     return _absorb(main, strays)
 
 
