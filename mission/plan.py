@@ -265,6 +265,29 @@ def _exact_routes(
     return routes
 
 
+_FINALISTS = 3
+"""Best plans (by the quick estimate) whose time to the target coverage is rastered exactly."""
+
+
+def _best_by_coverage(ctx: _Context, finalists: list[tuple]) -> tuple:
+    """Of the few best-scored plans, the one whose rastered time to the target coverage is
+    the shortest (the estimate ranks close plans imperfectly)."""
+    finalists = sorted(finalists, key=lambda f: f[0])[:_FINALISTS]
+    widths = [v.scan_width_m for v in ctx.vehicles]
+
+    def exact(f: tuple) -> tuple[bool, bool, float]:
+        cov = evaluate_coverage(
+            ctx.area.scan_en,
+            list(zip(f[1], widths, strict=True)),
+            target_coverage=ctx.opts.target_coverage,
+            cell_m=ctx.opts.cell_m,
+        )
+        # Balanced first; then plans that reach the coverage wanted without spurs.
+        return (f[0][0], cov.coverage < ctx.opts.min_plan_coverage, cov.time_to_target_s)
+
+    return min(finalists, key=exact)
+
+
 def _plan_regions(ctx: _Context) -> _Candidate:
     opts = ctx.opts
     scan = ctx.area.scan_en
@@ -320,12 +343,30 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     if not screened:
         raise PlanError("the scan zone has no sweepable area; check the area and no-fly zones")
     screened.sort(key=lambda s: s[0])
+    if opts.split == "time" and 2 < n <= 10:
+        # Local search on the vehicle order of the best few: swap pairs while that helps.
+        for t_best, angle, vorder, style in list(screened[:2]):
+            improved = True
+            rounds = 0
+            while improved and rounds < 3:
+                improved = False
+                rounds += 1
+                for a_i in range(n - 1):
+                    for b_i in range(a_i + 1, n):
+                        trial = list(vorder)
+                        trial[a_i], trial[b_i] = trial[b_i], trial[a_i]
+                        t = screen(angle, trial, style)
+                        if t < t_best - 0.5:
+                            t_best, vorder, improved = t, trial, True
+            screened.append((t_best, angle, vorder, style))
+        screened.sort(key=lambda s: s[0])
     # Refine the best few of each fill style (the screen's estimate can misjudge them).
     picked = []
     for style in _FILL_STYLES:
         picked += [c for c in screened if c[3] == style][: max(opts.refine_candidates - 1, 1)]
     screened = sorted(picked, key=lambda s: s[0])
     best: tuple[tuple[bool, float], list[Route], list[list[LanePiece]], float] | None = None
+    finalists: list[tuple[tuple[bool, float], list[Route], list[list[LanePiece]], float]] = []
     for _, angle, vorder, style in screened:
         frame, cells, order, home_sw = cache[angle]
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
@@ -349,6 +390,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 _spread(ends) > 2 * _BALANCED_SPREAD,
                 _expected_target_time(routes, widths, opts.target_coverage),
             )
+            finalists.append((score, routes, [list(p) for p in pieces], angle))
             if best is None or score < best[0]:
                 best = (score, routes, pieces, angle)
             if approx is None:
@@ -359,7 +401,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 if pieces[i]:
                     offsets[i] += _damping(it) * (_scan_end(routes[i]) - approx[i])
     assert best is not None
-    score, routes, pieces, angle = best
+    score, routes, pieces, angle = _best_by_coverage(ctx, finalists) if n <= 10 else best
     frame, cells, _, _ = cache[angle]
     claims = [
         unary_union(pieces_footprint(pieces[i], cells, frame, opts.inset_m)) for i in range(n)
