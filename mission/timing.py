@@ -109,14 +109,15 @@ def lower_bound_time(
     The larger of (a) A / Σ(wᵢ·vᵢ,max) plus the unavoidable flight from the entry point to the
     area — the fastest vehicle reaching the nearest point of the area, at least its climb — and
     (b) the time for the fastest vehicle to reach the farthest point of the area. wᵢ is the scan
-    width, vᵢ,max the fastest scan speed the recipe allows (``max_scan_speed_mps``).
+    width, vᵢ,max the fastest scan speed the recipe allows (``max_scan_speed_mps``); flights
+    that scan nothing (a and b's travel) count at the vehicle's top speed (``max_speed_mps``),
+    as the planner flies transits.
     """
     from shapely.geometry import Point
 
     home = Point(home_en)
     capacity = sum(v.scan_width_m * v.max_scan_speed_mps for v in vehicles)
-    fastest = max(vehicles, key=lambda v: v.max_scan_speed_mps)
-    vmax = fastest.max_scan_speed_mps
+    vmax = max(max(v.max_speed_mps, v.max_scan_speed_mps) for v in vehicles)
     climb = min(altitude_m / v.climb_rate_mps for v in vehicles)
     near = scan_en.distance(home)
     coords = np.vstack(
