@@ -34,7 +34,6 @@ __all__ = [
     "split_fixed",
 ]
 
-_SQRT2 = math.sqrt(2.0)
 
 
 @dataclass(frozen=True)

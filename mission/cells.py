@@ -23,7 +23,6 @@ from shapely.geometry.base import BaseGeometry
 
 __all__ = ["Cell", "SweepFrame", "decompose"]
 
-_EPS = 1e-6
 _MIN_CELL_AREA_M2 = 1.0
 """Slivers smaller than this are left to the neighbouring lanes' footprints."""
 

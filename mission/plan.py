@@ -104,7 +104,6 @@ class _Candidate:
     strips: list[list[BaseGeometry]]
     subregions: list[BaseGeometry]
     tour: TourReport | None
-    score_s: float
     notes: list[str]
     subregion_finish: list[dict[int, float]]
 
@@ -410,7 +409,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     strips = [[g for g in getattr(r, "geoms", [r]) if not g.is_empty] for r in regions]
     finish = [{i: _scan_end(routes[i])} if pieces[i] else {} for i in range(n)]
     notes = [f"regions: lanes at {math.degrees(angle) % 180:.0f}° from east"]
-    return _Candidate("regions", routes, strips, regions, None, score, notes, finish)
+    return _Candidate("regions", routes, strips, regions, None, notes, finish)
 
 
 # -------------------------------------------------------------------------- swarm strategy
@@ -608,8 +607,7 @@ def _plan_swarm(ctx: _Context, quick: bool = False) -> _Candidate:
         for j, (a, b) in spans[i].items():
             mask = (routes[i].strip_index >= a) & (routes[i].strip_index < b)
             finish[i][j] = float(routes[i].t_end_s[mask].max())
-    score = max(_scan_end(r) for r in routes)
-    return _Candidate("swarm", routes, strips, regions, tour, score, notes, finish)
+    return _Candidate("swarm", routes, strips, regions, tour, notes, finish)
 
 
 # ---------------------------------------------------------------------------------- facade

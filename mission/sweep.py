@@ -81,7 +81,7 @@ def _connector(
     ya, yb = a.y, b.y
     sgn = 1.0 if yb > ya else -1.0
     inner = cell.ys[(cell.ys - min(ya, yb) > 1e-6) & (max(ya, yb) - cell.ys > 1e-6)]
-    inner = inner[:: int(sgn)] if sgn < 0 else inner
+    inner = inner[::-1] if sgn < 0 else inner
     left, right = cell.chord(inner)
     xs = (right - inset) if side > 0 else (left + inset)
     pts = [a.end, *np.column_stack([xs, inner]), b.start]
