@@ -35,7 +35,6 @@ __all__ = [
 ]
 
 
-
 @dataclass(frozen=True)
 class Kinematics:
     """Closed-form flight-time pieces for one vehicle (seconds, metres, m/s)."""
