@@ -129,16 +129,24 @@ def _candidate_angles(geom: BaseGeometry, opts: PlanOptions, full_turn: bool) ->
 
 
 def _cell_order(cells: list[Cell], start_sw: np.ndarray) -> list[int]:
-    """Cells in sweep order: start with the one nearest the start, then nearest neighbours."""
+    """Cells in sweep order: first the one nearest the start, then always a cell touching the
+    last one swept (lowest first: the fill sweeps bottom to top), else the nearest."""
+    polys = [c.polygon() for c in cells]
     left = list(range(len(cells)))
-    order: list[int] = []
-    pos = start_sw
+    start = Point(start_sw)
+    first = min(left, key=lambda c: (polys[c].distance(start), cells[c].y_lo))
+    order = [first]
+    left.remove(first)
     while left:
-        # Enter each cell at its bottom (the fill sweeps bottom to top).
-        d = [np.hypot(cells[c].centroid[0] - pos[0], cells[c].y_lo - pos[1]) for c in left]
-        c = left.pop(int(np.argmin(d)))
+        last = polys[order[-1]]
+        gap = {c: last.distance(polys[c]) for c in left}
+        touching = [c for c in left if gap[c] < 1e-3]
+        if touching:
+            c = min(touching, key=lambda c: (cells[c].y_lo, cells[c].centroid[0]))
+        else:
+            c = min(left, key=lambda c: gap[c])
         order.append(c)
-        pos = np.array([cells[c].centroid[0], cells[c].y_hi])
+        left.remove(c)
     return order
 
 
