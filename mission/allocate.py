@@ -7,7 +7,7 @@ last lane is usually partial and the next vehicle takes the rest of that lane, s
 between vehicles are found by time — which is area ∝ wᵢ·vᵢ with turns and transit counted —
 rather than by a straight cut. T is found by bisection so that the last vehicle finishes the
 area exactly. Lane times use the kinematic model of ``mission.timing`` in closed form; the
-caller corrects the residual with per-vehicle ratios from the exact route timing.
+caller corrects the residual with per-vehicle time offsets (exact route time − estimate).
 
 The paper's splits are available too (``split_fixed``): strips whose height (across the
 lanes) is proportional to scan width ("width", the paper's sᵢ = W·wᵢ/Σw) or whose area is
