@@ -38,6 +38,7 @@ __all__ = [
     "Area",
     "build_area",
     "check_coverable",
+    "check_home_clear",
     "parse_geojson_polygons",
 ]
 
@@ -581,6 +582,21 @@ def build_area(
     )
 
 
+def check_home_clear(area: Area, fleet: Fleet) -> Point:
+    """Home (the launch point) in the area's local frame, ENU metres; raises AreaError (one
+    line) when it lies inside a no-fly zone."""
+    lon, lat = fleet.home_lonlat
+    hx, hy = area.frame.to_en(lon, lat)
+    home_en = Point(float(hx), float(hy))
+    finite = math.isfinite(home_en.x) and math.isfinite(home_en.y)
+    if finite and not area.no_fly_en.is_empty and area.no_fly_en.intersects(home_en):
+        raise AreaError(
+            f"{fleet.source}: home (lat {lat:.6f}, lon {lon:.6f}) lies inside a no-fly zone; "
+            "move home outside the no-fly zones"
+        )
+    return home_en
+
+
 def check_coverable(area: Area, fleet: Fleet) -> None:
     """Reject an area the fleet cannot possibly scan on one battery, or a home in a no-fly zone.
 
@@ -592,14 +608,8 @@ def check_coverable(area: Area, fleet: Fleet) -> None:
     Raises AreaError (one line).
     """
     lon, lat = fleet.home_lonlat
-    hx, hy = area.frame.to_en(lon, lat)
-    home_en = Point(float(hx), float(hy))
+    home_en = check_home_clear(area, fleet)
     finite = math.isfinite(home_en.x) and math.isfinite(home_en.y)
-    if finite and not area.no_fly_en.is_empty and area.no_fly_en.intersects(home_en):
-        raise AreaError(
-            f"{fleet.source}: home (lat {lat:.6f}, lon {lon:.6f}) lies inside a no-fly zone; "
-            "move home outside the no-fly zones"
-        )
     dist = float(area.scan_en.distance(home_en)) if finite else math.inf
     if not dist <= SWAP_DISTANCE_M:  # far from the frame's origin: measure geodesically
         dist = _distance_to_m(area.to_lonlat(area.scan_en), lon, lat)

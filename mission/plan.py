@@ -26,7 +26,7 @@ from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
 from mission.allocate import FillStyle, LanePiece, VehicleStart, balanced_fill, split_fixed
-from mission.area import Area
+from mission.area import Area, check_home_clear
 from mission.cells import Cell, SweepFrame, decompose
 from mission.coverage import evaluate_coverage
 from mission.errors import PlanError
@@ -696,14 +696,9 @@ def _context(area: Area, fleet: Fleet, opts: PlanOptions) -> _Context:
     sidelap = fleet.sidelap if opts.sidelap is None else opts.sidelap
     if not 0.0 <= sidelap < 0.5:
         raise PlanError(f"sidelap {sidelap} is outside [0, 0.5); give e.g. 0.05")
-    hx, hy = area.frame.to_en(fleet.home_lon_deg, fleet.home_lat_deg)
-    home = np.array([float(hx), float(hy)])
+    home_pt = check_home_clear(area, fleet)
+    home = np.array([home_pt.x, home_pt.y])
     no_fly = area.no_fly_en
-    if not no_fly.is_empty and no_fly.contains(Point(home)):
-        raise PlanError(
-            f"{fleet.source}: home ({fleet.home_lat_deg}, {fleet.home_lon_deg}) lies inside a "
-            "no-fly zone; move home or the zone"
-        )
     vehicles = list(fleet.vehicles)
     climb = np.array([vertical_time(fleet.altitude_m, v) for v in vehicles])
     return _Context(
