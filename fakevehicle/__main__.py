@@ -1,0 +1,5 @@
+"""``python -m fakevehicle``."""
+
+from fakevehicle.cli import main
+
+raise SystemExit(main())

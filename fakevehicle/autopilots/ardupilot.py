@@ -1,0 +1,227 @@
+"""ArduCopter (4.6/4.7) as seen on the wire (``shared/research/ardupilot_sitl_facts.md``).
+
+custom_mode is the Copter mode number; base_mode is 81/89/217; streams are off until a GCS
+asks (REQUEST_DATA_STREAM or SET_MESSAGE_INTERVAL); mission seq 0 is home; the vehicle pulls
+items with MISSION_REQUEST, re-requests every 1 s and cancels after 8 s; after the last item it
+stays in AUTO and hovers; GUIDED velocity targets are held for GUID_TIMEOUT (3 s), then the
+vehicle stops; RTL keeps the mode after the auto-disarm.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from fakevehicle.autopilots.base import (
+    HOLD,
+    INT8,
+    INT16,
+    INT32,
+    LAND,
+    MANUAL,
+    MISSION,
+    RTL,
+    SETPOINT,
+    MissionQuirks,
+    ParamDef,
+    Profile,
+    nan_or,
+)
+
+_CAPS = 0xFBEF  # observed on ArduCopter 4.7.0-dev: MISSION_INT, COMMAND_INT, FENCE, RALLY, ...
+
+
+class ArduPilotProfile(Profile):
+    name = "ardupilot"
+    mav_autopilot = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+    modes = {
+        "STABILIZE": 0,
+        "ACRO": 1,
+        "ALT_HOLD": 2,
+        "AUTO": 3,
+        "GUIDED": 4,
+        "LOITER": 5,
+        "RTL": 6,
+        "CIRCLE": 7,
+        "LAND": 9,
+        "DRIFT": 11,
+        "POSHOLD": 16,
+        "BRAKE": 17,
+        "SMART_RTL": 21,
+    }
+    behaviours = {
+        "STABILIZE": MANUAL,
+        "ACRO": MANUAL,
+        "ALT_HOLD": MANUAL,
+        "DRIFT": MANUAL,
+        "AUTO": MISSION,
+        "GUIDED": SETPOINT,
+        "LOITER": HOLD,
+        "POSHOLD": HOLD,
+        "BRAKE": HOLD,
+        "CIRCLE": HOLD,
+        "RTL": RTL,
+        "SMART_RTL": RTL,
+        "LAND": LAND,
+    }
+    position_modes = frozenset(
+        {"AUTO", "GUIDED", "LOITER", "RTL", "CIRCLE", "LAND", "POSHOLD", "BRAKE", "SMART_RTL"}
+    )
+    boot_mode = "STABILIZE"
+    hold_mode = "LOITER"
+    mission_mode = "AUTO"
+    rtl_mode = "RTL"
+    land_mode = "LAND"
+    takeoff_mode = "GUIDED"
+    setpoint_mode = "GUIDED"
+    sysid_param = "MAV_SYSID"
+    mission = MissionQuirks(
+        home_is_seq0=True,
+        request_int=False,
+        rerequest_s=1.0,
+        upload_timeout_s=8.0,
+        max_items=724,
+    )
+    capabilities = _CAPS
+    flight_sw_version = (4 << 24) | (6 << 16) | (2 << 8) | 255  # 4.6.2 official
+    param_defs = {
+        "MAV_SYSID": ParamDef(1, INT16),
+        "MAV_GCS_SYSID": ParamDef(255, INT16),
+        "WPNAV_SPEED": ParamDef(1000.0),
+        "WPNAV_SPEED_UP": ParamDef(250.0),
+        "WPNAV_SPEED_DN": ParamDef(150.0),
+        "WPNAV_ACCEL": ParamDef(250.0),
+        "WPNAV_RADIUS": ParamDef(200.0),
+        "RTL_ALT": ParamDef(1500, INT32),
+        "RTL_ALT_FINAL": ParamDef(0, INT32),
+        "RTL_LOIT_TIME": ParamDef(5000, INT32),
+        "RTL_SPEED": ParamDef(0, INT16),
+        "LAND_SPEED": ParamDef(50, INT16),
+        "LAND_SPEED_HIGH": ParamDef(0, INT16),
+        "LAND_ALT_LOW": ParamDef(1000, INT16),
+        "DISARM_DELAY": ParamDef(10, INT8),
+        "ARMING_CHECK": ParamDef(1, INT32),
+        "FS_GCS_ENABLE": ParamDef(0, INT8),
+        "FS_OPTIONS": ParamDef(16, INT32),
+        "GUID_TIMEOUT": ParamDef(3.0),
+        "TKOFF_SLEW_TIME": ParamDef(2.0),
+        "BATT_FS_LOW_ACT": ParamDef(2, INT8),  # stock 0 (none); swarms set 2 (RTL)
+        "BATT_FS_CRT_ACT": ParamDef(1, INT8),  # stock 0; 1 = land
+        "BATT_LOW_MAH": ParamDef(0, INT32),
+        "BATT_CAPACITY": ParamDef(3300, INT32),
+        "FENCE_ENABLE": ParamDef(0, INT8),
+        "FENCE_ACTION": ParamDef(1, INT8),
+        "FENCE_MARGIN": ParamDef(2.0),
+        "MIS_TOTAL": ParamDef(0, INT16),
+        "MAV1_EXT_STAT": ParamDef(0, INT16),
+        "MAV1_POSITION": ParamDef(0, INT16),
+        "MAV1_EXTRA1": ParamDef(0, INT16),
+        "MAV1_EXTRA2": ParamDef(0, INT16),
+        "MAV1_EXTRA3": ParamDef(0, INT16),
+    }
+    default_rates_hz: dict[int, float] = {}  # Copter: every stream rate defaults to 0
+
+    # stream groups (REQUEST_DATA_STREAM) -> the messages we simulate in them
+    stream_groups = {
+        mav.MAV_DATA_STREAM_EXTENDED_STATUS: (
+            mav.MAVLINK_MSG_ID_SYS_STATUS,
+            mav.MAVLINK_MSG_ID_MISSION_CURRENT,
+            mav.MAVLINK_MSG_ID_GPS_RAW_INT,
+        ),
+        mav.MAV_DATA_STREAM_POSITION: (
+            mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+            mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        ),
+        mav.MAV_DATA_STREAM_EXTRA1: (mav.MAVLINK_MSG_ID_ATTITUDE,),
+        mav.MAV_DATA_STREAM_EXTRA2: (mav.MAVLINK_MSG_ID_VFR_HUD,),
+        mav.MAV_DATA_STREAM_EXTRA3: (
+            mav.MAVLINK_MSG_ID_SYSTEM_TIME,
+            mav.MAVLINK_MSG_ID_BATTERY_STATUS,
+        ),
+    }
+
+    def decode_set_mode(self, base_mode: float, p2: float, p3: float) -> str | None:
+        if not int(nan_or(base_mode, 0)) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return None
+        return self.mode_name(int(nan_or(p2, -1)))
+
+    def base_mode(self, mode: str, armed: bool) -> int:
+        flags = (
+            mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        )
+        if mode in self.position_modes:
+            flags |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
+        if armed:
+            flags |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+        return flags
+
+    def system_status(self, *, booted: bool, armed: bool, airborne: bool, failsafe: bool) -> int:
+        if not booted:
+            return mav.MAV_STATE_BOOT
+        if failsafe:
+            return mav.MAV_STATE_CRITICAL
+        return mav.MAV_STATE_ACTIVE if airborne else mav.MAV_STATE_STANDBY
+
+    def arm_refused_texts(self, reasons: list[str]) -> list[tuple[int, str]]:
+        return [(mav.MAV_SEVERITY_CRITICAL, f"Arm: {r}") for r in reasons]
+
+    def mode_refused_text(self, mode: str, why: str) -> str:
+        return f"Mode change to {mode} failed: {why}"
+
+    def waypoint_texts(self, seq: int, next_seq: int | None) -> list[str]:
+        texts = [f"Reached command #{seq}"]
+        if next_seq is not None:
+            texts.append(f"Mission: {next_seq} WP")
+        return texts
+
+    def takeoff_altitude_m(self, params: dict[str, float], p7: float, home_alt_m: float) -> float:
+        # ArduCopter NAV_TAKEOFF param7 is the height above home in metres
+        return max(nan_or(p7, 0.0), 1.0) if math.isfinite(p7) and p7 > 0 else 1.0
+
+    def cruise_speed_mps(self, params: dict[str, float]) -> float:
+        return params["WPNAV_SPEED"] / 100.0
+
+    def acceptance_radius_m(self, params: dict[str, float]) -> float:
+        return max(params["WPNAV_RADIUS"] / 100.0, 0.05)
+
+    def climb_descent_mps(self, params: dict[str, float]) -> tuple[float, float]:
+        return params["WPNAV_SPEED_UP"] / 100.0, params["WPNAV_SPEED_DN"] / 100.0
+
+    def land_speed_mps(self, params: dict[str, float], height_m: float) -> float:
+        if height_m > params["LAND_ALT_LOW"] / 100.0:
+            high = params["LAND_SPEED_HIGH"]
+            return (high if high > 0 else params["WPNAV_SPEED_DN"]) / 100.0
+        return params["LAND_SPEED"] / 100.0
+
+    def rtl_height_m(self, params: dict[str, float]) -> float:
+        return params["RTL_ALT"] / 100.0
+
+    def rtl_loiter_s(self, params: dict[str, float]) -> float:
+        return params["RTL_LOIT_TIME"] / 1000.0
+
+    def disarm_after_landing_s(self, params: dict[str, float]) -> float:
+        return 3.0  # land detector (1 s) + spool down, observed ≈3.2 s
+
+    def preflight_disarm_s(self, params: dict[str, float]) -> float:
+        return params["DISARM_DELAY"] if params["DISARM_DELAY"] > 0 else math.inf
+
+    def setpoint_timeout_s(self, params: dict[str, float]) -> float:
+        return max(params["GUID_TIMEOUT"], 0.1)
+
+    def low_battery_action(self, params: dict[str, float], fraction: float) -> str | None:
+        acts = {0: None, 1: "land", 2: "rtl", 3: "rtl", 4: "rtl", 5: "land"}
+        if fraction <= 0.05:
+            return acts.get(int(params["BATT_FS_CRT_ACT"]))
+        if fraction <= 0.20:
+            return acts.get(int(params["BATT_FS_LOW_ACT"]))
+        return None
+
+    def fence_action(self, params: dict[str, float]) -> str | None:
+        if int(params["FENCE_ENABLE"]) == 0:
+            return None
+        return {0: None, 1: "rtl", 2: "hold", 3: "rtl", 4: "hold", 5: "land"}.get(
+            int(params["FENCE_ACTION"])
+        )

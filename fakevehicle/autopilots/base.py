@@ -1,0 +1,168 @@
+"""What differs between flight stacks, behind one interface the vehicle and services use.
+
+A profile names its modes (``custom_mode`` encoding), says which *behaviour* each mode runs
+(hold, mission, rtl, land, takeoff, setpoint, manual), carries the stack's parameter set and
+defaults, its default telemetry rates, its mission-protocol quirks and its STATUSTEXT wording.
+The vehicle and the services never test ``if ardupilot``: they ask the profile.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+# behaviours a mode can run
+HOLD = "hold"
+MISSION = "mission"
+RTL = "rtl"
+LAND = "land"
+TAKEOFF = "takeoff"
+SETPOINT = "setpoint"  # PX4 OFFBOARD, ArduPilot GUIDED
+MANUAL = "manual"  # no RC is simulated: holds position in the air, idles on the ground
+
+REAL32 = mav.MAV_PARAM_TYPE_REAL32
+INT32 = mav.MAV_PARAM_TYPE_INT32
+INT16 = mav.MAV_PARAM_TYPE_INT16
+INT8 = mav.MAV_PARAM_TYPE_INT8
+
+
+@dataclass(frozen=True)
+class ParamDef:
+    """One autopilot parameter: default value and MAV_PARAM_TYPE."""
+
+    default: float
+    type: int = REAL32
+
+
+@dataclass(frozen=True)
+class MissionQuirks:
+    """How the stack runs the mission (plan) protocol on the vehicle side."""
+
+    home_is_seq0: bool  # ArduPilot: seq 0 is home, executed missions start at 1
+    request_int: bool  # pull items with MISSION_REQUEST_INT (PX4) or MISSION_REQUEST (ArduPilot)
+    rerequest_s: float  # re-send the current request after this much silence (wall s)
+    upload_timeout_s: float  # abort an upload after this much silence (wall s)
+    max_items: int  # storage per plan type
+
+
+class Profile:
+    """Base class of the autopilot profiles (PX4, ArduPilot)."""
+
+    name: ClassVar[str]
+    mav_autopilot: ClassVar[int]
+    modes: ClassVar[dict[str, int]]  # mode name -> custom_mode
+    behaviours: ClassVar[dict[str, str]]  # mode name -> behaviour
+    boot_mode: ClassVar[str]
+    hold_mode: ClassVar[str]
+    mission_mode: ClassVar[str]
+    rtl_mode: ClassVar[str]
+    land_mode: ClassVar[str]
+    takeoff_mode: ClassVar[str]  # the mode NAV_TAKEOFF puts the vehicle in
+    setpoint_mode: ClassVar[str]
+    mission: ClassVar[MissionQuirks]
+    param_defs: ClassVar[dict[str, ParamDef]]
+    default_rates_hz: ClassVar[dict[int, float]]  # message id -> Hz on a fresh link
+    capabilities: ClassVar[int]
+    flight_sw_version: ClassVar[int]
+    mav_type: ClassVar[int] = mav.MAV_TYPE_QUADROTOR
+    sysid_param: ClassVar[str]
+
+    # ------------------------------------------------------------------ modes and identity
+    def mode_name(self, custom_mode: int) -> str | None:
+        for name, value in self.modes.items():
+            if value == custom_mode:
+                return name
+        return None
+
+    def behaviour(self, mode: str) -> str:
+        return self.behaviours.get(mode, MANUAL)
+
+    def decode_set_mode(self, base_mode: float, p2: float, p3: float) -> str | None:
+        """The mode a DO_SET_MODE (param1..3) asks for, or None if it names none."""
+        raise NotImplementedError
+
+    def base_mode(self, mode: str, armed: bool) -> int:
+        raise NotImplementedError
+
+    def system_status(self, *, booted: bool, armed: bool, airborne: bool, failsafe: bool) -> int:
+        raise NotImplementedError
+
+    # ---------------------------------------------------------------------------- texts
+    def arm_refused_texts(self, reasons: list[str]) -> list[tuple[int, str]]:
+        raise NotImplementedError
+
+    def mode_refused_text(self, mode: str, why: str) -> str:
+        raise NotImplementedError
+
+    def waypoint_texts(self, seq: int, next_seq: int | None) -> list[str]:
+        return [] if next_seq is not None else ["Mission finished, loitering"]
+
+    # ----------------------------------------------------------------------- behaviour
+    def takeoff_altitude_m(self, params: dict[str, float], p7: float, home_alt_m: float) -> float:
+        """Takeoff height above home (m) for NAV_TAKEOFF with param7 = ``p7``."""
+        raise NotImplementedError
+
+    def after_takeoff_mode(self, current: str) -> str:
+        """The mode a finished NAV_TAKEOFF command leaves the vehicle in."""
+        return current
+
+    def after_mission_mode(self, current: str) -> str:
+        """The mode after the last mission item completed."""
+        return current
+
+    def cruise_speed_mps(self, params: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def acceptance_radius_m(self, params: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def climb_descent_mps(self, params: dict[str, float]) -> tuple[float, float]:
+        raise NotImplementedError
+
+    def land_speed_mps(self, params: dict[str, float], height_m: float) -> float:
+        raise NotImplementedError
+
+    def rtl_height_m(self, params: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def rtl_loiter_s(self, params: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def disarm_after_landing_s(self, params: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def preflight_disarm_s(self, params: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def setpoint_timeout_s(self, params: dict[str, float]) -> float:
+        """Wall seconds without a setpoint before the setpoint mode gives up."""
+        raise NotImplementedError
+
+    def setpoint_needs_stream(self) -> bool:
+        """True if entering the setpoint mode needs setpoints to be streaming already (PX4)."""
+        return False
+
+    def setpoint_loss_mode(self) -> str | None:
+        """Mode to switch to when setpoints stop (None: stop and hold in the same mode)."""
+        return None
+
+    def low_battery_action(self, params: dict[str, float], fraction: float) -> str | None:
+        """'rtl', 'land' or None for the battery ``fraction`` left."""
+        raise NotImplementedError
+
+    def fence_action(self, params: dict[str, float]) -> str | None:
+        """'rtl', 'hold', 'land' or None (warn only) on a geofence breach."""
+        raise NotImplementedError
+
+    def initial_params(self, sysid: int) -> dict[str, float]:
+        values = {name: d.default for name, d in self.param_defs.items()}
+        values[self.sysid_param] = float(sysid)
+        return values
+
+
+def nan_or(value: float, default: float) -> float:
+    """``value`` unless it is NaN or infinite, else ``default``."""
+    return value if math.isfinite(value) else default

@@ -1,0 +1,39 @@
+"""The simulated clock: simulated time runs ``speedup`` times faster than wall time.
+
+Vehicle behaviour (motion, hold times, loiter delays, auto-disarm, battery) runs on simulated
+seconds; ``time_boot_ms`` and SYSTEM_TIME follow simulated time. Protocol timers that guard a
+link to a peer running on wall time (mission re-requests and upload timeouts, command
+de-duplication, setpoint-stream loss) use wall seconds, so a ground station at 1× keeps working
+against a vehicle at 20×.
+"""
+
+from __future__ import annotations
+
+import time
+
+
+class SimClock:
+    """Simulated seconds since boot, derived from the monotonic wall clock."""
+
+    def __init__(self, speedup: float = 1.0) -> None:
+        if not speedup > 0:
+            raise ValueError(f"speedup must be > 0, got {speedup}")
+        self.speedup = float(speedup)
+        self._wall0 = time.monotonic()
+        self._unix0 = time.time()
+
+    def wall_s(self) -> float:
+        """Monotonic wall seconds (for protocol timers)."""
+        return time.monotonic()
+
+    def now_s(self) -> float:
+        """Simulated seconds since boot."""
+        return (time.monotonic() - self._wall0) * self.speedup
+
+    def boot_ms(self) -> int:
+        """Simulated milliseconds since boot, as MAVLink ``time_boot_ms`` (wraps at 2³²)."""
+        return int(self.now_s() * 1000.0) & 0xFFFFFFFF
+
+    def unix_us(self) -> int:
+        """Simulated UNIX time in microseconds (boot wall time plus simulated seconds)."""
+        return int((self._unix0 + self.now_s()) * 1e6)

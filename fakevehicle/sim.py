@@ -1,0 +1,228 @@
+"""The simulation: N vehicles, their UDP endpoints, the clock and the main loop.
+
+The loop wakes every ``tick_s`` wall seconds, advances simulated time in physics steps of at
+most ``PHYSICS_DT_S`` (so at ``--speedup 20`` one wall tick runs many steps), lets every vehicle's
+flight logic write its controls before each step, then runs the services' periodic work
+(telemetry due, protocol timers) once, and writes the truth log.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fakevehicle.autopilots import make_profile
+from fakevehicle.clock import SimClock
+from fakevehicle.config import VehiclePhysics
+from fakevehicle.faults import ControlProtocol, ScheduledFault, fire_due
+from fakevehicle.geodesy import LocalFrame
+from fakevehicle.impair import Impairments
+from fakevehicle.link import UdpEndpoint, UdpUrl
+from fakevehicle.node import VehicleNode
+from fakevehicle.services import build_services
+from fakevehicle.truth import TruthLog
+from fakevehicle.vehicle import Vehicle
+from fakevehicle.world import World
+
+PHYSICS_DT_S = 0.05  # simulated seconds per physics step
+SPACING_M = 5.0  # vehicles start this far apart, in rows of 10 going east then north
+
+
+@dataclass
+class SimOptions:
+    """Everything the command line decides."""
+
+    count: int = 1
+    autopilot: str = "px4"
+    connect: UdpUrl | None = None
+    listen: UdpUrl | None = None
+    same_port: bool = False
+    home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+    speedup: float = 1.0
+    seed: int = 0
+    physics: Sequence[VehiclePhysics] = ()
+    first_sysid: int = 1
+    truth_log: str | None = None
+    truth_rate_hz: float = 10.0
+    control: UdpUrl | None = None
+    link: dict[str, float] = field(default_factory=dict)
+    scheduled: list[ScheduledFault] = field(default_factory=list)
+    wind_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_mps: float = 0.0
+    gps_noise_m: float = 0.0
+    boot_s: float = 1.0
+    gps_lock_s: float = 3.0
+    stream_rate_hz: float = 0.0
+    duration_s: float | None = None
+    tick_s: float = 0.02
+
+
+class Simulation:
+    """Owns the world, the vehicles, their nodes and endpoints."""
+
+    def __init__(self, options: SimOptions) -> None:
+        self.options = o = options
+        self.clock = SimClock(o.speedup)
+        self.frame = LocalFrame(*o.home)
+        n = o.count
+        physics = list(o.physics) or [VehiclePhysics() for _ in range(n)]
+        start = np.zeros((n, 3))
+        start[:, 0] = SPACING_M * (np.arange(n) // 10)
+        start[:, 1] = SPACING_M * (np.arange(n) % 10)
+        self.world = World(
+            start,
+            physics,
+            wind_ned=o.wind_ned,
+            gust_mps=o.gust_mps,
+            gps_noise_m=o.gps_noise_m,
+            seed=o.seed,
+        )
+        self.vehicles: list[Vehicle] = []
+        self.nodes: list[VehicleNode] = []
+        self.endpoints: list[UdpEndpoint] = []
+        self.scheduled = list(o.scheduled)
+        self.truth = TruthLog(o.truth_log, o.truth_rate_hz) if o.truth_log else None
+        self.t = 0.0
+        self.steps = 0
+        self.ticks = 0
+        self._control_transport: Any = None
+
+    # ------------------------------------------------------------------------------ setup
+    async def start(self) -> list[str]:
+        """Bind every socket and build the vehicles; one ready line per vehicle."""
+        o = self.options
+        loop = asyncio.get_running_loop()
+        lines = []
+        shared: UdpEndpoint | None = None
+        for i in range(o.count):
+            sysid = o.first_sysid + i
+            endpoint = shared
+            if endpoint is None:
+                endpoint = await self._open_endpoint(loop, 0 if o.same_port else i)
+                self.endpoints.append(endpoint)
+                if o.same_port:
+                    shared = endpoint
+            profile = make_profile(o.autopilot)
+            vehicle = Vehicle(
+                i,
+                sysid,
+                self.world,
+                self.frame,
+                profile,
+                events=None,  # type: ignore[arg-type]
+                boot_s=o.boot_s,
+                gps_lock_s=o.gps_lock_s,
+            )
+            impair = Impairments(o.seed * 1000 + sysid)
+            for key, value in o.link.items():
+                setattr(impair, key, value)
+            node = VehicleNode(vehicle, self.clock, endpoint, impair)
+            for service in build_services(node):
+                node.add_service(service)
+            if o.stream_rate_hz > 0:
+                node.service("telemetry").start_all_groups(o.stream_rate_hz)
+            endpoint.attach(node)
+            self.vehicles.append(vehicle)
+            self.nodes.append(node)
+            lat, lon, alt = self.frame.to_geodetic(self.world.pos_ned[i])
+            local = "%s:%d" % endpoint.local_address
+            remote = "%s:%d" % endpoint.peer if endpoint.peer else "(first sender)"
+            lines.append(
+                f"fakevehicle: vehicle {i} sysid {sysid} {o.autopilot} ready on udp {local} -> "
+                f"{remote}, home {float(lat):.7f},{float(lon):.7f},{float(alt):.1f}"
+            )
+        if o.control is not None:
+            self._control_transport, _ = await loop.create_datagram_endpoint(
+                lambda: ControlProtocol(self), local_addr=(o.control.host, o.control.port)
+            )
+            lines.append(f"fakevehicle: control channel on udp {o.control.host}:{o.control.port}")
+        return lines
+
+    async def _open_endpoint(self, loop: asyncio.AbstractEventLoop, offset: int) -> UdpEndpoint:
+        o = self.options
+        if o.listen is not None:
+            addr = (o.listen.host, o.listen.port + offset)
+            transport, endpoint = await loop.create_datagram_endpoint(
+                lambda: UdpEndpoint(None, learn_peer=True), local_addr=addr
+            )
+        else:
+            assert o.connect is not None
+            peer = (o.connect.host, o.connect.port + offset)
+            transport, endpoint = await loop.create_datagram_endpoint(
+                lambda: UdpEndpoint(peer, learn_peer=False), local_addr=("0.0.0.0", 0)
+            )
+        return endpoint
+
+    # ------------------------------------------------------------------------------- loop
+    async def run(self, stop: asyncio.Event) -> None:
+        """Run until ``stop`` is set (or ``duration_s`` simulated seconds have passed)."""
+        o = self.options
+        next_wall = time.monotonic()
+        while not stop.is_set():
+            self.step_to(self.clock.now_s())
+            if o.duration_s is not None and self.t >= o.duration_s:
+                break
+            next_wall += o.tick_s
+            delay = next_wall - time.monotonic()
+            if delay < -1.0:  # far behind (overloaded): don't try to catch up in a burst
+                next_wall = time.monotonic()
+                delay = 0.0
+            try:
+                await asyncio.wait_for(stop.wait(), timeout=max(delay, 0.0))
+            except TimeoutError:
+                pass
+
+    def step_to(self, target_t: float) -> None:
+        """Advance simulated time to ``target_t``; then periodic work."""
+        wall = self.clock.wall_s()
+        while self.t < target_t - 1e-9:
+            dt = min(PHYSICS_DT_S, target_t - self.t)
+            t_next = self.t + dt
+            if self.scheduled:
+                fire_due(self, t_next)
+            for vehicle in self.vehicles:
+                vehicle.update(t_next, dt, wall)
+            self.world.step(dt)
+            self.t = t_next
+            self.steps += 1
+        for node in self.nodes:
+            node.tick(self.t, wall)
+        if self.truth is not None:
+            self.truth.maybe_write(self.t, self.vehicles)
+        self.ticks += 1
+
+    def status(self) -> list[dict[str, Any]]:
+        lat, lon, alt = self.frame.to_geodetic(self.world.pos_ned)
+        out = []
+        for node, v in zip(self.nodes, self.vehicles, strict=True):
+            out.append(
+                {
+                    "sysid": v.sysid,
+                    "mode": v.mode,
+                    "armed": v.armed,
+                    "crashed": v.crashed,
+                    "lat": float(lat[v.i]),
+                    "lon": float(lon[v.i]),
+                    "alt": float(alt[v.i]),
+                    "battery": v.battery_fraction(),
+                    "landed_state": int(v.landed_state),
+                    "sent": node.sent,
+                    "received": node.received,
+                    "handler_errors": node.handler_errors,
+                    "link": node.impair.settings(),
+                }
+            )
+        return out
+
+    def close(self) -> None:
+        for endpoint in self.endpoints:
+            endpoint.close()
+        if self._control_transport is not None:
+            self._control_transport.close()
+        if self.truth is not None:
+            self.truth.close()
