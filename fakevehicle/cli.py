@@ -20,7 +20,7 @@ import sys
 from fakevehicle.config import ConfigError, load_physics
 from fakevehicle.faults import parse_scheduled
 from fakevehicle.link import UdpUrl
-from fakevehicle.sim import SimOptions, Simulation
+from fakevehicle.sim import SimOptions, Simulation, sysid_of
 
 
 class _Parser(argparse.ArgumentParser):
@@ -98,8 +98,13 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
     """Validate the flags into ``SimOptions``; ValueError/ConfigError with one line."""
     if not 1 <= args.count <= 2000:
         raise ValueError(f"--count {args.count}: must be 1..2000")
-    if not args.first_sysid >= 1 or args.first_sysid + args.count - 1 > 250:
-        raise ValueError("--first-sysid/--count: system ids must stay within 1..250")
+    if not 1 <= args.first_sysid <= 250:
+        raise ValueError(f"--first-sysid {args.first_sysid}: must be 1..250")
+    if args.same_port and args.first_sysid + args.count - 1 > 250:
+        raise ValueError(
+            "--same-port: system ids must stay within 1..250 (MAVLink ids are 8 bit); "
+            "use one port per vehicle for bigger swarms"
+        )
     if args.connect and args.listen:
         raise ValueError("give either --connect or --listen, not both")
     if not (args.speedup > 0 and args.speedup <= 1000):
@@ -124,7 +129,7 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
     scheduled = [parse_scheduled("crash", s) for s in args.crash]
     scheduled += [parse_scheduled("battery_fail", s) for s in args.battery_fail]
     scheduled += [parse_scheduled("cut", s, with_duration=True) for s in args.cut]
-    valid = range(args.first_sysid, args.first_sysid + args.count)
+    valid = {sysid_of(args.first_sysid, i) for i in range(args.count)}
     for fault in scheduled:
         if fault.sysid not in valid:
             raise ValueError(f"--{fault.op.replace('_', '-')}: no vehicle with sysid {fault.sysid}")

@@ -62,6 +62,15 @@ class SimOptions:
     tick_s: float = 0.02
 
 
+def sysid_of(first_sysid: int, index: int) -> int:
+    """System id of vehicle ``index``: first + index, wrapping within 1..250 for big swarms.
+
+    MAVLink system ids are 8 bit (251..255 belong to ground stations), so beyond 250 vehicles
+    ids repeat; each vehicle still has its own UDP port, which keeps the links apart.
+    """
+    return (first_sysid - 1 + index) % 250 + 1
+
+
 class Simulation:
     """Owns the world, the vehicles, their nodes and endpoints."""
 
@@ -100,7 +109,7 @@ class Simulation:
         lines = []
         shared: UdpEndpoint | None = None
         for i in range(o.count):
-            sysid = o.first_sysid + i
+            sysid = sysid_of(o.first_sysid, i)
             endpoint = shared
             if endpoint is None:
                 endpoint = await self._open_endpoint(loop, 0 if o.same_port else i)
