@@ -199,10 +199,10 @@ class Simulation:
             self.world.step(dt)
             self.t = t_next
             self.steps += 1
+            if self.truth is not None:
+                self.truth.maybe_write(self.t, self.vehicles)
         for node in self.nodes:
             node.tick(self.t, wall)
-        if self.truth is not None:
-            self.truth.maybe_write(self.t, self.vehicles)
         self.ticks += 1
 
     def status(self) -> list[dict[str, Any]]:

@@ -138,6 +138,7 @@ class ArduPilotProfile(Profile):
         mav.MAV_DATA_STREAM_EXTRA3: (
             mav.MAVLINK_MSG_ID_SYSTEM_TIME,
             mav.MAVLINK_MSG_ID_BATTERY_STATUS,
+            mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
         ),
     }
 

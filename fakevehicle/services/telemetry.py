@@ -66,6 +66,8 @@ class TelemetryService:
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
             mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.gps_global_origin,
         }
+        if self.v.profile.name == "ardupilot":
+            self.encoders[mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT] = self.ekf_status_report
         self.streamable = set(self.encoders) - {mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
         self.defaults = dict(self.v.profile.default_rates_hz)
         self.interval_s: dict[int, float] = {
@@ -353,6 +355,16 @@ class TelemetryService:
         else:
             mode, total = int(in_mission), ex.total()
         return self.node.mav.mission_current_encode(ex.current, total, ex.state, mode)
+
+    def ekf_status_report(self) -> Any:
+        """ArduPilot's EKF summary: attitude, velocity and, with GPS, absolute position ok."""
+        flags = (
+            mav.EKF_ATTITUDE | mav.EKF_VELOCITY_HORIZ | mav.EKF_VELOCITY_VERT
+            | mav.EKF_POS_HORIZ_REL | mav.EKF_POS_VERT_ABS | mav.EKF_PRED_POS_HORIZ_REL
+        )
+        if self.v.gps_ok:
+            flags |= mav.EKF_POS_HORIZ_ABS | mav.EKF_PRED_POS_HORIZ_ABS
+        return self.node.mav.ekf_status_report_encode(flags, 0.02, 0.01, 0.01, 0.03, 0.0, 0.0)
 
     def system_time(self) -> Any:
         return self.node.mav.system_time_encode(
