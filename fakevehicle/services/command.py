@@ -1,9 +1,10 @@
 """Command microservice: COMMAND_LONG / COMMAND_INT → vehicle action → COMMAND_ACK.
 
 Every command addressed to this system (or broadcast, target 0) is answered with one
-COMMAND_ACK carrying the command id and the sender as target, never IN_PROGRESS. A resend
-(``confirmation`` > 0, or the same command again within 0.5 s wall) that arrives after the
-first one was executed gets the same result again without acting twice. Commands the vehicle
+COMMAND_ACK carrying the command id and the sender as target, never IN_PROGRESS. As on the
+real stacks there is no de-duplication: a resend (``confirmation`` > 0) is executed and
+acknowledged again; every command here is idempotent (arming an armed vehicle, entering the
+current mode, taking off while climbing are ACCEPTED without a second effect). Commands the vehicle
 does not know are UNSUPPORTED; DO_REPOSITION sent as COMMAND_LONG is UNSUPPORTED on ArduPilot
 (it needs the frame of COMMAND_INT). The legacy SET_MODE message changes the mode without an
 ACK.
@@ -22,8 +23,6 @@ from fakevehicle.vehicle import FORCE_ARM_MAGIC
 if TYPE_CHECKING:
     from fakevehicle.node import VehicleNode
 
-_RETRY_WINDOW_S = 0.5  # wall s: the same command again this soon is a resend
-_CONFIRMED_RETRY_WINDOW_S = 3.0  # wall s: a resend marked by confirmation > 0
 _INT_GLOBAL_FRAMES = {
     mav.MAV_FRAME_GLOBAL: False,
     mav.MAV_FRAME_GLOBAL_INT: False,
@@ -75,7 +74,6 @@ class CommandService:
     def __init__(self, node: VehicleNode) -> None:
         self.node = node
         self.v = node.vehicle
-        self._last: dict[tuple[int, str], tuple[float, int]] = {}  # (command, params) -> result
         self.table: dict[int, Callable[[_Cmd], int | None]] = {
             mav.MAV_CMD_COMPONENT_ARM_DISARM: self.arm_disarm,
             mav.MAV_CMD_NAV_TAKEOFF: self.takeoff,
@@ -114,25 +112,6 @@ class CommandService:
     # ---------------------------------------------------------------------------- dispatch
     def on_command(self, msg: Any, is_int: bool) -> None:
         cmd = _Cmd(msg, is_int)
-        wall = self.wall
-        key = (cmd.command, repr(cmd.p))
-        previous = self._last.get(key)
-        window = (
-            _CONFIRMED_RETRY_WINDOW_S if not is_int and msg.confirmation > 0 else _RETRY_WINDOW_S
-        )
-        retry = previous is not None and wall - previous[0] < window
-        if (
-            retry
-            and previous is not None
-            and cmd.command
-            not in (
-                mav.MAV_CMD_REQUEST_MESSAGE,
-                mav.MAV_CMD_GET_MESSAGE_INTERVAL,
-                mav.MAV_CMD_SET_MESSAGE_INTERVAL,
-            )
-        ):
-            self._ack(cmd, previous[1])
-            return
         handler = self.table.get(cmd.command)
         try:
             result = mav.MAV_RESULT_UNSUPPORTED if handler is None else handler(cmd)
@@ -140,9 +119,6 @@ class CommandService:
             result = mav.MAV_RESULT_DENIED  # NaN or absurd parameters
         if result is None:
             result = mav.MAV_RESULT_ACCEPTED
-        if len(self._last) > 64:
-            self._last.clear()
-        self._last[key] = (wall, result)
         self._ack(cmd, result)
 
     def _ack(self, cmd: _Cmd, result: int) -> None:

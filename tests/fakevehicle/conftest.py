@@ -90,6 +90,7 @@ class Gcs:
             dialect="ardupilotmega",
         )
         self.mav = self.link.mav
+        self.backlog: list[Any] = []  # messages skipped by wait(), newest last
 
     def heartbeat(self) -> None:
         self.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -99,18 +100,39 @@ class Gcs:
         msg_type: str | list[str],
         timeout_s: float = 5.0,
         cond: Callable[[Any], bool] | None = None,
+        backlog: bool = False,
     ) -> Any:
-        """The next message of ``msg_type`` matching ``cond``; fails the test on timeout."""
-        deadline = time.monotonic() + timeout_s
+        """The next message of ``msg_type`` matching ``cond``; fails the test on timeout.
+
+        With ``backlog``, messages that earlier waits skipped are searched first (oldest
+        first), e.g. a STATUSTEXT that arrived just before the COMMAND_ACK waited for.
+        """
         types = [msg_type] if isinstance(msg_type, str) else msg_type
+
+        def matches(msg: Any) -> bool:
+            return msg.get_type() in types and (cond is None or cond(msg))
+
+        if backlog:
+            for k, msg in enumerate(self.backlog):
+                if matches(msg):
+                    del self.backlog[: k + 1]
+                    return msg
+        deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            msg = self.link.recv_match(type=types, blocking=True, timeout=0.1)
-            if msg is not None and (cond is None or cond(msg)):
+            msg = self.link.recv_match(blocking=True, timeout=0.1)
+            if msg is None:
+                continue
+            if matches(msg):
                 return msg
+            self.backlog.append(msg)
+            if len(self.backlog) > 5000:
+                del self.backlog[:1000]
         pytest.fail(f"no {msg_type} within {timeout_s} s")
 
     def drain(self, seconds: float = 0.2) -> list[Any]:
-        out = []
+        """Everything received for ``seconds`` (also empties the backlog and socket queue)."""
+        out = self.backlog
+        self.backlog = []
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             msg = self.link.recv_match(blocking=True, timeout=0.05)
@@ -142,7 +164,8 @@ def vehicle_and_gcs(*flags: str, count: int = 1) -> Iterator[tuple[FakeVehiclePr
     gcs = Gcs(port)
     proc = FakeVehicleProcess(["--connect", f"udp://127.0.0.1:{port}", "--same-port", *flags], count)
     try:
-        gcs.wait("HEARTBEAT", 5.0)
+        # booted: system_status leaves MAV_STATE_BOOT
+        gcs.wait("HEARTBEAT", 10.0, lambda m: m.system_status != mavutil.mavlink.MAV_STATE_BOOT)
         yield proc, gcs, port
     finally:
         proc.stop()

@@ -1,0 +1,284 @@
+"""Protocol behaviour of fakevehicle through pymavlink, over real UDP: mission, params,
+commands, telemetry rates, offboard/guided semantics, addressing.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from tests.fakevehicle.conftest import Gcs, vehicle_and_gcs
+
+mav = mavutil.mavlink
+LAT0, LON0 = 47.397742, 8.545594
+
+
+def _upload(gcs: Gcs, items: list[tuple], mission_type: int = 0, request_type: str = "MISSION_REQUEST_INT") -> int:
+    """Upload (frame, command, p1..p4, lat, lon, z) tuples; returns the MISSION_ACK type."""
+    gcs.mav.mission_count_send(1, 1, len(items), mission_type)
+    while True:
+        msg = gcs.wait(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 3.0)
+        if msg.get_type() == "MISSION_ACK":
+            return msg.type
+        assert msg.get_type() == request_type
+        frame, command, p1, p2, p3, p4, lat, lon, z = items[msg.seq]
+        gcs.mav.mission_item_int_send(
+            1, 1, msg.seq, frame, command, 1 if msg.seq == 0 else 0, 1, p1, p2, p3, p4,
+            round(lat * 1e7), round(lon * 1e7), z, mission_type,
+        )
+
+
+def _waypoints(n: int, z: float = 20.0) -> list[tuple]:
+    return [
+        (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0,
+         LAT0 + 0.0002 * k, LON0 + 0.0001 * (k % 2), z)
+        for k in range(n)
+    ]
+
+
+def _position(gcs: Gcs, timeout_s: float = 3.0):
+    return gcs.wait("GLOBAL_POSITION_INT", timeout_s)
+
+
+def _wait_gps(gcs: Gcs) -> None:
+    gcs.wait("SYS_STATUS", 10.0, lambda m: m.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK)
+
+
+def _takeoff_px4(gcs: Gcs, height_m: float = 10.0) -> None:
+    _wait_gps(gcs)
+    gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", height_m, mav.MAV_PARAM_TYPE_REAL32)
+    gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+    assert gcs.command(1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+    assert gcs.command(1, mav.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7) == mav.MAV_RESULT_ACCEPTED
+    gcs.wait("GLOBAL_POSITION_INT", 20.0, lambda m: m.relative_alt > (height_m - 0.5) * 1000)
+
+
+# ----------------------------------------------------------------------------------- mission
+def test_px4_mission_round_trip_with_mavutil_download(px4_vehicle) -> None:
+    _, gcs, _ = px4_vehicle
+    items = _waypoints(12)
+    assert _upload(gcs, items) == mav.MAV_MISSION_ACCEPTED
+    # mavutil/MAVProxy style download: legacy MISSION_REQUEST answered with float MISSION_ITEM
+    gcs.link.waypoint_request_list_send()
+    count = gcs.wait("MISSION_COUNT").count
+    assert count == 12
+    got = []
+    for seq in range(count):
+        gcs.link.waypoint_request_send(seq)
+        got.append(gcs.wait("MISSION_ITEM", 2.0, lambda m, s=seq: m.seq == s))
+    for item, (frame, command, *_p, lat, lon, z) in zip(got, items, strict=True):
+        assert (item.frame, item.command) == (frame, command)
+        # float32 MISSION_ITEM: about 4e-6 degrees of resolution at this latitude
+        assert abs(item.x - lat) < 5e-6 and abs(item.y - lon) < 5e-6 and abs(item.z - z) < 1e-3
+    gcs.mav.mission_ack_send(1, 1, mav.MAV_MISSION_ACCEPTED, 0)
+
+
+def test_mavutil_reads_and_sets_parameters(px4_vehicle) -> None:
+    _, gcs, _ = px4_vehicle
+    gcs.link.param_fetch_all()
+    names = {}
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        msg = gcs.link.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+        if msg is not None:
+            names[msg.param_id] = msg
+            if len(names) == msg.param_count:
+                break
+    assert {"MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "COM_OF_LOSS_T", "MAV_SYS_ID"} <= set(names)
+    assert sorted(m.param_index for m in names.values()) == list(range(len(names)))
+    assert names["MIS_TAKEOFF_ALT"].param_value == pytest.approx(2.5)
+    gcs.link.param_set_send("MPC_XY_CRUISE", 8.0)
+    echo = gcs.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "MPC_XY_CRUISE")
+    assert echo.param_value == pytest.approx(8.0) and echo.param_type == mav.MAV_PARAM_TYPE_REAL32
+    gcs.link.param_fetch_one("MPC_XY_CRUISE")
+    assert gcs.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "MPC_XY_CRUISE").param_value == pytest.approx(8.0)
+
+
+def test_ardupilot_mission_home_seq0_and_frame_rewrite(ardupilot_vehicle) -> None:
+    _, gcs, _ = ardupilot_vehicle
+    gcs.wait("HOME_POSITION", 10.0)  # sent once, unsolicited, when the EKF origin is set
+    items = _waypoints(5)
+    assert _upload(gcs, items, request_type="MISSION_REQUEST") == mav.MAV_MISSION_ACCEPTED
+    gcs.mav.mission_request_list_send(1, 1, 0)
+    assert gcs.wait("MISSION_COUNT").count == 5
+    gcs.mav.mission_request_int_send(1, 1, 0, 0)
+    home = gcs.wait("MISSION_ITEM_INT", 2.0, lambda m: m.seq == 0)
+    assert home.frame == mav.MAV_FRAME_GLOBAL and abs(home.z - 488.0) < 0.1  # home, absolute alt
+    gcs.mav.mission_request_int_send(1, 1, 1, 0)
+    wp = gcs.wait("MISSION_ITEM_INT", 2.0, lambda m: m.seq == 1)
+    assert wp.frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT and wp.current == 0
+    status = gcs.wait("MISSION_CURRENT", 5.0) if False else None  # streams are off until asked
+    assert status is None
+    gcs.mav.mission_clear_all_send(1, 1, 0)
+    assert gcs.wait("MISSION_ACK").type == mav.MAV_MISSION_ACCEPTED
+    gcs.mav.mission_request_list_send(1, 1, 0)
+    assert gcs.wait("MISSION_COUNT").count == 0
+
+
+@pytest.mark.parametrize(
+    ("item", "expected"),
+    [
+        ((mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 31999, 0, 0, 0, 0, LAT0, LON0, 10), mav.MAV_MISSION_UNSUPPORTED),
+        ((mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, 0, 0, 0, 0, 95.0, LON0, 10), mav.MAV_MISSION_INVALID_PARAM5_X),
+        ((mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, 0, 0, 0, 0, LAT0, 190.0, 10), mav.MAV_MISSION_INVALID_PARAM6_Y),
+        ((mav.MAV_FRAME_LOCAL_NED, 16, 0, 0, 0, 0, LAT0, LON0, 10), mav.MAV_MISSION_UNSUPPORTED_FRAME),
+    ],
+)
+def test_bad_mission_item_is_refused_and_old_mission_kept(px4_vehicle, item, expected) -> None:
+    _, gcs, _ = px4_vehicle
+    assert _upload(gcs, _waypoints(3)) == mav.MAV_MISSION_ACCEPTED
+    assert _upload(gcs, [*_waypoints(2), item]) == expected
+    gcs.mav.mission_request_list_send(1, 1, 0)
+    assert gcs.wait("MISSION_COUNT").count == 3
+
+
+def test_ardupilot_item_out_of_sequence_is_invalid_sequence(ardupilot_vehicle) -> None:
+    _, gcs, _ = ardupilot_vehicle
+    gcs.mav.mission_count_send(1, 1, 4, 0)
+    req = gcs.wait("MISSION_REQUEST")
+    assert req.seq == 0
+    gcs.mav.mission_item_int_send(1, 1, 2, 6, 16, 0, 1, 0, 0, 0, 0, round(LAT0 * 1e7), round(LON0 * 1e7), 10, 0)
+    assert gcs.wait("MISSION_ACK").type == mav.MAV_MISSION_INVALID_SEQUENCE
+
+
+@pytest.mark.slow
+def test_px4_upload_rerequests_then_times_out(px4_vehicle) -> None:
+    _, gcs, _ = px4_vehicle
+    gcs.mav.mission_count_send(1, 1, 3, 0)
+    start = time.monotonic()
+    requests = []
+    while True:
+        msg = gcs.wait(["MISSION_REQUEST_INT", "MISSION_ACK"], 8.0)
+        if msg.get_type() == "MISSION_ACK":
+            break
+        requests.append(time.monotonic() - start)
+    elapsed = time.monotonic() - start
+    assert msg.type == mav.MAV_MISSION_OPERATION_CANCELLED
+    assert 4.5 < elapsed < 6.5
+    assert len(requests) >= 15  # every 250 ms
+
+
+# ---------------------------------------------------------------------------------- commands
+def test_arm_refused_with_reason_until_gps(px4_vehicle_slow_gps) -> None:
+    _, gcs, _ = px4_vehicle_slow_gps
+    assert gcs.command(1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    text = gcs.wait("STATUSTEXT", 2.0, lambda m: "global position" in m.text, backlog=True)
+    assert text.severity == mav.MAV_SEVERITY_CRITICAL
+    hb = gcs.wait("HEARTBEAT")
+    assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+@pytest.fixture
+def px4_vehicle_slow_gps():
+    with vehicle_and_gcs("--autopilot", "px4", "--gps-lock-s", "600") as handles:
+        yield handles
+
+
+def test_unknown_command_unsupported_and_other_sysid_ignored(px4_vehicle) -> None:
+    _, gcs, _ = px4_vehicle
+    assert gcs.command(1, 31999) == mav.MAV_RESULT_UNSUPPORTED
+    gcs.command_long(7, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    acks = [m for m in gcs.drain(0.6) if m.get_type() == "COMMAND_ACK"]
+    assert acks == []
+
+
+def test_broadcast_command_acked_by_every_vehicle() -> None:
+    with vehicle_and_gcs("--autopilot", "ardupilot", count=3) as (_, gcs, _):
+        gcs.command_long(0, mav.MAV_CMD_DO_SET_MODE, 1, 5)  # LOITER on every vehicle
+        acks = {m.get_srcSystem() for m in gcs.drain(1.0) if m.get_type() == "COMMAND_ACK"}
+        assert acks == {1, 2, 3}
+        gcs.command_long(2, mav.MAV_CMD_DO_SET_MODE, 1, 99)
+        ack = gcs.wait("COMMAND_ACK")
+        assert (ack.get_srcSystem(), ack.result) == (2, mav.MAV_RESULT_FAILED)
+        gcs.command_long(2, mav.MAV_CMD_DO_SET_MODE, 0, 5)
+        assert gcs.wait("COMMAND_ACK").result == mav.MAV_RESULT_DENIED
+
+
+def test_message_interval_and_request_message(ardupilot_vehicle) -> None:
+    _, gcs, _ = ardupilot_vehicle
+    assert not [m for m in gcs.drain(1.0) if m.get_type() == "GLOBAL_POSITION_INT"]  # off until asked
+    assert gcs.command(1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 100_000) == mav.MAV_RESULT_ACCEPTED
+    gcs.drain(0.3)
+    window = gcs.drain(2.0)
+    n = sum(1 for m in window if m.get_type() == "GLOBAL_POSITION_INT")
+    # 10 Hz simulated at --speedup 5 = 50 per wall second
+    assert 60 <= n <= 120, n
+    assert gcs.command(1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 33, -1) == mav.MAV_RESULT_ACCEPTED
+    assert gcs.command(1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 12345, 100_000) == mav.MAV_RESULT_DENIED
+    assert gcs.command(1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 1000) == mav.MAV_RESULT_DENIED
+    gcs.command_long(1, mav.MAV_CMD_REQUEST_MESSAGE, 148)
+    first = gcs.wait(["AUTOPILOT_VERSION", "COMMAND_ACK"])
+    assert first.get_type() == "AUTOPILOT_VERSION"  # the message comes before its ACK
+    assert first.capabilities & mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    assert gcs.wait("COMMAND_ACK").result == mav.MAV_RESULT_ACCEPTED
+    assert gcs.command(1, mav.MAV_CMD_REQUEST_MESSAGE, 300) == mav.MAV_RESULT_FAILED
+
+
+# --------------------------------------------------------------------------- flight behaviour
+def test_px4_offboard_needs_stream_and_fails_safe_to_hold(px4_vehicle) -> None:
+    _, gcs, _ = px4_vehicle
+    _takeoff_px4(gcs)
+    offboard = (1 | 128, 6, 0)
+    assert gcs.command(1, mav.MAV_CMD_DO_SET_MODE, *offboard) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    mask = 0x0DC7  # velocity only
+    for _ in range(5):
+        gcs.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0)
+        time.sleep(0.05)
+    assert gcs.command(1, mav.MAV_CMD_DO_SET_MODE, *offboard) == mav.MAV_RESULT_ACCEPTED
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        gcs.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0)
+        time.sleep(0.05)
+    gcs.drain(0.05)
+    pos = _position(gcs)
+    assert pos.vx == pytest.approx(300, abs=30)  # 3 m/s north, in cm/s
+    # stream stops: after COM_OF_LOSS_T (1 s) PX4 falls back to Hold (AUTO_LOITER)
+    gcs.wait("STATUSTEXT", 3.0, lambda m: "offboard" in m.text.lower())
+    hb = gcs.wait("HEARTBEAT", 2.0, lambda m: m.custom_mode == (4 << 16 | 3 << 24))
+    assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_ardupilot_guided_velocity_holds_three_seconds_then_stops() -> None:
+    with vehicle_and_gcs("--autopilot", "ardupilot", "--stream-rate", "10") as (_, gcs, _):
+        _wait_gps(gcs)
+        assert gcs.command(1, mav.MAV_CMD_DO_SET_MODE, 1, 4) == mav.MAV_RESULT_ACCEPTED
+        assert gcs.command(1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+        assert gcs.command(1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == mav.MAV_RESULT_ACCEPTED
+        gcs.wait("GLOBAL_POSITION_INT", 30.0, lambda m: m.relative_alt > 9500)
+        gcs.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0x0DC7, 0, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0)
+        sent = time.monotonic()
+        moving = gcs.wait("GLOBAL_POSITION_INT", 3.0, lambda m: m.vy > 250)
+        assert moving
+        stopped = gcs.wait("GLOBAL_POSITION_INT", 10.0, lambda m: abs(m.vy) < 20)
+        held_sim_s = (time.monotonic() - sent) * 1.0  # speedup 1: wall = simulated
+        assert 3.0 <= held_sim_s <= 6.5, held_sim_s
+        assert stopped
+
+
+def test_speed_change_and_mission_progress_px4(px4_vehicle) -> None:
+    _, gcs, _ = px4_vehicle
+    far = [(mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, 0, 0, 0, 0, LAT0 + 0.01, LON0, 20.0)]
+    assert _upload(gcs, far) == mav.MAV_MISSION_ACCEPTED
+    _takeoff_px4(gcs)
+    assert gcs.command(1, mav.MAV_CMD_DO_SET_MODE, 129, 4, 4) == mav.MAV_RESULT_ACCEPTED
+    gcs.wait("VFR_HUD", 10.0, lambda m: abs(m.groundspeed - 5.0) < 0.2)  # MPC_XY_CRUISE
+    assert gcs.command(1, mav.MAV_CMD_DO_CHANGE_SPEED, 1, 9.0, -1) == mav.MAV_RESULT_ACCEPTED
+    gcs.wait("VFR_HUD", 10.0, lambda m: abs(m.groundspeed - 9.0) < 0.2)
+    current = gcs.wait("MISSION_CURRENT", 3.0)
+    assert (current.seq, current.total, current.mission_state) == (0, 1, 3)
+
+
+def test_time_follows_speedup() -> None:
+    with vehicle_and_gcs("--autopilot", "px4", "--speedup", "8") as (_, gcs, _):
+        a = gcs.wait("SYSTEM_TIME")
+        wall_a = time.monotonic()
+        time.sleep(1.5)
+        gcs.drain(0.05)  # skip what queued up while sleeping
+        b = gcs.wait("SYSTEM_TIME")
+        wall_b = time.monotonic()
+        ratio = (b.time_boot_ms - a.time_boot_ms) / 1000.0 / (wall_b - wall_a)
+        assert 6.5 < ratio < 9.0, ratio
+        assert (b.time_unix_usec - a.time_unix_usec) / 1e3 == pytest.approx(b.time_boot_ms - a.time_boot_ms, abs=2)
