@@ -699,7 +699,7 @@ class Vehicle:
             "land": self.profile.land_mode,
             "hold": self.profile.hold_mode,
         }[action]
-        if self.mode != mode:
+        if self.mode != mode or action == "hold":  # a hold stops here, even if already holding
             self._enter_mode(mode, t)
 
     # ------------------------------------------------------------------------------ faults
