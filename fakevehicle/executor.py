@@ -89,14 +89,13 @@ class MissionExecutor:
         self.state = MISSION_STATE_ACTIVE
         self._phase = ""
         self._target = None
-        if self.v.profile.name == "ardupilot":
-            self.v.events.statustext(mav.MAV_SEVERITY_INFO, f"Mission: {self.current} WP")
+        text = self.v.profile.text("mission_enter", seq=self.current)
+        if text:
+            self.v.events.statustext(mav.MAV_SEVERITY_INFO, text)
 
     def on_leave(self) -> None:
         if self.state == MISSION_STATE_ACTIVE:
-            self.state = (
-                MISSION_STATE_PAUSED if self.v.profile.name == "px4" else MISSION_STATE_ACTIVE
-            )
+            self.state = self.v.profile.paused_mission_state
 
     # ---------------------------------------------------------------------------- stepping
     def step(self, t: float, wall: float) -> None:
@@ -121,7 +120,7 @@ class MissionExecutor:
 
     def _advance(self, item: StoredItem, t: float) -> None:
         v = self.v
-        if item.command in NAV_COMMANDS or v.profile.name == "px4":
+        if item.command in NAV_COMMANDS or v.profile.mission.reached_for_do_items:
             v.events.item_reached(item.seq)
         nxt = self.current + 1
         jumped = getattr(self, "_jump_to", None)
@@ -209,7 +208,7 @@ class MissionExecutor:
                 return True
             return False
         if not v.airborne:
-            if v.profile.name == "px4":  # PX4 takes off on its own before the first waypoint
+            if v.profile.mission.takes_off_in_mission:  # PX4 climbs before the first waypoint
                 height = max(v.params["MIS_TAKEOFF_ALT"], v.home_ned[2] - target[2])
                 v._start_takeoff(height, t)
                 self._phase = "auto-takeoff"

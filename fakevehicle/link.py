@@ -11,6 +11,7 @@ or truncated frame never corrupts the next one; undecodable bytes are counted an
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 from urllib.parse import urlsplit
@@ -74,10 +75,8 @@ class UdpEndpoint(asyncio.DatagramProtocol):
     def send_datagram(self, data: bytes, node: VehicleNode) -> None:
         if self.transport is None or self.peer is None or self.transport.is_closing():
             return
-        try:
+        with contextlib.suppress(OSError):
             self.transport.sendto(data, self.peer)
-        except OSError:
-            pass
 
     def decode(self, data: bytes) -> list[Any]:
         """Every valid MAVLink message in one datagram (the parser restarts per datagram)."""

@@ -129,9 +129,10 @@ def validate_item(item: StoredItem) -> int:
     if item.command not in ALLOWED.get(item.mission_type, frozenset()):
         return mav.MAV_MISSION_UNSUPPORTED
     needs_position = item.command in POSITIONAL or item.command in FENCE_COMMANDS | RALLY_COMMANDS
-    if needs_position or item.frame != mav.MAV_FRAME_MISSION:
-        if item.frame not in SUPPORTED_FRAMES:
-            return mav.MAV_MISSION_UNSUPPORTED_FRAME
+    if (
+        needs_position or item.frame != mav.MAV_FRAME_MISSION
+    ) and item.frame not in SUPPORTED_FRAMES:
+        return mav.MAV_MISSION_UNSUPPORTED_FRAME
     for index, value in enumerate((item.param1, item.param2, item.param3, item.param4)):
         if math.isinf(value):
             return mav.MAV_MISSION_INVALID_PARAM1 + index

@@ -9,6 +9,7 @@ flight logic write its controls before each step, then runs the services' period
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -139,8 +140,9 @@ class Simulation:
             self.vehicles.append(vehicle)
             self.nodes.append(node)
             lat, lon, alt = self.frame.to_geodetic(self.world.pos_ned[i])
-            local = "%s:%d" % endpoint.local_address
-            remote = "%s:%d" % endpoint.peer if endpoint.peer else "(first sender)"
+            host, port = endpoint.local_address
+            local = f"{host}:{port}"
+            remote = f"{endpoint.peer[0]}:{endpoint.peer[1]}" if endpoint.peer else "(first sender)"
             lines.append(
                 f"fakevehicle: vehicle {i} sysid {sysid} {o.autopilot} ready on udp {local} -> "
                 f"{remote}, home {float(lat):.7f},{float(lon):.7f},{float(alt):.1f}"
@@ -156,13 +158,13 @@ class Simulation:
         o = self.options
         if o.listen is not None:
             addr = (o.listen.host, o.listen.port + offset)
-            transport, endpoint = await loop.create_datagram_endpoint(
+            _, endpoint = await loop.create_datagram_endpoint(
                 lambda: UdpEndpoint(None, learn_peer=True), local_addr=addr
             )
         else:
             assert o.connect is not None
             peer = (o.connect.host, o.connect.port + offset)
-            transport, endpoint = await loop.create_datagram_endpoint(
+            _, endpoint = await loop.create_datagram_endpoint(
                 lambda: UdpEndpoint(peer, learn_peer=False), local_addr=("0.0.0.0", 0)
             )
         return endpoint
@@ -181,10 +183,8 @@ class Simulation:
             if delay < -1.0:  # far behind (overloaded): don't try to catch up in a burst
                 next_wall = time.monotonic()
                 delay = 0.0
-            try:
+            with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), timeout=max(delay, 0.0))
-            except TimeoutError:
-                pass
 
     def step_to(self, target_t: float) -> None:
         """Advance simulated time to ``target_t``; then periodic work."""

@@ -46,7 +46,6 @@ _ON_GROUND_M = 0.05  # height below which a descending vehicle has touched down
 _AIRBORNE_M = 0.5  # height above which a vehicle counts as flying
 _MAX_SETPOINT_SPEED_MPS = 100.0
 _MAX_SETPOINT_RANGE_M = 1.0e6
-FORCE_ARM_MAGIC = 2989.0  # param2 of COMPONENT_ARM_DISARM that skips checks (ArduPilot, PX4: 21196)
 
 
 class Events(Protocol):
@@ -167,15 +166,11 @@ class Vehicle:
         """Reasons arming is refused now, in the stack's words (empty = armable)."""
         reasons = []
         if not self.booted:
-            reasons.append("System not ready" if self.profile.name == "px4" else "Waiting for RC")
+            reasons.append(self.profile.text("not_booted"))
         if not self.gps_ok:
-            reasons.append(
-                "No valid global position estimate"
-                if self.profile.name == "px4"
-                else "Need Position Estimate"
-            )
+            reasons.append(self.profile.text("no_gps"))
         if self.battery_fraction() < 0.10:
-            reasons.append("Battery low" if self.profile.name == "px4" else "Battery 1 low")
+            reasons.append(self.profile.text("battery_low"))
         if self.crashed:
             reasons.append("Vehicle crashed")
         return reasons
@@ -185,15 +180,15 @@ class Vehicle:
         if self.armed:
             return ACCEPTED
         reasons = [] if force else self.prearm_failures()
-        if not force and self.profile.name == "ardupilot" and self.mode in ("AUTO", "RTL", "LAND"):
-            reasons.append("Mode not armable")
-        if not force and self.behaviour == SETPOINT and self.profile.setpoint_needs_stream():
-            if not self._setpoint_fresh(self.world_wall()):
-                reasons.append("Offboard setpoints not streaming")
+        if not force and self.mode in self.profile.unarmable_modes:
+            reasons.append(self.profile.text("unarmable_mode"))
+        needs_stream = self.behaviour == SETPOINT and self.profile.setpoint_needs_stream()
+        if not force and needs_stream and not self._setpoint_fresh(self.world_wall()):
+            reasons.append("Offboard setpoints not streaming")
         if reasons:
             for severity, text in self.profile.arm_refused_texts(reasons):
                 self.events.statustext(severity, text)
-            return FAILED if self.profile.name == "ardupilot" else TEMPORARILY_REJECTED
+            return self.profile.refused
         self.armed = True
         self.armed_at_s = t
         self.was_airborne = False
@@ -201,10 +196,7 @@ class Vehicle:
         self.home_ned = self.pos_ned.copy()
         self.home_set = True
         self.events.home_position()
-        self.events.statustext(
-            mav.MAV_SEVERITY_INFO,
-            "Arming motors" if self.profile.name == "ardupilot" else "Armed by external command",
-        )
+        self.events.statustext(mav.MAV_SEVERITY_INFO, self.profile.text("armed"))
         if self.behaviour == HOLD:
             self._hold_ned = None
         return ACCEPTED
@@ -214,7 +206,7 @@ class Vehicle:
             return ACCEPTED
         if self.airborne and not force:
             self.events.statustext(mav.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
-            return FAILED if self.profile.name == "ardupilot" else TEMPORARILY_REJECTED
+            return self.profile.refused
         self._disarm(reason or "Disarmed by external command")
         return ACCEPTED
 
@@ -224,9 +216,7 @@ class Vehicle:
         self._touchdown_t = None
         if self.airborne:  # forced disarm in the air: the vehicle falls
             self.world.ctrl[self.i] = CTRL_IDLE
-        self.events.statustext(
-            mav.MAV_SEVERITY_INFO, "Disarming motors" if self.profile.name == "ardupilot" else text
-        )
+        self.events.statustext(mav.MAV_SEVERITY_INFO, self.profile.text("disarmed") or text)
 
     def set_mode(self, mode: str, t: float, wall: float) -> int:
         """Switch to ``mode`` (a profile mode name); MAV_RESULT."""
@@ -240,12 +230,12 @@ class Vehicle:
         elif behaviour in (HOLD, MISSION, RTL, LAND, TAKEOFF) and not self.gps_ok and self.armed:
             why = "no position estimate"
         if behaviour == MISSION and self.armed and self.airborne and not self.executor.has_items():
-            why = "init failed" if self.profile.name == "ardupilot" else "no mission"
+            why = self.profile.text("no_mission")
         if why:
             self.events.statustext(
                 mav.MAV_SEVERITY_WARNING, self.profile.mode_refused_text(mode, why)
             )
-            return FAILED if self.profile.name == "ardupilot" else TEMPORARILY_REJECTED
+            return self.profile.refused
         self._enter_mode(mode, t)
         return ACCEPTED
 
@@ -267,12 +257,13 @@ class Vehicle:
 
     def takeoff(self, p7: float, t: float, wall: float) -> int:
         if not self.armed:
-            self.events.statustext(mav.MAV_SEVERITY_WARNING, "Takeoff denied: vehicle not armed")
-            return FAILED if self.profile.name == "ardupilot" else TEMPORARILY_REJECTED
-        if self.profile.name == "ardupilot" and self.mode != "GUIDED":
-            return FAILED
-        if not self.gps_ok:
-            return FAILED if self.profile.name == "ardupilot" else TEMPORARILY_REJECTED
+            text = self.profile.text("takeoff_disarmed")
+            if text:
+                self.events.statustext(mav.MAV_SEVERITY_WARNING, text)
+            return self.profile.refused
+        needs = self.profile.takeoff_needs_mode
+        if (needs is not None and self.mode != needs) or not self.gps_ok:
+            return self.profile.refused
         _, _, home_alt = self.home_geodetic()
         height = self.profile.takeoff_altitude_m(self.params, p7, home_alt)
         if self.mode != self.profile.takeoff_mode:
@@ -304,7 +295,7 @@ class Vehicle:
             if speed_mps != -1:
                 self.speed_override_mps = None
             return ACCEPTED
-        if self.profile.name == "ardupilot" and not self.armed:
+        if self.profile.speed_change_needs_armed and not self.armed:
             return FAILED
         self.speed_override_mps = min(speed_mps, float(self.world.max_speed_mps[self.i]))
         return ACCEPTED
@@ -324,13 +315,13 @@ class Vehicle:
     def reposition(self, lat: float, lon: float, alt: float | None, t: float) -> int:
         """Fly to a position and hold there (PX4 Hold / ArduPilot GUIDED target)."""
         if not self.armed or not self.airborne:
-            return FAILED if self.profile.name == "ardupilot" else TEMPORARILY_REJECTED
+            return self.profile.refused
         target = self.frame.to_ned(lat, lon, alt if alt is not None else 0.0)
         if alt is None or not math.isfinite(alt):
             target[2] = self.pos_ned[2]
-        if self.profile.name == "ardupilot":
-            if self.mode != "GUIDED":
-                self._enter_mode("GUIDED", t)
+        if self.profile.reposition_by_setpoint:
+            if self.mode != self.profile.setpoint_mode:
+                self._enter_mode(self.profile.setpoint_mode, t)
             self.setpoint = Setpoint(target, None, None, math.inf)
         else:
             self._enter_mode(self.profile.hold_mode, t)
@@ -339,7 +330,7 @@ class Vehicle:
 
     def mission_start(self, first: int, t: float, wall: float) -> int:
         if not self.executor.has_items():
-            return FAILED if self.profile.name == "ardupilot" else DENIED
+            return self.profile.start_without_mission
         if first > 0:
             self.executor.set_current(first)
         return self.set_mode(self.profile.mission_mode, t, wall)
@@ -350,7 +341,7 @@ class Vehicle:
         self.plan_ids[mission_type] = (self.plan_ids[mission_type] + 1) & 0x7FFFFFFF or 1
         if mission_type == mav.MAV_MISSION_TYPE_MISSION:
             self.executor.reset()
-            if self.profile.name == "ardupilot":
+            if "MIS_TOTAL" in self.params:
                 self.params["MIS_TOTAL"] = float(max(len(items), 1))
         elif mission_type == mav.MAV_MISSION_TYPE_FENCE:
             self.fence = Geofence(items, self.frame)
@@ -402,10 +393,7 @@ class Vehicle:
             return
         if not self.booted and t >= self.boot_s:
             self.booted = True
-            self.events.statustext(
-                mav.MAV_SEVERITY_INFO,
-                "ArduPilot Ready" if self.profile.name == "ardupilot" else "Ready for takeoff!",
-            )
+            self.events.statustext(mav.MAV_SEVERITY_INFO, self.profile.text("ready"))
         if not self.gps_ok and t >= self.gps_lock_s:
             self.gps_ok = True
             if not self.home_set:
@@ -602,10 +590,13 @@ class Vehicle:
     def _run_setpoint(self, t: float, wall: float) -> None:
         sp = self.setpoint
         w, i = self.world, self.i
-        if not self.airborne and (sp is None or sp.vel_ned is None or sp.vel_ned[2] >= 0):
-            if sp is None or sp.pos_ned is None or sp.pos_ned[2] >= self.pos_ned[2] - 0.5:
-                w.ctrl[i] = CTRL_IDLE
-                return
+        lifts_off = sp is not None and (
+            (sp.vel_ned is not None and sp.vel_ned[2] < 0)
+            or (sp.pos_ned is not None and sp.pos_ned[2] < self.pos_ned[2] - 0.5)
+        )
+        if not self.airborne and not lifts_off:
+            w.ctrl[i] = CTRL_IDLE
+            return
         if sp is None:
             self.hold_here()
             return
@@ -651,9 +642,10 @@ class Vehicle:
         if action is not None and level > self._battery_level:
             self._battery_level = level
             self.failsafe = "battery"
+            which = "critical" if level == 2 else "low"
             self.events.statustext(
                 mav.MAV_SEVERITY_CRITICAL,
-                f"Failsafe: battery {'critical' if level == 2 else 'low'} ({frac * 100:.0f}%), {action.upper()}",
+                f"Failsafe: battery {which} ({frac * 100:.0f}%), {action.upper()}",
             )
             self._failsafe_action(action, t)
         if not self.fence.empty and t - self._last_fence_check_t >= 0.2:
@@ -669,21 +661,10 @@ class Vehicle:
         self._check_link(t, wall)
 
     def _check_link(self, t: float, wall: float) -> None:
-        p = self.params
-        if self.profile.name == "px4":
-            enabled, timeout, action = (
-                int(p["NAV_DLL_ACT"]) != 0,
-                p["COM_DL_LOSS_T"],
-                {1: "hold", 2: "rtl", 3: "land"}.get(int(p["NAV_DLL_ACT"]), "rtl"),
-            )
-        else:
-            enabled, timeout, action = (
-                int(p["FS_GCS_ENABLE"]) != 0,
-                5.0,
-                {1: "rtl", 3: "rtl", 4: "rtl", 5: "land"}.get(int(p["FS_GCS_ENABLE"]), "rtl"),
-            )
-        if not enabled or self.last_gcs_heartbeat_wall is None:
+        failsafe = self.profile.gcs_loss_failsafe(self.params)
+        if failsafe is None or self.last_gcs_heartbeat_wall is None:
             return
+        timeout, action = failsafe
         lost = wall - self.last_gcs_heartbeat_wall > timeout
         if lost and not self._link_lost:
             self._link_lost = True

@@ -10,6 +10,7 @@ vehicle stops; RTL keeps the mode after the auto-disarm.
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -35,7 +36,7 @@ _CAPS = 0xFBEF  # observed on ArduCopter 4.7.0-dev: MISSION_INT, COMMAND_INT, FE
 class ArduPilotProfile(Profile):
     name = "ardupilot"
     mav_autopilot = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
-    modes = {
+    modes: ClassVar[dict[str, int]] = {
         "STABILIZE": 0,
         "ACRO": 1,
         "ALT_HOLD": 2,
@@ -50,7 +51,7 @@ class ArduPilotProfile(Profile):
         "BRAKE": 17,
         "SMART_RTL": 21,
     }
-    behaviours = {
+    behaviours: ClassVar[dict[str, str]] = {
         "STABILIZE": MANUAL,
         "ACRO": MANUAL,
         "ALT_HOLD": MANUAL,
@@ -76,16 +77,57 @@ class ArduPilotProfile(Profile):
     takeoff_mode = "GUIDED"
     setpoint_mode = "GUIDED"
     sysid_param = "MAV_SYSID"
+    refused = mav.MAV_RESULT_FAILED
+    force_arm_magic = 2989.0
+    texts: ClassVar[dict[str, str]] = {
+        "ready": "ArduPilot Ready",
+        "armed": "Arming motors",
+        "disarmed": "Disarming motors",
+        "not_booted": "Waiting for RC",
+        "no_gps": "Need Position Estimate",
+        "battery_low": "Battery 1 low",
+        "unarmable_mode": "Mode not armable",
+        "no_mission": "init failed",
+        "takeoff_disarmed": "",
+        "mission_enter": "Mission: {seq} WP",
+        "upload_while_booting": "Only 0 items are supported",
+        "float_item": "got MISSION_ITEM; GCS should send MISSION_ITEM_INT",
+        "float_request": "got MISSION_REQUEST; use MISSION_REQUEST_INT!",
+        "plan_received": "Flight plan received",
+        "upload_timeout": "Mission upload timeout",
+        "no_such_mode": "No such mode {mode}",
+    }
+    unarmable_modes = frozenset({"AUTO", "RTL", "LAND", "SMART_RTL"})
+    takeoff_needs_mode = "GUIDED"
+    speed_change_needs_armed = True
+    start_without_mission = mav.MAV_RESULT_FAILED
+    reposition_needs_command_int = True
+    reposition_by_setpoint = True
+    bad_arm_param_result = mav.MAV_RESULT_UNSUPPORTED
+    unknown_mode_result = mav.MAV_RESULT_FAILED
+    paused_mission_state = 3  # ArduPilot keeps reporting ACTIVE
+    extra_messages = frozenset({mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT})
+    min_interval_s = 0.0025  # SCHED_LOOP_RATE 400 Hz
+    deny_too_fast = True
+    vtol_state = mav.MAV_VTOL_STATE_MC
+    param_index_by_name = 65535
     mission = MissionQuirks(
         home_is_seq0=True,
         request_int=False,
         rerequest_s=1.0,
         upload_timeout_s=8.0,
         max_items=724,
+        nack_ends_upload=False,
+        ack_out_of_sequence=True,
+        refuse_upload_while_booting=True,
+        rewrite_download=True,
+        clear_refused_in_mission=True,
+        reached_for_do_items=False,
+        takes_off_in_mission=False,
     )
     capabilities = _CAPS
     flight_sw_version = (4 << 24) | (6 << 16) | (2 << 8) | 255  # 4.6.2 official
-    param_defs = {
+    param_defs: ClassVar[dict[str, ParamDef]] = {
         "MAV_SYSID": ParamDef(1, INT16),
         "MAV_GCS_SYSID": ParamDef(255, INT16),
         "WPNAV_SPEED": ParamDef(1000.0),
@@ -104,6 +146,7 @@ class ArduPilotProfile(Profile):
         "ARMING_CHECK": ParamDef(1, INT32),
         "FS_GCS_ENABLE": ParamDef(0, INT8),
         "FS_OPTIONS": ParamDef(16, INT32),
+        "FS_GCS_TIMEOUT": ParamDef(5.0),
         "GUID_TIMEOUT": ParamDef(3.0),
         "TKOFF_SLEW_TIME": ParamDef(2.0),
         "BATT_FS_LOW_ACT": ParamDef(2, INT8),  # stock 0 (none); swarms set 2 (RTL)
@@ -120,10 +163,10 @@ class ArduPilotProfile(Profile):
         "MAV1_EXTRA2": ParamDef(0, INT16),
         "MAV1_EXTRA3": ParamDef(0, INT16),
     }
-    default_rates_hz: dict[int, float] = {}  # Copter: every stream rate defaults to 0
+    default_rates_hz: ClassVar[dict[int, float]] = {}  # Copter: every stream rate defaults to 0
 
     # stream groups (REQUEST_DATA_STREAM) -> the messages we simulate in them
-    stream_groups = {
+    stream_groups: ClassVar[dict[int, tuple[int, ...]]] = {
         mav.MAV_DATA_STREAM_EXTENDED_STATUS: (
             mav.MAVLINK_MSG_ID_SYS_STATUS,
             mav.MAVLINK_MSG_ID_MISSION_CURRENT,
@@ -141,6 +184,10 @@ class ArduPilotProfile(Profile):
             mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
         ),
     }
+
+    def param_banner(self) -> list[str]:
+        major, minor = self.flight_sw_version >> 24, (self.flight_sw_version >> 16) & 0xFF
+        return [f"ArduCopter V{major}.{minor}.2 (fakeveh)", "Frame: QUAD/X"]
 
     def decode_set_mode(self, base_mode: float, p2: float, p3: float) -> str | None:
         if not int(nan_or(base_mode, 0)) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -219,6 +266,12 @@ class ArduPilotProfile(Profile):
         if fraction <= 0.20:
             return acts.get(int(params["BATT_FS_LOW_ACT"]))
         return None
+
+    def gcs_loss_failsafe(self, params: dict[str, float]) -> tuple[float, str] | None:
+        action = {1: "rtl", 2: "rtl", 3: "rtl", 4: "rtl", 5: "land"}.get(
+            int(params["FS_GCS_ENABLE"])
+        )
+        return None if action is None else (params["FS_GCS_TIMEOUT"], action)
 
     def fence_action(self, params: dict[str, float]) -> str | None:
         if int(params["FENCE_ENABLE"]) == 0:

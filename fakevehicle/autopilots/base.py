@@ -46,6 +46,13 @@ class MissionQuirks:
     rerequest_s: float  # re-send the current request after this much silence (wall s)
     upload_timeout_s: float  # abort an upload after this much silence (wall s)
     max_items: int  # storage per plan type
+    nack_ends_upload: bool = True  # PX4; ArduPilot keeps re-requesting after an error ACK
+    ack_out_of_sequence: bool = False  # ArduPilot answers an item ahead of time INVALID_SEQUENCE
+    refuse_upload_while_booting: bool = False  # ArduPilot: NO_SPACE before it is ready
+    rewrite_download: bool = False  # ArduPilot: non-INT frames, current 0, WAYPOINT param2 0
+    clear_refused_in_mission: bool = False  # ArduPilot refuses CLEAR_ALL while flying AUTO
+    reached_for_do_items: bool = True  # PX4 reports MISSION_ITEM_REACHED for every item
+    takes_off_in_mission: bool = True  # PX4 climbs on its own before the first waypoint
 
 
 class Profile:
@@ -69,6 +76,39 @@ class Profile:
     flight_sw_version: ClassVar[int]
     mav_type: ClassVar[int] = mav.MAV_TYPE_QUADROTOR
     sysid_param: ClassVar[str]
+    refused: ClassVar[int]  # MAV_RESULT of an action refused in the current state
+    force_arm_magic: ClassVar[float]  # COMPONENT_ARM_DISARM param2 that skips the checks
+    texts: ClassVar[dict[str, str]]  # the stack's wording; "" = says nothing
+    unarmable_modes: ClassVar[frozenset[str]] = frozenset()
+    takeoff_needs_mode: ClassVar[str | None] = None  # ArduPilot: NAV_TAKEOFF only in GUIDED
+    speed_change_needs_armed: ClassVar[bool] = False
+    start_without_mission: ClassVar[int] = mav.MAV_RESULT_DENIED
+    reposition_needs_command_int: ClassVar[bool] = False
+    reposition_by_setpoint: ClassVar[bool] = False  # ArduPilot: a GUIDED target; PX4: Hold there
+    bad_arm_param_result: ClassVar[int] = mav.MAV_RESULT_DENIED
+    unknown_mode_result: ClassVar[int] = mav.MAV_RESULT_DENIED
+    paused_mission_state: ClassVar[int] = 4  # MISSION_CURRENT state after leaving the mission
+    extra_messages: ClassVar[frozenset[int]] = frozenset()  # stack-specific telemetry messages
+    min_interval_s: ClassVar[float] = 0.002
+    deny_too_fast: ClassVar[bool] = False  # ArduPilot DENIES a too-fast SET_MESSAGE_INTERVAL
+    vtol_state: ClassVar[int] = mav.MAV_VTOL_STATE_UNDEFINED
+    params_bytewise: ClassVar[bool] = False  # PX4 sends integer params bytewise
+    param_index_by_name: ClassVar[int | None] = None  # ArduPilot answers by-name reads with 65535
+    stream_groups: ClassVar[dict[int, tuple[int, ...]]] = {}  # REQUEST_DATA_STREAM groups
+
+    def text(self, key: str, **values: object) -> str:
+        """The stack's wording for ``key`` (empty: the stack is silent)."""
+        return self.texts.get(key, "").format(**values)
+
+    def mission_current_fields(
+        self, has_items: bool, total: int, in_mission: bool, flying_auto: bool
+    ) -> tuple[int, int]:
+        """(total, mission_mode) as this stack fills MISSION_CURRENT."""
+        return total, int(in_mission)
+
+    def param_banner(self) -> list[str]:
+        """STATUSTEXT lines sent on PARAM_REQUEST_LIST."""
+        return []
 
     # ------------------------------------------------------------------ modes and identity
     def mode_name(self, custom_mode: int) -> str | None:
@@ -83,6 +123,12 @@ class Profile:
     def decode_set_mode(self, base_mode: float, p2: float, p3: float) -> str | None:
         """The mode a DO_SET_MODE (param1..3) asks for, or None if it names none."""
         raise NotImplementedError
+
+    def decode_custom_mode(self, base_mode: int, custom_mode: int) -> str | None:
+        """The mode a SET_MODE message (base_mode, custom_mode) asks for."""
+        if not base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return None
+        return self.mode_name(custom_mode)
 
     def base_mode(self, mode: str, armed: bool) -> int:
         raise NotImplementedError
@@ -151,6 +197,10 @@ class Profile:
 
     def low_battery_action(self, params: dict[str, float], fraction: float) -> str | None:
         """'rtl', 'land' or None for the battery ``fraction`` left."""
+        raise NotImplementedError
+
+    def gcs_loss_failsafe(self, params: dict[str, float]) -> tuple[float, str] | None:
+        """(timeout wall s, 'rtl'/'land'/'hold') when GCS heartbeats stop, or None (off)."""
         raise NotImplementedError
 
     def fence_action(self, params: dict[str, float]) -> str | None:

@@ -10,6 +10,7 @@ returns, lands and disarms (COM_DISARM_LAND).
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -44,7 +45,7 @@ _CAPS = 0xE8FF
 class Px4Profile(Profile):
     name = "px4"
     mav_autopilot = mav.MAV_AUTOPILOT_PX4
-    modes = {
+    modes: ClassVar[dict[str, int]] = {
         "MANUAL": _px4_mode(1),
         "ALTCTL": _px4_mode(2),
         "POSCTL": _px4_mode(3),
@@ -58,7 +59,7 @@ class Px4Profile(Profile):
         "OFFBOARD": _px4_mode(6),
         "STABILIZED": _px4_mode(7),
     }
-    behaviours = {
+    behaviours: ClassVar[dict[str, str]] = {
         "AUTO_READY": HOLD,
         "AUTO_LOITER": HOLD,
         "POSCTL": HOLD,
@@ -80,6 +81,20 @@ class Px4Profile(Profile):
     takeoff_mode = "AUTO_TAKEOFF"
     setpoint_mode = "OFFBOARD"
     sysid_param = "MAV_SYS_ID"
+    refused = mav.MAV_RESULT_TEMPORARILY_REJECTED
+    force_arm_magic = 21196.0
+    texts: ClassVar[dict[str, str]] = {
+        "ready": "Ready for takeoff!",
+        "armed": "Armed by external command",
+        "disarmed": "Disarmed by external command",
+        "not_booted": "System not ready",
+        "no_gps": "No valid global position estimate",
+        "battery_low": "Battery low",
+        "no_mission": "no mission",
+        "takeoff_disarmed": "Takeoff denied: vehicle not armed",
+        "upload_timeout": "Operation timeout",
+    }
+    params_bytewise = True
     mission = MissionQuirks(
         home_is_seq0=False,
         request_int=True,
@@ -89,7 +104,7 @@ class Px4Profile(Profile):
     )
     capabilities = _CAPS
     flight_sw_version = (1 << 24) | (15 << 16) | (4 << 8) | 255  # 1.15.4 release
-    param_defs = {
+    param_defs: ClassVar[dict[str, ParamDef]] = {
         "MAV_SYS_ID": ParamDef(1, INT32),
         "MIS_TAKEOFF_ALT": ParamDef(2.5),
         "MPC_XY_CRUISE": ParamDef(5.0),
@@ -117,7 +132,7 @@ class Px4Profile(Profile):
         "SYS_AUTOSTART": ParamDef(4001, INT32),
     }
     # mavlink_main.cpp configure_streams_to_default(), MAVLINK_MODE_NORMAL (UDP GCS link)
-    default_rates_hz = {
+    default_rates_hz: ClassVar[dict[int, float]] = {
         mav.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
         mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
         mav.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
@@ -131,6 +146,12 @@ class Px4Profile(Profile):
         mav.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
     }
 
+    def mission_current_fields(
+        self, has_items: bool, total: int, in_mission: bool, flying_auto: bool
+    ) -> tuple[int, int]:
+        # mission_mode 1 active (mission, takeoff, land), 2 suspended; total 65535 = no mission
+        return (total if has_items else 65535), (1 if in_mission or flying_auto else 2)
+
     def decode_set_mode(self, base_mode: float, p2: float, p3: float) -> str | None:
         if not int(nan_or(base_mode, 0)) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return None
@@ -139,6 +160,10 @@ class Px4Profile(Profile):
             sub = 3  # AUTO without a sub mode: PX4 goes to Hold
         want = _px4_mode(main, sub if main == _MAIN_AUTO else 0)
         return self.mode_name(want)
+
+    def decode_custom_mode(self, base_mode: int, custom_mode: int) -> str | None:
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        return self.decode_set_mode(float(base_mode), float(main), float(sub))
 
     def base_mode(self, mode: str, armed: bool) -> int:
         flags = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -227,6 +252,10 @@ class Px4Profile(Profile):
         if fraction <= params["BAT_LOW_THR"]:
             return "rtl" if act == 3 else None
         return None
+
+    def gcs_loss_failsafe(self, params: dict[str, float]) -> tuple[float, str] | None:
+        action = {1: "hold", 2: "rtl", 3: "land"}.get(int(params["NAV_DLL_ACT"]))
+        return None if action is None else (params["COM_DL_LOSS_T"], action)
 
     def fence_action(self, params: dict[str, float]) -> str | None:
         return {0: None, 1: None, 2: "hold", 3: "rtl", 4: "land", 5: "land"}.get(

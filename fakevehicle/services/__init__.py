@@ -1,4 +1,7 @@
-"""MAVLink microservices, one module each: heartbeat, telemetry, params, mission, command, offboard."""
+"""MAVLink microservices, one module each.
+
+heartbeat, telemetry, params, mission, command and offboard.
+"""
 
 from __future__ import annotations
 

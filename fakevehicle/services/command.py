@@ -18,8 +18,6 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from fakevehicle.vehicle import FORCE_ARM_MAGIC
-
 if TYPE_CHECKING:
     from fakevehicle.node import VehicleNode
 
@@ -125,27 +123,19 @@ class CommandService:
         self.node.send(self.node.mav.command_ack_encode(cmd.command, result, 0, 0, *cmd.src))
 
     def on_set_mode_message(self, msg: Any) -> None:
-        if self.v.profile.name == "px4":
-            main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
-            mode = self.v.profile.decode_set_mode(float(msg.base_mode), main, sub)
-        else:
-            mode = self.v.profile.decode_set_mode(float(msg.base_mode), float(msg.custom_mode), 0)
+        mode = self.v.profile.decode_custom_mode(msg.base_mode, msg.custom_mode)
         if mode is not None:
             self.v.set_mode(mode, self.t, self.wall)
 
     # ---------------------------------------------------------------------------- commands
     def arm_disarm(self, c: _Cmd) -> int:
         p1, p2 = c.p[0], c.p[1]
-        force = p2 in (FORCE_ARM_MAGIC, 21196.0)
+        force = p2 == self.v.profile.force_arm_magic
         if p1 == 1:
             return self.v.arm(self.t, force=force)
         if p1 == 0:
             return self.v.disarm(self.t, force=force)
-        return (
-            mav.MAV_RESULT_UNSUPPORTED
-            if self.v.profile.name == "ardupilot"
-            else mav.MAV_RESULT_DENIED
-        )
+        return self.v.profile.bad_arm_param_result
 
     def takeoff(self, c: _Cmd) -> int:
         return self.v.takeoff(c.p[6], self.t, self.wall)
@@ -167,10 +157,13 @@ class CommandService:
     def set_mode(self, c: _Cmd) -> int:
         mode = self.v.profile.decode_set_mode(c.p[0], c.p[1], c.p[2])
         if mode is None:
-            if self.v.profile.name == "ardupilot" and int(c.p[0]) & 1:
-                self.node.statustext(mav.MAV_SEVERITY_WARNING, f"No such mode {int(c.p[1])}")
-                return mav.MAV_RESULT_FAILED
-            return mav.MAV_RESULT_DENIED
+            custom_enabled = int(c.p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            if not custom_enabled:
+                return mav.MAV_RESULT_DENIED
+            text = self.v.profile.text("no_such_mode", mode=int(c.p[1]))
+            if text:
+                self.node.statustext(mav.MAV_SEVERITY_WARNING, text)
+            return self.v.profile.unknown_mode_result
         return self.v.set_mode(mode, self.t, self.wall)
 
     def mission_start(self, c: _Cmd) -> int:
@@ -199,7 +192,7 @@ class CommandService:
         return self.v.set_home(*pos)
 
     def reposition(self, c: _Cmd) -> int:
-        if not c.is_int and self.v.profile.name == "ardupilot":
+        if not c.is_int and self.v.profile.reposition_needs_command_int:
             return mav.MAV_RESULT_UNSUPPORTED
         pos = self._position(c)
         if pos is None:

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from fakevehicle.missionitems import INT_FRAMES, StoredItem, validate_item
+from fakevehicle.missionitems import StoredItem, validate_item
 
 if TYPE_CHECKING:
     from fakevehicle.node import VehicleNode
@@ -47,10 +47,8 @@ def _stored(msg: Any, is_int: bool) -> StoredItem:
     if is_int:
         x, y = int(msg.x), int(msg.y)
     else:
-        x = int(round(msg.x * 1e7)) if abs(msg.x) < 1e3 else 2**31 - 1
-        y = int(round(msg.y * 1e7)) if abs(msg.y) < 1e3 else 2**31 - 1
-        if msg.frame in _NON_INT_FRAME.values() or msg.frame == mav.MAV_FRAME_MISSION:
-            pass
+        x = round(msg.x * 1e7) if abs(msg.x) < 1e3 else 2**31 - 1
+        y = round(msg.y * 1e7) if abs(msg.y) < 1e3 else 2**31 - 1
     return StoredItem(
         seq=msg.seq,
         frame=msg.frame,
@@ -97,6 +95,11 @@ class MissionService:
     def wall(self) -> float:
         return self.node.clock.wall_s()
 
+    def _text(self, severity: int, key: str) -> None:
+        text = self.v.profile.text(key)
+        if text:
+            self.node.statustext(severity, text)
+
     def _ack(self, peer: tuple[int, int], result: int, mission_type: int) -> None:
         self.node.send(self.node.mav.mission_ack_encode(peer[0], peer[1], result, mission_type))
 
@@ -113,8 +116,8 @@ class MissionService:
         if self.upload is not None and self.upload.peer != peer:
             self._ack(peer, mav.MAV_MISSION_DENIED, mtype)
             return
-        if not self.v.booted and self.v.profile.name == "ardupilot":
-            self.node.statustext(mav.MAV_SEVERITY_WARNING, "Only 0 items are supported")
+        if not self.v.booted and self.quirks.refuse_upload_while_booting:
+            self._text(mav.MAV_SEVERITY_WARNING, "upload_while_booting")
             self._ack(peer, mav.MAV_MISSION_NO_SPACE, mtype)
             return
         if msg.count > self.quirks.max_items:
@@ -146,16 +149,14 @@ class MissionService:
             return
         if getattr(msg, "mission_type", 0) != up.mission_type:
             return
-        if not is_int and self.v.profile.name == "ardupilot" and msg.seq == 0:
-            self.node.statustext(
-                mav.MAV_SEVERITY_WARNING, "got MISSION_ITEM; GCS should send MISSION_ITEM_INT"
-            )
+        if not is_int and msg.seq == 0:
+            self._text(mav.MAV_SEVERITY_WARNING, "float_item")
         up.last_activity_wall = self.wall
         expected = len(up.items)
         if msg.seq < expected:
             return  # a duplicate of an item we already have
         if msg.seq > expected:
-            if self.v.profile.name == "ardupilot":
+            if self.quirks.ack_out_of_sequence:
                 self._ack(up.peer, mav.MAV_MISSION_INVALID_SEQUENCE, up.mission_type)
             return
         item = _stored(msg, is_int)
@@ -166,7 +167,7 @@ class MissionService:
             result = mav.MAV_MISSION_ACCEPTED  # ArduPilot replaces seq 0 with home anyway
         if result != mav.MAV_MISSION_ACCEPTED:
             self._ack(up.peer, result, up.mission_type)
-            if self.v.profile.name != "ardupilot":
+            if self.quirks.nack_ends_upload:
                 self.upload = None
             return
         up.items.append(item)
@@ -174,8 +175,8 @@ class MissionService:
             self.upload = None
             self._commit(up.mission_type, up.items)
             self._ack(up.peer, mav.MAV_MISSION_ACCEPTED, up.mission_type)
-            if self.v.profile.name == "ardupilot" and up.mission_type == 0:
-                self.node.statustext(mav.MAV_SEVERITY_INFO, "Flight plan received")
+            if up.mission_type == mav.MAV_MISSION_TYPE_MISSION:
+                self._text(mav.MAV_SEVERITY_INFO, "plan_received")
             return
         self._request(len(up.items))
 
@@ -191,8 +192,7 @@ class MissionService:
         if wall - up.last_activity_wall > self.quirks.upload_timeout_s:
             self.upload = None
             self._ack(up.peer, mav.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)
-            if self.v.profile.name == "ardupilot":
-                self.node.statustext(mav.MAV_SEVERITY_WARNING, "Mission upload timeout")
+            self._text(mav.MAV_SEVERITY_WARNING, "upload_timeout")
             return
         if wall - up.last_request_wall >= self.quirks.rerequest_s:
             self._request(len(up.items))
@@ -217,8 +217,8 @@ class MissionService:
     def _download_item(self, mission_type: int, seq: int) -> StoredItem:
         v = self.v
         items = v.plans[mission_type]
-        ardupilot = self.v.profile.name == "ardupilot"
-        if ardupilot and mission_type == mav.MAV_MISSION_TYPE_MISSION and seq == 0:
+        rewrite = self.quirks.rewrite_download
+        if self.quirks.home_is_seq0 and mission_type == mav.MAV_MISSION_TYPE_MISSION and seq == 0:
             lat, lon, alt = v.home_geodetic() if v.home_set else (0.0, 0.0, 0.0)
             return StoredItem(
                 0,
@@ -230,13 +230,13 @@ class MissionService:
                 0.0,
                 0.0,
                 0.0,
-                int(round(lat * 1e7)),
-                int(round(lon * 1e7)),
+                round(lat * 1e7),
+                round(lon * 1e7),
                 alt,
                 0,
             )
         item = items[seq]
-        if not ardupilot:
+        if not rewrite:
             current = 1 if mission_type == 0 and seq == v.executor.current else 0
             return StoredItem(**{**item.__dict__, "current": current})
         frame = _NON_INT_FRAME.get(item.frame, item.frame)
@@ -273,11 +273,9 @@ class MissionService:
                 )
             )
             return
-        if self.v.profile.name == "ardupilot" and msg.seq == 0:
-            self.node.statustext(
-                mav.MAV_SEVERITY_WARNING, "got MISSION_REQUEST; use MISSION_REQUEST_INT!"
-            )
-        x, y = (item.x / 1e7, item.y / 1e7) if item.frame not in INT_FRAMES or True else (0, 0)
+        if msg.seq == 0:
+            self._text(mav.MAV_SEVERITY_WARNING, "float_request")
+        x, y = item.x / 1e7, item.y / 1e7
         self.node.send(
             self.node.mav.mission_item_encode(
                 peer[0],
@@ -308,7 +306,7 @@ class MissionService:
             return
         v = self.v
         if (
-            v.profile.name == "ardupilot"
+            self.quirks.clear_refused_in_mission
             and mav.MAV_MISSION_TYPE_MISSION in types
             and v.armed
             and v.behaviour == "mission"

@@ -45,7 +45,7 @@ class ParamsService:
         self.node = node
         self.v = node.vehicle
         self.names = sorted(self.v.profile.param_defs)
-        self.bytewise = self.v.profile.name == "px4"
+        self.bytewise = self.v.profile.params_bytewise
 
     def handlers(self) -> dict[str, Callable[[Any], None]]:
         return {
@@ -85,16 +85,14 @@ class ParamsService:
         )
 
     def on_request_list(self, msg: Any) -> None:
-        if self.v.profile.name == "ardupilot":
-            p = self.v.profile
-            major, minor = p.flight_sw_version >> 24, (p.flight_sw_version >> 16) & 0xFF
-            self.node.statustext(mav.MAV_SEVERITY_INFO, f"ArduCopter V{major}.{minor}.2 (fakeveh)")
-            self.node.statustext(mav.MAV_SEVERITY_INFO, "Frame: QUAD/X")
+        for line in self.v.profile.param_banner():
+            self.node.statustext(mav.MAV_SEVERITY_INFO, line)
         for index, name in enumerate(self.names):
             self.send_value(name, index)
 
     def _index_reply(self, name: str) -> int:
-        return 65535 if self.v.profile.name == "ardupilot" else self.names.index(name)
+        fixed = self.v.profile.param_index_by_name
+        return self.names.index(name) if fixed is None else fixed
 
     def on_request_read(self, msg: Any) -> None:
         if msg.param_index >= 0:

@@ -36,7 +36,6 @@ _SENSORS = (
     | mav.MAV_SYS_STATUS_AHRS
     | mav.MAV_SYS_STATUS_SENSOR_BATTERY
 )
-_MIN_INTERVAL_S = {"px4": 0.002, "ardupilot": 0.0025}  # faster requests are DENIED (ArduPilot)
 
 
 def _u16(value: float) -> int:
@@ -66,8 +65,9 @@ class TelemetryService:
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
             mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.gps_global_origin,
         }
-        if self.v.profile.name == "ardupilot":
-            self.encoders[mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT] = self.ekf_status_report
+        optional = {mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT: self.ekf_status_report}
+        for msg_id in self.v.profile.extra_messages:
+            self.encoders[msg_id] = optional[msg_id]
         self.streamable = set(self.encoders) - {mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
         self.defaults = dict(self.v.profile.default_rates_hz)
         self.interval_s: dict[int, float] = {
@@ -114,13 +114,14 @@ class TelemetryService:
                 self.interval_s.pop(msg_id, None)
             return mav.MAV_RESULT_ACCEPTED
         interval = interval_us / 1e6
-        if interval < _MIN_INTERVAL_S[self.v.profile.name]:
-            if self.v.profile.name == "ardupilot":
+        fastest = self.v.profile.min_interval_s
+        if interval < fastest:
+            if self.v.profile.deny_too_fast:
                 self.node.statustext(
                     mav.MAV_SEVERITY_WARNING, f"Requested rate for message ID {msg_id} too fast"
                 )
                 return mav.MAV_RESULT_DENIED
-            interval = _MIN_INTERVAL_S["px4"]
+            interval = fastest
         self.interval_s[msg_id] = interval
         self.next_due[msg_id] = 0.0
         return mav.MAV_RESULT_ACCEPTED
@@ -133,13 +134,13 @@ class TelemetryService:
 
     def start_all_groups(self, rate_hz: float) -> None:
         """Every stream group at ``rate_hz`` (ArduPilot with its SRn_/MAVn_ rates configured)."""
-        for group_msgs in getattr(self.v.profile, "stream_groups", {}).values():
+        for group_msgs in self.v.profile.stream_groups.values():
             for mid in group_msgs:
                 self.interval_s[mid] = 1.0 / rate_hz
         self.interval_s.setdefault(mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1.0 / rate_hz)
 
     def on_request_data_stream(self, msg: Any) -> None:
-        groups = getattr(self.v.profile, "stream_groups", None)
+        groups = self.v.profile.stream_groups
         if not groups:
             return  # PX4 does not implement REQUEST_DATA_STREAM
         if msg.req_stream_id == mav.MAV_DATA_STREAM_ALL:
@@ -187,7 +188,7 @@ class TelemetryService:
             120,
             int(volts * 1000),
             int(amps * 100),
-            int(round(frac * 100)),
+            round(frac * 100),
             drop,
             0,
             0,
@@ -302,16 +303,13 @@ class TelemetryService:
             int(amps * 100),
             used_mah,
             int(used_wh * 36),
-            int(round(frac * 100)),
+            round(frac * 100),
         )
 
     def extended_sys_state(self) -> Any:
-        vtol = (
-            mav.MAV_VTOL_STATE_MC
-            if self.v.profile.name == "ardupilot"
-            else mav.MAV_VTOL_STATE_UNDEFINED
+        return self.node.mav.extended_sys_state_encode(
+            self.v.profile.vtol_state, self.v.landed_state
         )
-        return self.node.mav.extended_sys_state_encode(vtol, self.v.landed_state)
 
     def home_position(self) -> Any:
         v = self.v
@@ -348,19 +346,20 @@ class TelemetryService:
     def mission_current(self) -> Any:
         v = self.v
         ex = v.executor
-        in_mission = v.behaviour == "mission"
-        if v.profile.name == "px4":  # 1 active, 2 suspended; total 65535 without a mission
-            mode = 1 if in_mission or v.behaviour in ("takeoff", "land") else 2
-            total = ex.total() if ex.has_items() else 65535
-        else:
-            mode, total = int(in_mission), ex.total()
+        total, mode = v.profile.mission_current_fields(
+            ex.has_items(), ex.total(), v.behaviour == "mission", v.behaviour in ("takeoff", "land")
+        )
         return self.node.mav.mission_current_encode(ex.current, total, ex.state, mode)
 
     def ekf_status_report(self) -> Any:
         """ArduPilot's EKF summary: attitude, velocity and, with GPS, absolute position ok."""
         flags = (
-            mav.EKF_ATTITUDE | mav.EKF_VELOCITY_HORIZ | mav.EKF_VELOCITY_VERT
-            | mav.EKF_POS_HORIZ_REL | mav.EKF_POS_VERT_ABS | mav.EKF_PRED_POS_HORIZ_REL
+            mav.EKF_ATTITUDE
+            | mav.EKF_VELOCITY_HORIZ
+            | mav.EKF_VELOCITY_VERT
+            | mav.EKF_POS_HORIZ_REL
+            | mav.EKF_POS_VERT_ABS
+            | mav.EKF_PRED_POS_HORIZ_REL
         )
         if self.v.gps_ok:
             flags |= mav.EKF_POS_HORIZ_ABS | mav.EKF_PRED_POS_HORIZ_ABS

@@ -22,15 +22,21 @@ LAT0, LON0 = 47.397742, 8.545594
 def _fly_up(gcs: Gcs, sysid: int = 1, height_m: float = 10.0) -> None:
     """PX4: arm and take off to ``height_m`` above home."""
     gcs.wait(
-        "SYS_STATUS", 10.0,
-        lambda m: m.get_srcSystem() == sysid
-        and m.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK,
+        "SYS_STATUS",
+        10.0,
+        lambda m: (
+            m.get_srcSystem() == sysid
+            and m.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
+        ),
     )
     gcs.mav.param_set_send(sysid, 1, b"MIS_TAKEOFF_ALT", height_m, mav.MAV_PARAM_TYPE_REAL32)
     assert gcs.command(sysid, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
-    assert gcs.command(sysid, mav.MAV_CMD_NAV_TAKEOFF, *[float("nan")] * 7) == mav.MAV_RESULT_ACCEPTED
+    assert (
+        gcs.command(sysid, mav.MAV_CMD_NAV_TAKEOFF, *[float("nan")] * 7) == mav.MAV_RESULT_ACCEPTED
+    )
     gcs.wait(
-        "GLOBAL_POSITION_INT", 20.0,
+        "GLOBAL_POSITION_INT",
+        20.0,
         lambda m: m.get_srcSystem() == sysid and m.relative_alt > (height_m - 0.5) * 1000,
     )
 
@@ -38,7 +44,12 @@ def _fly_up(gcs: Gcs, sysid: int = 1, height_m: float = 10.0) -> None:
 def test_control_channel_crash_battery_cut_and_link_settings() -> None:
     control = free_udp_ports(1)
     with vehicle_and_gcs(
-        "--autopilot", "px4", "--speedup", "5", "--control", f"udp://127.0.0.1:{control}",
+        "--autopilot",
+        "px4",
+        "--speedup",
+        "5",
+        "--control",
+        f"udp://127.0.0.1:{control}",
         count=3,
     ) as (_, gcs, _):
         status = send_control("127.0.0.1", control, {"op": "status"})
@@ -47,10 +58,15 @@ def test_control_channel_crash_battery_cut_and_link_settings() -> None:
         # battery failure in flight -> the low-battery failsafe returns and lands
         _fly_up(gcs, 2)
         assert send_control("127.0.0.1", control, {"op": "battery_fail", "sysid": 2})["ok"]
-        gcs.wait("STATUSTEXT", 5.0, lambda m: m.get_srcSystem() == 2 and "battery" in m.text.lower())
         gcs.wait(
-            "HEARTBEAT", 5.0,
-            lambda m: m.get_srcSystem() == 2 and m.custom_mode in (4 << 16 | 5 << 24, 4 << 16 | 6 << 24),
+            "STATUSTEXT", 5.0, lambda m: m.get_srcSystem() == 2 and "battery" in m.text.lower()
+        )
+        gcs.wait(
+            "HEARTBEAT",
+            5.0,
+            lambda m: (
+                m.get_srcSystem() == 2 and m.custom_mode in (4 << 16 | 5 << 24, 4 << 16 | 6 << 24)
+            ),
         )
 
         # link cut: vehicle 3 is silent for the cut, then talks again
@@ -86,9 +102,16 @@ def test_control_channel_crash_battery_cut_and_link_settings() -> None:
 def test_scheduled_crash_flag_and_jsonl_truth_log(tmp_path: Path) -> None:
     truth = tmp_path / "truth.jsonl"
     with vehicle_and_gcs(
-        "--autopilot", "px4", "--speedup", "5", "--crash", "2@4", "--truth-log", str(truth),
+        "--autopilot",
+        "px4",
+        "--speedup",
+        "5",
+        "--crash",
+        "2@4",
+        "--truth-log",
+        str(truth),
         count=2,
-    ) as (proc, gcs, _):
+    ) as (_, gcs, _):
         time.sleep(1.5)  # 7.5 simulated s
         gcs.drain(0.1)
         window = gcs.drain(1.0)
@@ -111,17 +134,40 @@ def test_geofence_exclusion_breach_triggers_hold() -> None:
             req = gcs.wait("MISSION_REQUEST_INT")
             n, e = corners[req.seq]
             gcs.mav.mission_item_int_send(
-                1, 1, req.seq, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
-                0, 1, 4, 0, 0, 0, round((LAT0 + n * d_lat) * 1e7), round((LON0 + e * d_lon) * 1e7),
-                0, mav.MAV_MISSION_TYPE_FENCE,
+                1,
+                1,
+                req.seq,
+                mav.MAV_FRAME_GLOBAL,
+                mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+                0,
+                1,
+                4,
+                0,
+                0,
+                0,
+                round((LAT0 + n * d_lat) * 1e7),
+                round((LON0 + e * d_lon) * 1e7),
+                0,
+                mav.MAV_MISSION_TYPE_FENCE,
             )
         assert gcs.wait("MISSION_ACK").type == mav.MAV_MISSION_ACCEPTED
         _fly_up(gcs)
         # fly north through the zone with a reposition
         target = round((LAT0 + 120 * d_lat) * 1e7)
         gcs.mav.command_int_send(
-            1, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0,
-            -1, 1, 0, float("nan"), target, round(LON0 * 1e7), 10,
+            1,
+            1,
+            mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mav.MAV_CMD_DO_REPOSITION,
+            0,
+            0,
+            -1,
+            1,
+            0,
+            float("nan"),
+            target,
+            round(LON0 * 1e7),
+            10,
         )
         gcs.wait("STATUSTEXT", 15.0, lambda m: "geofence" in m.text.lower())
         stopped = gcs.wait("GLOBAL_POSITION_INT", 10.0, lambda m: abs(m.vx) < 10)
@@ -183,7 +229,9 @@ def test_bad_vehicle_config_is_one_line(tmp_path: Path, text: str, expect: str) 
     path.write_text(text)
     run = subprocess.run(
         [sys.executable, "-m", "fakevehicle", "--count", "2", "--config", str(path)],
-        capture_output=True, text=True, timeout=20,
+        capture_output=True,
+        text=True,
+        timeout=20,
     )
     assert run.returncode == 2
     assert run.stderr.count("\n") == 1 and expect in run.stderr, run.stderr

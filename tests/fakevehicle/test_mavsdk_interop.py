@@ -46,8 +46,19 @@ def _lawnmower(count: int, first_seq: int, frame: int) -> list[MissionItem]:
         seq = first_seq + k
         items.append(
             MissionItem(
-                seq, frame, 16, 1 if seq == 0 else 0, 1, 0.0, 0.0, 0.0, float("nan"),
-                round(lat * 1e7), round(lon * 1e7), 15.0, 0,
+                seq,
+                frame,
+                16,
+                1 if seq == 0 else 0,
+                1,
+                0.0,
+                0.0,
+                0.0,
+                float("nan"),
+                round(lat * 1e7),
+                round(lon * 1e7),
+                15.0,
+                0,
             )
         )
     return items
@@ -57,15 +68,30 @@ def _mission(autopilot: str) -> list[MissionItem]:
     if autopilot == "px4":
         return _lawnmower(20, 0, 6)  # GLOBAL_RELATIVE_ALT_INT
     lat, lon, alt = HOME
-    home = MissionItem(0, 0, 16, 1, 1, 0.0, 0.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), alt, 0)
+    home = MissionItem(
+        0, 0, 16, 1, 1, 0.0, 0.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), alt, 0
+    )
     return [home, *_lawnmower(19, 1, 3)]  # ArduPilot: seq 0 is home; it stores frame 3
 
 
 def _same(a: MissionItem, b: MissionItem, autopilot: str) -> bool:
     def fields(m: MissionItem) -> tuple:
-        params = tuple(0.0 if math.isnan(p) else round(p, 4) for p in (m.param1, m.param2, m.param3, m.param4))
+        params = tuple(
+            0.0 if math.isnan(p) else round(p, 4) for p in (m.param1, m.param2, m.param3, m.param4)
+        )
         current = m.current if autopilot == "px4" else 0  # ArduPilot downloads current=0
-        return (m.seq, m.frame, m.command, current, m.autocontinue, params, m.x, m.y, round(m.z, 2), m.mission_type)
+        return (
+            m.seq,
+            m.frame,
+            m.command,
+            current,
+            m.autocontinue,
+            params,
+            m.x,
+            m.y,
+            round(m.z, 2),
+            m.mission_type,
+        )
 
     return fields(a) == fields(b)
 
@@ -84,9 +110,16 @@ async def _fly(autopilot: str, truth_path: Path) -> dict:
     port = free_udp_ports(1)
     proc = FakeVehicleProcess(
         [
-            "--autopilot", autopilot, "--connect", f"udp://127.0.0.1:{port}",
-            "--speedup", str(SPEEDUP), "--truth-log", str(truth_path),
-            "--home", ",".join(str(x) for x in HOME),
+            "--autopilot",
+            autopilot,
+            "--connect",
+            f"udp://127.0.0.1:{port}",
+            "--speedup",
+            str(SPEEDUP),
+            "--truth-log",
+            str(truth_path),
+            "--home",
+            ",".join(str(x) for x in HOME),
         ]
     )
     mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
@@ -152,9 +185,7 @@ async def _fly(autopilot: str, truth_path: Path) -> dict:
         start = await tel.position()
         await offboard.set_velocity_ned(VelocityNedYaw(0.0, 4.0, 0.0, 90.0))
         await offboard.start()
-        await _until(
-            lambda: _is_mode(tel, FlightMode.OFFBOARD), 3.0, "flight mode OFFBOARD"
-        )
+        await _until(lambda: _is_mode(tel, FlightMode.OFFBOARD), 3.0, "flight mode OFFBOARD")
         await asyncio.sleep(1.5)
         moved = await tel.position()
         await offboard.stop()
@@ -168,10 +199,7 @@ async def _fly(autopilot: str, truth_path: Path) -> dict:
         await action.return_to_launch()
 
         async def landed_and_disarmed():
-            return (
-                not await tel.armed()
-                and await tel.landed_state() == LandedState.ON_GROUND
-            )
+            return not await tel.armed() and await tel.landed_state() == LandedState.ON_GROUND
 
         await _until(landed_and_disarmed, 60.0, "landed and disarmed after RTL")
         end = await tel.position()
@@ -200,7 +228,7 @@ def test_mavsdk_flies_fakevehicle(autopilot: str, tmp_path: Path) -> None:
     rows = list(csv.DictReader(truth_path.open()))
     assert len(rows) > 100
     last = rows[-1]
-    lat, lon, rel = seen["end"]
+    lat, _, rel = seen["end"]
     assert abs(float(last["lat"]) - lat) * M_PER_DEG_LAT < 0.5
     assert abs(float(last["alt"]) - HOME[2] - rel) < 0.5
     assert last["armed"] == "0"

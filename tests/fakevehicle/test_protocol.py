@@ -16,7 +16,9 @@ mav = mavutil.mavlink
 LAT0, LON0 = 47.397742, 8.545594
 
 
-def _upload(gcs: Gcs, items: list[tuple], mission_type: int = 0, request_type: str = "MISSION_REQUEST_INT") -> int:
+def _upload(
+    gcs: Gcs, items: list[tuple], mission_type: int = 0, request_type: str = "MISSION_REQUEST_INT"
+) -> int:
     """Upload (frame, command, p1..p4, lat, lon, z) tuples; returns the MISSION_ACK type."""
     gcs.mav.mission_count_send(1, 1, len(items), mission_type)
     while True:
@@ -26,15 +28,37 @@ def _upload(gcs: Gcs, items: list[tuple], mission_type: int = 0, request_type: s
         assert msg.get_type() == request_type
         frame, command, p1, p2, p3, p4, lat, lon, z = items[msg.seq]
         gcs.mav.mission_item_int_send(
-            1, 1, msg.seq, frame, command, 1 if msg.seq == 0 else 0, 1, p1, p2, p3, p4,
-            round(lat * 1e7), round(lon * 1e7), z, mission_type,
+            1,
+            1,
+            msg.seq,
+            frame,
+            command,
+            1 if msg.seq == 0 else 0,
+            1,
+            p1,
+            p2,
+            p3,
+            p4,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            z,
+            mission_type,
         )
 
 
 def _waypoints(n: int, z: float = 20.0) -> list[tuple]:
     return [
-        (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0,
-         LAT0 + 0.0002 * k, LON0 + 0.0001 * (k % 2), z)
+        (
+            mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mav.MAV_CMD_NAV_WAYPOINT,
+            0,
+            0,
+            0,
+            0,
+            LAT0 + 0.0002 * k,
+            LON0 + 0.0001 * (k % 2),
+            z,
+        )
         for k in range(n)
     ]
 
@@ -44,7 +68,11 @@ def _position(gcs: Gcs, timeout_s: float = 3.0):
 
 
 def _wait_gps(gcs: Gcs) -> None:
-    gcs.wait("SYS_STATUS", 10.0, lambda m: m.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK)
+    gcs.wait(
+        "SYS_STATUS",
+        10.0,
+        lambda m: m.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK,
+    )
 
 
 def _takeoff_px4(gcs: Gcs, height_m: float = 10.0) -> None:
@@ -94,7 +122,9 @@ def test_mavutil_reads_and_sets_parameters(px4_vehicle) -> None:
     echo = gcs.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "MPC_XY_CRUISE")
     assert echo.param_value == pytest.approx(8.0) and echo.param_type == mav.MAV_PARAM_TYPE_REAL32
     gcs.link.param_fetch_one("MPC_XY_CRUISE")
-    assert gcs.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "MPC_XY_CRUISE").param_value == pytest.approx(8.0)
+    assert gcs.wait(
+        "PARAM_VALUE", 2.0, lambda m: m.param_id == "MPC_XY_CRUISE"
+    ).param_value == pytest.approx(8.0)
 
 
 def test_ardupilot_mission_home_seq0_and_frame_rewrite(ardupilot_vehicle) -> None:
@@ -121,10 +151,22 @@ def test_ardupilot_mission_home_seq0_and_frame_rewrite(ardupilot_vehicle) -> Non
 @pytest.mark.parametrize(
     ("item", "expected"),
     [
-        ((mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 31999, 0, 0, 0, 0, LAT0, LON0, 10), mav.MAV_MISSION_UNSUPPORTED),
-        ((mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, 0, 0, 0, 0, 95.0, LON0, 10), mav.MAV_MISSION_INVALID_PARAM5_X),
-        ((mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, 0, 0, 0, 0, LAT0, 190.0, 10), mav.MAV_MISSION_INVALID_PARAM6_Y),
-        ((mav.MAV_FRAME_LOCAL_NED, 16, 0, 0, 0, 0, LAT0, LON0, 10), mav.MAV_MISSION_UNSUPPORTED_FRAME),
+        (
+            (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 31999, 0, 0, 0, 0, LAT0, LON0, 10),
+            mav.MAV_MISSION_UNSUPPORTED,
+        ),
+        (
+            (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, 0, 0, 0, 0, 95.0, LON0, 10),
+            mav.MAV_MISSION_INVALID_PARAM5_X,
+        ),
+        (
+            (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, 0, 0, 0, 0, LAT0, 190.0, 10),
+            mav.MAV_MISSION_INVALID_PARAM6_Y,
+        ),
+        (
+            (mav.MAV_FRAME_LOCAL_NED, 16, 0, 0, 0, 0, LAT0, LON0, 10),
+            mav.MAV_MISSION_UNSUPPORTED_FRAME,
+        ),
     ],
 )
 def test_bad_mission_item_is_refused_and_old_mission_kept(px4_vehicle, item, expected) -> None:
@@ -140,7 +182,9 @@ def test_ardupilot_item_out_of_sequence_is_invalid_sequence(ardupilot_vehicle) -
     gcs.mav.mission_count_send(1, 1, 4, 0)
     req = gcs.wait("MISSION_REQUEST")
     assert req.seq == 0
-    gcs.mav.mission_item_int_send(1, 1, 2, 6, 16, 0, 1, 0, 0, 0, 0, round(LAT0 * 1e7), round(LON0 * 1e7), 10, 0)
+    gcs.mav.mission_item_int_send(
+        1, 1, 2, 6, 16, 0, 1, 0, 0, 0, 0, round(LAT0 * 1e7), round(LON0 * 1e7), 10, 0
+    )
     assert gcs.wait("MISSION_ACK").type == mav.MAV_MISSION_INVALID_SEQUENCE
 
 
@@ -164,7 +208,9 @@ def test_px4_upload_rerequests_then_times_out(px4_vehicle) -> None:
 # ---------------------------------------------------------------------------------- commands
 def test_arm_refused_with_reason_until_gps(px4_vehicle_slow_gps) -> None:
     _, gcs, _ = px4_vehicle_slow_gps
-    assert gcs.command(1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    assert (
+        gcs.command(1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    )
     text = gcs.wait("STATUSTEXT", 2.0, lambda m: "global position" in m.text, backlog=True)
     assert text.severity == mav.MAV_SEVERITY_CRITICAL
     hb = gcs.wait("HEARTBEAT")
@@ -199,7 +245,9 @@ def test_broadcast_command_acked_by_every_vehicle() -> None:
 
 def test_message_interval_and_request_message(ardupilot_vehicle) -> None:
     _, gcs, _ = ardupilot_vehicle
-    assert not [m for m in gcs.drain(1.0) if m.get_type() == "GLOBAL_POSITION_INT"]  # off until asked
+    assert not [
+        m for m in gcs.drain(1.0) if m.get_type() == "GLOBAL_POSITION_INT"
+    ]  # off until asked
     assert gcs.command(1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 100_000) == mav.MAV_RESULT_ACCEPTED
     gcs.drain(0.3)
     window = gcs.drain(2.0)
@@ -225,12 +273,16 @@ def test_px4_offboard_needs_stream_and_fails_safe_to_hold(px4_vehicle) -> None:
     assert gcs.command(1, mav.MAV_CMD_DO_SET_MODE, *offboard) == mav.MAV_RESULT_TEMPORARILY_REJECTED
     mask = 0x0DC7  # velocity only
     for _ in range(5):
-        gcs.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0)
+        gcs.mav.set_position_target_local_ned_send(
+            0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0
+        )
         time.sleep(0.05)
     assert gcs.command(1, mav.MAV_CMD_DO_SET_MODE, *offboard) == mav.MAV_RESULT_ACCEPTED
     end = time.monotonic() + 1.0
     while time.monotonic() < end:
-        gcs.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0)
+        gcs.mav.set_position_target_local_ned_send(
+            0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0
+        )
         time.sleep(0.05)
     gcs.drain(0.05)
     pos = _position(gcs)
@@ -246,9 +298,13 @@ def test_ardupilot_guided_velocity_holds_three_seconds_then_stops() -> None:
         _wait_gps(gcs)
         assert gcs.command(1, mav.MAV_CMD_DO_SET_MODE, 1, 4) == mav.MAV_RESULT_ACCEPTED
         assert gcs.command(1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
-        assert gcs.command(1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == mav.MAV_RESULT_ACCEPTED
+        assert (
+            gcs.command(1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == mav.MAV_RESULT_ACCEPTED
+        )
         gcs.wait("GLOBAL_POSITION_INT", 30.0, lambda m: m.relative_alt > 9500)
-        gcs.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0x0DC7, 0, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0)
+        gcs.mav.set_position_target_local_ned_send(
+            0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0x0DC7, 0, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0
+        )
         sent = time.monotonic()
         moving = gcs.wait("GLOBAL_POSITION_INT", 3.0, lambda m: m.vy > 250)
         assert moving
@@ -281,4 +337,6 @@ def test_time_follows_speedup() -> None:
         wall_b = time.monotonic()
         ratio = (b.time_boot_ms - a.time_boot_ms) / 1000.0 / (wall_b - wall_a)
         assert 6.5 < ratio < 9.0, ratio
-        assert (b.time_unix_usec - a.time_unix_usec) / 1e3 == pytest.approx(b.time_boot_ms - a.time_boot_ms, abs=2)
+        assert (b.time_unix_usec - a.time_unix_usec) / 1e3 == pytest.approx(
+            b.time_boot_ms - a.time_boot_ms, abs=2
+        )
