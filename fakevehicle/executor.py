@@ -42,7 +42,8 @@ class MissionExecutor:
         self._phase = ""
         self._phase_t = 0.0
         self._target: np.ndarray | None = None
-        self._jumps: dict[int, int] = {}
+        self._jumps: dict[int, int] = {}  # DO_JUMP seq -> jumps done
+        self._jump_to: int | None = None
 
     # --------------------------------------------------------------------------- queries
     @property
@@ -123,7 +124,7 @@ class MissionExecutor:
         if item.command in NAV_COMMANDS or v.profile.mission.reached_for_do_items:
             v.events.item_reached(item.seq)
         nxt = self.current + 1
-        jumped = getattr(self, "_jump_to", None)
+        jumped = self._jump_to
         if jumped is not None:
             nxt, self._jump_to = jumped, None
         self._phase = ""
@@ -278,5 +279,3 @@ class MissionExecutor:
             if self.first_seq <= target < len(self.items) and (repeat < 0 or done < repeat):
                 self._jumps[item.seq] = done + 1
                 self._jump_to = target
-
-    _jump_to: int | None = None

@@ -128,6 +128,7 @@ class Vehicle:
         self._hold_ned: np.ndarray | None = None
         self._takeoff_height_m = 0.0
         self._touchdown_t: float | None = None
+        self._rtl_down = 0.0  # NED down of the return leg, metres
         self._battery_level = 0  # 0 ok, 1 low handled, 2 critical handled
         self._last_fence_check_t = -1.0
         self.last_gcs_heartbeat_wall: float | None = None
@@ -176,14 +177,14 @@ class Vehicle:
         return reasons
 
     # ================================================================= commands (MAV_RESULT)
-    def arm(self, t: float, force: bool = False) -> int:
+    def arm(self, t: float, wall: float, force: bool = False) -> int:
         if self.armed:
             return ACCEPTED
         reasons = [] if force else self.prearm_failures()
         if not force and self.mode in self.profile.unarmable_modes:
             reasons.append(self.profile.text("unarmable_mode"))
         needs_stream = self.behaviour == SETPOINT and self.profile.setpoint_needs_stream()
-        if not force and needs_stream and not self._setpoint_fresh(self.world_wall()):
+        if not force and needs_stream and not self._setpoint_fresh(wall):
             reasons.append("Offboard setpoints not streaming")
         if reasons:
             for severity, text in self.profile.arm_refused_texts(reasons):
@@ -349,11 +350,6 @@ class Vehicle:
         self.events.mission_current()
 
     # ========================================================================= setpoints
-    def world_wall(self) -> float:
-        return self._wall
-
-    _wall = 0.0
-
     def accept_setpoint(
         self,
         pos_ned: np.ndarray | None,
@@ -388,7 +384,6 @@ class Vehicle:
     # ============================================================================= update
     def update(self, t: float, dt: float, wall: float) -> None:
         """Advance the flight logic to simulated time ``t`` (called before each world step)."""
-        self._wall = wall
         if self.crashed:
             return
         if not self.booted and t >= self.boot_s:
@@ -560,8 +555,6 @@ class Vehicle:
                 self._hold_ned = np.array([home[0], home[1], self.pos_ned[2]])
         if self._phase == "land":
             self._descend()
-
-    _rtl_down = 0.0
 
     def _run_rtl(self, t: float) -> None:
         self.run_rtl_phases(t)

@@ -129,7 +129,7 @@ class World:
         desired[:, 2] = np.where(is_pos, pos_vz, np.where(is_vel, vel_vz, 0.0))
 
         # wind: the air-relative horizontal speed is capped at max_speed
-        wind = self.wind_ned + self._gusts(dt)
+        wind = self._wind(dt)
         air = desired[:, :2] - wind[:, :2]
         air_speed = np.hypot(air[:, 0], air[:, 1])
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -172,7 +172,8 @@ class World:
             noise[:, 2] *= 1.5
             self.gps_error_ned = a * self.gps_error_ned + noise
 
-    def _gusts(self, dt: float) -> np.ndarray:
+    def _wind(self, dt: float) -> np.ndarray:
+        """Wind per vehicle this step (m/s NED): the mean wind plus gusts."""
         if self.gust_mps <= 0:
             return np.broadcast_to(self.wind_ned, (self.n, 3))
         a = np.exp(-dt / 5.0)

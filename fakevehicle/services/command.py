@@ -132,7 +132,7 @@ class CommandService:
         p1, p2 = c.p[0], c.p[1]
         force = p2 == self.v.profile.force_arm_magic
         if p1 == 1:
-            return self.v.arm(self.t, force=force)
+            return self.v.arm(self.t, self.wall, force=force)
         if p1 == 0:
             return self.v.disarm(self.t, force=force)
         return self.v.profile.bad_arm_param_result

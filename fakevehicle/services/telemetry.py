@@ -217,8 +217,8 @@ class TelemetryService:
         return self.node.mav.gps_raw_int_encode(
             self.node.clock.unix_us(),
             fix,
-            int(lat * 1e7),
-            int(lon * 1e7),
+            round(lat * 1e7),
+            round(lon * 1e7),
             int(alt * 1000),
             90 if v.gps_ok else 9999,
             130 if v.gps_ok else 9999,
@@ -237,8 +237,8 @@ class TelemetryService:
         heading = int(math.degrees(v.yaw_rad) % 360.0 * 100)
         return self.node.mav.global_position_int_encode(
             self.node.clock.boot_ms(),
-            int(lat * 1e7),
-            int(lon * 1e7),
+            round(lat * 1e7),
+            round(lon * 1e7),
             int(alt * 1000),
             int((alt - home_alt) * 1000),
             int(vel[0] * 100),
@@ -318,8 +318,8 @@ class TelemetryService:
         lat, lon, alt = v.home_geodetic()
         rel = v.home_ned - v.origin_ned
         return self.node.mav.home_position_encode(
-            int(lat * 1e7),
-            int(lon * 1e7),
+            round(lat * 1e7),
+            round(lon * 1e7),
             int(alt * 1000),
             float(rel[0]),
             float(rel[1]),
@@ -337,8 +337,8 @@ class TelemetryService:
             return None
         lat, lon, alt = v.frame.to_geodetic(v.origin_ned)
         return self.node.mav.gps_global_origin_encode(
-            int(float(lat) * 1e7),
-            int(float(lon) * 1e7),
+            round(float(lat) * 1e7),
+            round(float(lon) * 1e7),
             int(float(alt) * 1000),
             self.node.clock.unix_us(),
         )

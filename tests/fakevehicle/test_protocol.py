@@ -340,3 +340,126 @@ def test_time_follows_speedup() -> None:
         assert (b.time_unix_usec - a.time_unix_usec) / 1e3 == pytest.approx(
             b.time_boot_ms - a.time_boot_ms, abs=2
         )
+
+
+# --------------------------------------------------------------------- links, plans, physics
+def test_listen_mode_answers_whoever_talks() -> None:
+    from tests.fakevehicle.conftest import FakeVehicleProcess, free_udp_ports
+
+    port = free_udp_ports(2)
+    proc = FakeVehicleProcess(["--listen", f"udp://127.0.0.1:{port}"], count=2)
+    try:
+        link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port + 1}", source_system=255)
+        deadline = time.monotonic() + 5
+        hb = None
+        while hb is None and time.monotonic() < deadline:
+            link.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            hb = link.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        assert hb is not None and hb.get_srcSystem() == 2  # vehicle 1 listens on PORT+1
+        link.mav.param_request_read_send(2, 1, b"MAV_SYS_ID", -1)
+        value = link.recv_match(type="PARAM_VALUE", blocking=True, timeout=3)
+        assert value is not None and value.param_id == "MAV_SYS_ID"
+        link.close()
+    finally:
+        rc, _, err = proc.stop()
+    assert rc == 0 and "Traceback" not in err
+
+
+def test_rally_plan_round_trip_and_set_home(px4_vehicle) -> None:
+    _, gcs, _ = px4_vehicle
+    rally = [
+        (
+            mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mav.MAV_CMD_NAV_RALLY_POINT,
+            0,
+            0,
+            0,
+            0,
+            LAT0 + 0.001,
+            LON0,
+            30.0,
+        )
+    ]
+    assert _upload(gcs, rally, mission_type=mav.MAV_MISSION_TYPE_RALLY) == mav.MAV_MISSION_ACCEPTED
+    # a rally point is not a mission item
+    wrong = [
+        (
+            mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mav.MAV_CMD_NAV_RALLY_POINT,
+            0,
+            0,
+            0,
+            0,
+            LAT0,
+            LON0,
+            30.0,
+        )
+    ]
+    assert _upload(gcs, wrong) == mav.MAV_MISSION_UNSUPPORTED
+    gcs.mav.mission_request_list_send(1, 1, mav.MAV_MISSION_TYPE_RALLY)
+    assert gcs.wait("MISSION_COUNT", cond=lambda m: m.mission_type == 2).count == 1
+    gcs.mav.mission_request_int_send(1, 1, 0, mav.MAV_MISSION_TYPE_RALLY)
+    item = gcs.wait("MISSION_ITEM_INT")
+    assert item.command == mav.MAV_CMD_NAV_RALLY_POINT and item.x == round((LAT0 + 0.001) * 1e7)
+    gcs.mav.mission_request_list_send(1, 1, mav.MAV_MISSION_TYPE_MISSION)
+    assert gcs.wait("MISSION_COUNT", cond=lambda m: m.mission_type == 0).count == 0
+
+    gcs.mav.command_int_send(
+        1,
+        1,
+        mav.MAV_FRAME_GLOBAL,
+        mav.MAV_CMD_DO_SET_HOME,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        round((LAT0 + 0.002) * 1e7),
+        round(LON0 * 1e7),
+        490.0,
+    )
+    assert gcs.wait("COMMAND_ACK", cond=lambda m: m.command == mav.MAV_CMD_DO_SET_HOME).result == 0
+    home = gcs.wait(
+        "HOME_POSITION", 3.0, lambda m: m.latitude == round((LAT0 + 0.002) * 1e7), backlog=True
+    )
+    assert home.altitude == 490_000
+
+
+def test_land_command_descends_and_disarms(px4_vehicle) -> None:
+    _, gcs, _ = px4_vehicle
+    _takeoff_px4(gcs, 6.0)
+    assert gcs.command(1, mav.MAV_CMD_NAV_LAND, *[math.nan] * 7) == mav.MAV_RESULT_ACCEPTED
+    gcs.wait("EXTENDED_SYS_STATE", 10.0, lambda m: m.landed_state == mav.MAV_LANDED_STATE_LANDING)
+    gcs.wait("HEARTBEAT", 40.0, lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert gcs.wait("EXTENDED_SYS_STATE").landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+
+
+def test_headwind_limits_ground_speed() -> None:
+    # 8 m/s wind from the north; the vehicle's air speed is capped at 12 m/s
+    with vehicle_and_gcs("--speedup", "5", "--wind", "8@0") as (_, gcs, _):
+        _takeoff_px4(gcs, 5.0)
+        gcs.command(1, mav.MAV_CMD_DO_CHANGE_SPEED, 1, 12.0, -1)
+        gcs.command_long(1, mav.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, LAT0 + 0.02, LON0, 493)
+        hud = gcs.wait("VFR_HUD", 15.0, lambda m: m.groundspeed > 3.0 and m.airspeed > 11.5)
+        assert hud.groundspeed == pytest.approx(4.0, abs=0.5)
+
+
+def test_gps_noise_moves_reported_position_not_truth(tmp_path) -> None:
+    truth = tmp_path / "truth.csv"
+    with vehicle_and_gcs("--speedup", "10", "--gps-noise", "3", "--truth-log", str(truth)) as (
+        _,
+        gcs,
+        _,
+    ):
+        gcs.wait(
+            "SYS_STATUS",
+            10.0,
+            lambda m: m.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK,
+        )
+        gcs.drain(2.0)
+        lats = [m.lat for m in gcs.drain(2.0) if m.get_type() == "GLOBAL_POSITION_INT"]
+    spread_m = (max(lats) - min(lats)) / 1e7 * 111_132
+    assert 0.5 < spread_m < 40, spread_m  # the reported position wanders by metres
+    true_lats = {line.split(",")[2] for line in truth.read_text().splitlines()[1:]}
+    assert len(true_lats) == 1  # the vehicle itself never moved
