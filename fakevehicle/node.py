@@ -56,6 +56,7 @@ class VehicleNode:
         self.services: list[Any] = []
         self.sent = 0
         self.received = 0
+        self._reached_repeat: list[float] = []  # [seq, repeats left, next simulated time]
         self.handler_errors = 0
         self.last_handler_error = ""
         vehicle.events = self
@@ -109,6 +110,13 @@ class VehicleNode:
             tick = getattr(service, "tick", None)
             if tick is not None:
                 tick(t, wall)
+        rep = self._reached_repeat
+        if rep and t >= rep[2]:
+            self.send(self.mav.mission_item_reached_encode(int(rep[0])))
+            rep[1] -= 1
+            rep[2] = t + 1.0
+            if rep[1] <= 0:
+                self._reached_repeat = []
 
     # --------------------------------------------------------------------- vehicle events
     def statustext(self, severity: int, text: str) -> None:
@@ -117,6 +125,9 @@ class VehicleNode:
 
     def item_reached(self, seq: int) -> None:
         self.send(self.mav.mission_item_reached_encode(seq))
+        repeats = self.vehicle.profile.reached_repeats
+        if repeats:  # PX4 repeats the latest MISSION_ITEM_REACHED at 1 Hz
+            self._reached_repeat = [seq, repeats, self.clock.now_s() + 1.0]
 
     def mission_current(self) -> None:
         telemetry = self.service("telemetry")

@@ -95,6 +95,7 @@ class Profile:
     params_bytewise: ClassVar[bool] = False  # PX4 sends integer params bytewise
     param_index_by_name: ClassVar[int | None] = None  # ArduPilot answers by-name reads with 65535
     stream_groups: ClassVar[dict[int, tuple[int, ...]]] = {}  # REQUEST_DATA_STREAM groups
+    reached_repeats: ClassVar[int] = 0  # PX4 re-sends the last MISSION_ITEM_REACHED 10 times
 
     def text(self, key: str, **values: object) -> str:
         """The stack's wording for ``key`` (empty: the stack is silent)."""

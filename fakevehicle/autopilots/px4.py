@@ -95,6 +95,7 @@ class Px4Profile(Profile):
         "upload_timeout": "Operation timeout",
     }
     params_bytewise = True
+    reached_repeats = 10
     mission = MissionQuirks(
         home_is_seq0=False,
         request_int=True,
