@@ -208,7 +208,11 @@ class MissionExecutor:
                 v.landed_state = mav.MAV_LANDED_STATE_IN_AIR
                 return True
             return False
-        if not v.airborne:
+        landing = cmd in (mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, mav.MAV_CMD_NAV_LAND)
+        if landing and self._phase == "down":
+            if not v.airborne:
+                return True  # touched down: the item is complete (disarming follows)
+        elif not v.airborne:
             if v.profile.mission.takes_off_in_mission:  # PX4 climbs before the first waypoint
                 height = max(v.params["MIS_TAKEOFF_ALT"], v.home_ned[2] - target[2])
                 v._start_takeoff(height, t)
@@ -224,18 +228,19 @@ class MissionExecutor:
                 self._phase = "go"
             return False
         if cmd == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self._phase = "down"
             v.run_rtl_phases(t)
-            return not v.airborne and v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+            return False
         if cmd == mav.MAV_CMD_NAV_LAND:
             if self._phase == "go":
                 v.fly_to(np.array([target[0], target[1], v.pos_ned[2]]))
                 if math.hypot(*(v.pos_ned[:2] - target[:2])) < 1.0:
-                    self._phase = "descend"
+                    self._phase = "down"
                     v._phase = "land"
                     v._hold_ned = np.array([target[0], target[1], v.pos_ned[2]])
                 return False
             v._descend()
-            return v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+            return False
         if cmd == mav.MAV_CMD_NAV_DELAY:
             v.hold_here()
             if self._phase == "go":

@@ -486,6 +486,7 @@ class Vehicle:
             if self.landed_state != mav.MAV_LANDED_STATE_ON_GROUND:
                 self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
                 self._touchdown_t = t
+                w.pos_ned[i, 2] = 0.0  # on the (flat) ground
                 self.events.statustext(mav.MAV_SEVERITY_INFO, "Landing detected")
             w.ctrl[i] = CTRL_IDLE
             if (

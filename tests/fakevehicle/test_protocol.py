@@ -463,3 +463,53 @@ def test_gps_noise_moves_reported_position_not_truth(tmp_path) -> None:
     assert 0.5 < spread_m < 40, spread_m  # the reported position wanders by metres
     true_lats = {line.split(",")[2] for line in truth.read_text().splitlines()[1:]}
     assert len(true_lats) == 1  # the vehicle itself never moved
+
+
+def test_ardupilot_auto_mission_from_the_ground_with_speed_change_and_rtl() -> None:
+    """seq 0 home, NAV_TAKEOFF, waypoint, DO_CHANGE_SPEED, waypoint, RTL: flown in AUTO."""
+    home = (mav.MAV_FRAME_GLOBAL, 16, 0, 0, 0, 0, LAT0, LON0, 488.0)
+    rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    items = [
+        home,
+        (rel, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10.0),
+        (rel, mav.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, LAT0 + 0.0005, LON0, 10.0),
+        (mav.MAV_FRAME_MISSION, mav.MAV_CMD_DO_CHANGE_SPEED, 1, 4.0, -1, 0, 0, 0, 0),
+        (rel, mav.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, LAT0 + 0.0010, LON0, 10.0),
+        (mav.MAV_FRAME_MISSION, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0, 0, 0),
+    ]
+    with vehicle_and_gcs("--autopilot", "ardupilot", "--speedup", "10", "--stream-rate", "5") as (
+        _,
+        gcs,
+        _,
+    ):
+        assert _upload(gcs, items, request_type="MISSION_REQUEST") == mav.MAV_MISSION_ACCEPTED
+        _wait_gps(gcs)
+        assert gcs.command(1, mav.MAV_CMD_DO_SET_MODE, 1, 4) == mav.MAV_RESULT_ACCEPTED  # GUIDED
+        assert gcs.command(1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+        assert gcs.command(1, mav.MAV_CMD_DO_SET_MODE, 1, 3) == mav.MAV_RESULT_ACCEPTED  # AUTO
+        assert gcs.command(1, mav.MAV_CMD_MISSION_START) == mav.MAV_RESULT_ACCEPTED
+        reached = []
+        slow_seen = False
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline:
+            msg = gcs.wait(["MISSION_ITEM_REACHED", "VFR_HUD", "HEARTBEAT"], 5.0)
+            if msg.get_type() == "MISSION_ITEM_REACHED" and msg.seq not in reached:
+                reached.append(msg.seq)
+            elif msg.get_type() == "VFR_HUD" and reached == [1, 2]:
+                slow_seen = slow_seen or abs(msg.groundspeed - 4.0) < 0.2
+            elif msg.get_type() == "HEARTBEAT" and 5 in reached:
+                break
+        assert reached == [1, 2, 4, 5]  # navigation items only, as ArduPilot reports them
+        assert slow_seen
+        hb = gcs.wait("HEARTBEAT", cond=lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert hb.custom_mode == 3  # ArduPilot stays in AUTO after the mission's RTL landed
+
+
+def test_set_current_item(px4_vehicle) -> None:
+    _, gcs, _ = px4_vehicle
+    assert _upload(gcs, _waypoints(4)) == mav.MAV_MISSION_ACCEPTED
+    gcs.mav.mission_set_current_send(1, 1, 2)
+    assert gcs.wait("MISSION_CURRENT", cond=lambda m: m.seq == 2).mission_state == 2  # not started
+    assert gcs.command(1, mav.MAV_CMD_DO_SET_MISSION_CURRENT, 3) == mav.MAV_RESULT_ACCEPTED
+    assert gcs.wait("MISSION_CURRENT", cond=lambda m: m.seq == 3, backlog=True)
+    assert gcs.command(1, mav.MAV_CMD_DO_SET_MISSION_CURRENT, 9) == mav.MAV_RESULT_DENIED
