@@ -21,6 +21,7 @@ class SimClock:
         self.speedup = float(speedup)
         self._wall0 = time.monotonic()
         self._unix0 = time.time()
+        self.sim_s = 0.0  # simulated time of the last physics step (set by the simulation)
 
     def wall_s(self) -> float:
         """Monotonic wall seconds (for protocol timers)."""
@@ -31,9 +32,9 @@ class SimClock:
         return (time.monotonic() - self._wall0) * self.speedup
 
     def boot_ms(self) -> int:
-        """Simulated milliseconds since boot, as MAVLink ``time_boot_ms`` (wraps at 2³²)."""
-        return int(self.now_s() * 1000.0) & 0xFFFFFFFF
+        """``time_boot_ms`` of the state being reported: the last physics step (wraps at 2³²)."""
+        return int(self.sim_s * 1000.0) & 0xFFFFFFFF
 
     def unix_us(self) -> int:
-        """Simulated UNIX time in microseconds (boot wall time plus simulated seconds)."""
-        return int((self._unix0 + self.now_s()) * 1e6)
+        """Simulated UNIX time in microseconds at the last physics step."""
+        return int((self._unix0 + self.sim_s) * 1e6)

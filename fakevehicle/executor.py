@@ -41,7 +41,8 @@ class MissionExecutor:
         self.state = MISSION_STATE_NO_MISSION
         self._phase = ""
         self._phase_t = 0.0
-        self._target: np.ndarray | None = None
+        self._target: np.ndarray | None = None  # current item's position (world NED)
+        self._next_target: np.ndarray | None = None  # the next waypoint, if flown through
         self._jumps: dict[int, int] = {}  # DO_JUMP seq -> jumps done
         self._jump_to: int | None = None
 
@@ -169,19 +170,26 @@ class MissionExecutor:
             return radius
         return self.v.profile.acceptance_radius_m(self.v.params)
 
-    def _corner_speed(self, item: StoredItem, target: np.ndarray) -> float:
-        """Speed kept when passing ``item``: full on a straight line, zero on a U-turn."""
+    def _pass_through_next(self, item: StoredItem) -> np.ndarray | None:
+        """The next waypoint's position if ``item`` is flown through (no stop), else None."""
         if item.command not in NAV_WAYPOINT_LIKE or (
             math.isfinite(item.param1) and item.param1 > 0
         ):
-            return 0.0
+            return None
         nxt = next(
             (it for it in self.items[self.current + 1 :] if it.command in NAV_COMMANDS), None
         )
         if nxt is None or nxt.command not in NAV_WAYPOINT_LIKE:
+            return None
+        return self._item_ned(nxt)
+
+    def _corner_speed(self, target: np.ndarray) -> float:
+        """Speed kept when passing the target: full on a straight line, zero on a U-turn."""
+        nxt = self._next_target
+        if nxt is None:
             return 0.0
         a = target[:2] - self.v.pos_ned[:2]
-        b = self._item_ned(nxt)[:2] - target[:2]
+        b = nxt[:2] - target[:2]
         na, nb = float(np.hypot(*a)), float(np.hypot(*b))
         if na < 1e-3 or nb < 1e-3:
             return 0.0
@@ -195,6 +203,7 @@ class MissionExecutor:
         cmd = item.command
         if self._target is None:
             self._target = self._item_ned(item)
+            self._next_target = self._pass_through_next(item)
             self._phase = "go"
         target = self._target
         if cmd == mav.MAV_CMD_NAV_TAKEOFF:
@@ -248,7 +257,7 @@ class MissionExecutor:
             return t - self._phase_t >= max(item.param1 if math.isfinite(item.param1) else 0, 0)
         # waypoints and loiters
         if self._phase == "go":
-            v.fly_to(target, self._corner_speed(item, target))
+            v.fly_to(target, self._corner_speed(target))
             dist_h = math.hypot(*(v.pos_ned[:2] - target[:2]))
             dist_v = abs(v.pos_ned[2] - target[2])
             if dist_h <= self._acceptance_m(item) and dist_v <= max(2.0, self._acceptance_m(item)):

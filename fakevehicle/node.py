@@ -42,7 +42,14 @@ class _Sink:
 class VehicleNode:
     """The MAVLink side of one simulated vehicle."""
 
-    def __init__(self, vehicle: Vehicle, clock: SimClock, port: Port, impair: Impairments) -> None:
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        clock: SimClock,
+        port: Port,
+        impair: Impairments,
+        phase: float = 0.0,
+    ) -> None:
         self.vehicle = vehicle
         self.sysid = vehicle.sysid
         self.clock = clock
@@ -52,8 +59,10 @@ class VehicleNode:
         self.gcs_sysid = 255
         self.gcs_compid = mav.MAV_COMP_ID_MISSIONPLANNER
         self.peer_seen = False
+        self.phase = phase  # 0..1: where in each interval this vehicle's periodic sends fall
         self.handlers: dict[str, Handler] = {}
         self.services: list[Any] = []
+        self._ticks: list[Callable[[float, float], None]] = []
         self.sent = 0
         self.received = 0
         self._reached_repeat: list[float] = []  # [seq, repeats left, next simulated time]
@@ -63,6 +72,9 @@ class VehicleNode:
 
     def add_service(self, service: Any) -> None:
         self.services.append(service)
+        tick = getattr(service, "tick", None)
+        if tick is not None:
+            self._ticks.append(tick)
         for msg_type, handler in service.handlers().items():
             self.handlers[msg_type] = handler
 
@@ -106,10 +118,8 @@ class VehicleNode:
         """Periodic work of every service (telemetry streams, protocol timers)."""
         if self.vehicle.crashed:
             return
-        for service in self.services:
-            tick = getattr(service, "tick", None)
-            if tick is not None:
-                tick(t, wall)
+        for tick in self._ticks:
+            tick(t, wall)
         rep = self._reached_repeat
         if rep and t >= rep[2]:
             self.send(self.mav.mission_item_reached_encode(int(rep[0])))

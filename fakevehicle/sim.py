@@ -128,10 +128,12 @@ class Simulation:
                 boot_s=o.boot_s,
                 gps_lock_s=o.gps_lock_s,
             )
-            impair = Impairments(o.seed * 1000 + sysid)
+            impair = Impairments(o.seed * 1000 + i)
             for key, value in o.link.items():
                 setattr(impair, key, value)
-            node = VehicleNode(vehicle, self.clock, endpoint, impair)
+            # streams of different vehicles start out of step, so no tick sends everything
+            phase = (i + 0.5) / o.count
+            node = VehicleNode(vehicle, self.clock, endpoint, impair, phase=phase)
             for service in build_services(node):
                 node.add_service(service)
             if o.stream_rate_hz > 0:
@@ -198,11 +200,12 @@ class Simulation:
                 vehicle.update(t_next, dt, wall)
             self.world.step(dt)
             self.t = t_next
+            self.clock.sim_s = t_next
             self.steps += 1
             if self.truth is not None:
                 self.truth.maybe_write(self.t, self.vehicles)
-        for node in self.nodes:
-            node.tick(self.t, wall)
+            for node in self.nodes:  # telemetry at simulated rates, even at high speedups
+                node.tick(self.t, wall)
         self.ticks += 1
 
     def status(self) -> list[dict[str, Any]]:

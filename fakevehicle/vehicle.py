@@ -161,7 +161,7 @@ class Vehicle:
         return float(lat), float(lon), float(alt)
 
     def battery_fraction(self) -> float:
-        return float(self.world.battery_fraction()[self.i])
+        return self.world.battery_fraction_of(self.i)
 
     def prearm_failures(self) -> list[str]:
         """Reasons arming is refused now, in the stack's words (empty = armable)."""

@@ -86,6 +86,14 @@ class World:
         """Position as the vehicle's GPS/EKF reports it: truth plus the GPS error (metres)."""
         return self.pos_ned + self.gps_error_ned
 
+    def reported_ned_of(self, i: int) -> np.ndarray:
+        """The reported position of vehicle ``i`` alone (cheap for per-vehicle telemetry)."""
+        return self.pos_ned[i] + self.gps_error_ned[i]
+
+    def battery_fraction_of(self, i: int) -> float:
+        """Remaining battery fraction of vehicle ``i`` alone."""
+        return min(max(float(self.energy_wh[i] / self.capacity_wh[i]), 0.0), 1.0)
+
     def height_m(self) -> np.ndarray:
         """Height above the (flat) ground, metres."""
         return -self.pos_ned[:, 2]

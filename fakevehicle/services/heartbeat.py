@@ -21,7 +21,7 @@ class HeartbeatService:
     def __init__(self, node: VehicleNode) -> None:
         self.node = node
         self.v = node.vehicle
-        self._next_s = 0.0
+        self._next_s = node.phase * HEARTBEAT_INTERVAL_S
 
     def handlers(self) -> dict[str, Callable[[Any], None]]:
         return {"HEARTBEAT": self.on_heartbeat, "PING": self.on_ping, "TIMESYNC": self.on_timesync}

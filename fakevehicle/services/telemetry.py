@@ -73,19 +73,22 @@ class TelemetryService:
         self.interval_s: dict[int, float] = {
             mid: 1.0 / hz for mid, hz in self.defaults.items() if hz > 0
         }
-        self.next_due: dict[int, float] = {}
+        self.next_due: dict[int, float] = {
+            mid: node.phase * interval for mid, interval in self.interval_s.items()
+        }
 
     def handlers(self) -> dict[str, Callable[[Any], None]]:
         return {"REQUEST_DATA_STREAM": self.on_request_data_stream}
 
     # ------------------------------------------------------------------------- scheduling
     def tick(self, t: float, wall: float) -> None:
+        next_due = self.next_due
         for mid, interval in self.interval_s.items():
-            due = self.next_due.get(mid, 0.0)
+            due = next_due.get(mid, 0.0)
             if t >= due:
                 self.send_now(mid)
                 due += interval
-                self.next_due[mid] = due if due > t else t + interval
+                next_due[mid] = due if due > t else t + interval
 
     def send_now(self, msg_id: int) -> bool:
         """Send one message now; False if this vehicle cannot supply it (yet)."""
@@ -160,7 +163,7 @@ class TelemetryService:
 
     # --------------------------------------------------------------------------- encoders
     def _geo(self) -> tuple[float, float, float]:
-        ned = self.v.world.reported_ned()[self.v.i]
+        ned = self.v.world.reported_ned_of(self.v.i)
         lat, lon, alt = self.v.frame.to_geodetic(ned)
         return float(lat), float(lon), float(alt)
 
@@ -251,7 +254,7 @@ class TelemetryService:
         v = self.v
         if not v.gps_ok:
             return None
-        rel = v.world.reported_ned()[v.i] - v.origin_ned
+        rel = v.world.reported_ned_of(v.i) - v.origin_ned
         vel = v.vel_ned
         return self.node.mav.local_position_ned_encode(
             self.node.clock.boot_ms(),

@@ -86,14 +86,18 @@ class Gcs:
 
     def __init__(self, port: int, source_system: int = 255) -> None:
         self.link = mavutil.mavlink_connection(
-            f"udpin:127.0.0.1:{port}", source_system=source_system, source_component=190,
+            f"udpin:127.0.0.1:{port}",
+            source_system=source_system,
+            source_component=190,
             dialect="ardupilotmega",
         )
         self.mav = self.link.mav
         self.backlog: list[Any] = []  # messages skipped by wait(), newest last
 
     def heartbeat(self) -> None:
-        self.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        self.mav.heartbeat_send(
+            mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+        )
 
     def wait(
         self,
@@ -140,7 +144,9 @@ class Gcs:
                 out.append(msg)
         return out
 
-    def command_long(self, target: int, command: int, *params: float, confirmation: int = 0) -> None:
+    def command_long(
+        self, target: int, command: int, *params: float, confirmation: int = 0
+    ) -> None:
         p = [*params, *[0.0] * (7 - len(params))]
         self.mav.command_long_send(target, 1, command, confirmation, *p)
 
@@ -148,7 +154,8 @@ class Gcs:
         """Send COMMAND_LONG and return the COMMAND_ACK result."""
         self.command_long(target, command, *params)
         ack = self.wait(
-            "COMMAND_ACK", timeout_s,
+            "COMMAND_ACK",
+            timeout_s,
             lambda m: m.command == command and m.get_srcSystem() == target,
         )
         return ack.result
@@ -162,7 +169,9 @@ def vehicle_and_gcs(*flags: str, count: int = 1) -> Iterator[tuple[FakeVehiclePr
     """A fakevehicle process connected to a pymavlink GCS; yields (process, gcs, port)."""
     port = free_udp_ports(1)
     gcs = Gcs(port)
-    proc = FakeVehicleProcess(["--connect", f"udp://127.0.0.1:{port}", "--same-port", *flags], count)
+    proc = FakeVehicleProcess(
+        ["--connect", f"udp://127.0.0.1:{port}", "--same-port", *flags], count
+    )
     try:
         # booted: system_status leaves MAV_STATE_BOOT
         gcs.wait("HEARTBEAT", 10.0, lambda m: m.system_status != mavutil.mavlink.MAV_STATE_BOOT)
