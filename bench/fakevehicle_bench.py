@@ -2,7 +2,7 @@
 
 Run from the repository root (after ``pip install -e .``):
 
-    .venv/bin/python bench/fakevehicle_bench.py            # all cases (about 3 minutes)
+    .venv/bin/python bench/fakevehicle_bench.py            # all cases (about 2 minutes)
     .venv/bin/python bench/fakevehicle_bench.py --quick    # shorter windows, no 500-vehicle case
 
 Every case starts a real ``python -m fakevehicle --count N --connect udp://127.0.0.1:BASE``
@@ -14,26 +14,34 @@ decodes with pymavlink only the few message types its ground-station role needs 
 protocol, COMMAND_ACK, MISSION_ITEM_REACHED). The bench sends a GCS HEARTBEAT to every
 vehicle once per wall second, as a ground station would. On a machine with two or more CPUs
 the fake is pinned to the first allowed CPU and the bench to the second, so the fake has one
-core to itself and the bench's receiving cannot steal it.
+core to itself and the bench's receiving cannot steal it; the fake also runs in a session of
+its own whose scheduler group gets nice −10 (``--no-priority`` leaves it at 0), so other
+users' processes on its CPU take little from it (with autogroup scheduling a process nice
+value alone does not count across sessions), and it gets SIGTERM if the bench dies.
 
 Cases:
 - ``idle N`` (N = 1, 10, 100, 500): vehicles booted, GPS locked, disarmed on the ground,
   streaming their default telemetry at 1×;
 - ``fly 100``: 100 vehicles each given a looping mission (4 waypoints of a 40 m square at 20 m
   plus DO_JUMP back to the first, repeat forever), armed and switched to AUTO/MISSION; the
-  window starts once all of them are airborne, so they fly (and announce reached waypoints)
-  throughout;
+  window starts 2 s after all of them are airborne, so they climb to 20 m and fly (and
+  announce reached waypoints) throughout; the mean ground speed in GLOBAL_POSITION_INT over the
+  window shows it;
 - ``mission 5 @20×``: 5 vehicles at ``--speedup 20`` each get a 30-waypoint lawnmower (15 lanes
   of 80 m, 20 m apart, 20 m above home; MISSION_COUNT → MISSION_REQUEST_INT → MISSION_ITEM_INT
   frame 6 → MISSION_ACK), are armed (COMPONENT_ARM_DISARM) and started with DO_SET_MODE 1/4/4
   (AUTO/MISSION; PX4 takes off by itself); the bench collects MISSION_ITEM_REACHED until every
-  vehicle reached its last item, and cross-checks with ``--truth-log``.
+  vehicle reached its last item, and cross-checks with ``--truth-log``; its measurement
+  window runs from the start command until the last vehicle's last item.
 
 Definitions (per case, over a measurement window after warm-up; rates in messages per second):
 - fake CPU = Δ(utime + stime) of the fake process (``/proc/PID/stat``) / window wall seconds,
   i.e. the fraction of one core (1.0 = a whole core); CPU per vehicle = fake CPU / N, in % of a
   core; bench CPU = the same for this process (``getrusage``); cpu0 other = busy fraction of the
-  fake's CPU (``/proc/stat``) minus fake CPU, i.e. other load sharing its core;
+  fake's CPU (``/proc/stat``, softirq included) minus fake CPU, i.e. other load and kernel
+  packet work on its core (which the priority lets run only while the fake sleeps); wait =
+  the fraction of the window the fake was runnable but waiting for its CPU
+  (``/proc/PID/schedstat``), the direct measure of interference;
 - configured rate of a message type = the PX4 profile's ``default_rates_hz`` (plus HEARTBEAT at
   1 Hz), in simulated Hz; at speedup s the expected wall rate is s times that;
 - achieved rate of a stream of one vehicle = (datagrams − 1) / (last − first arrival) in the
@@ -46,6 +54,8 @@ Definitions (per case, over a measurement window after warm-up; rates in message
 - sequence gaps = datagrams missing by the per-vehicle MAVLink sequence number (mod 256), and
   kernel drops = the ``drops`` column of ``/proc/net/udp`` for the bench's sockets (receive
   buffer overflow on the bench side);
+- burst = the most datagrams that arrived in one 50 ms bin over the mean per 50 ms bin (1 for
+  an even flow; large when many vehicles' streams fall due in the same loop tick);
 - ATTITUDE gap p99 / max = percentiles of the difference of consecutive ATTITUDE
   ``time_boot_ms`` of a vehicle, in simulated ms (nominal 66.7 ms at 15 Hz; the fake's loop
   ticks every 20 ms wall, so 60/80 ms alternate when it keeps up; a loop that falls behind
@@ -56,11 +66,16 @@ Definitions (per case, over a measurement window after warm-up; rates in message
   up shows in the stream ratios and ATTITUDE gaps, not here;
 - keeps real time = every configured stream at ≥ 95 % of its rate (mean over vehicles), the
   slowest vehicle at ≥ 90 %, no sequence gaps or kernel drops, ATTITUDE gap p99 < 2× nominal
-  (fewer than 1 % of the samples late by a whole interval) and fake CPU ≤ 0.95 of a core;
+  (fewer than 1 % of the samples late by a whole interval) and fake CPU ≤ 0.95 of a core; a
+  case whose "wait" exceeds 0.05 is flagged as disturbed;
+- mean ground speed = mean of √(vx² + vy²) over every GLOBAL_POSITION_INT in the window;
+- marginal CPU per vehicle = Δ fake CPU / Δ N between two idle cases (the fixed cost of the
+  process and its loop removed);
 - mission: reached = the distinct MISSION_ITEM_REACHED seqs per vehicle, complete when they
-  are exactly 0..N−1 in increasing order (duplicates counted separately); achieved speedup =
-  Δ time_boot_ms (latest ATTITUDE/SYSTEM_TIME stamp of the vehicle) from the start command to
-  its last reached item / wall seconds in between (median over vehicles); sim/nominal = that
+  are exactly 0..N−1 in increasing order (repeats counted separately: PX4 re-sends the last
+  reached seq at 1 Hz, up to 10 times); achieved speedup = Δ time_boot_ms (latest
+  ATTITUDE/SYSTEM_TIME stamp of the vehicle) from the start command to its last reached item
+  / wall seconds in between (median over vehicles); sim/nominal = that
   simulated duration over the nominal one (path length from the start through every waypoint
   at the 5 m/s cruise speed + climb at 3 m/s; below 1 because a waypoint counts as reached
   10 m before it, above 1 from acceleration and corner braking) — a plausibility check that
@@ -77,7 +92,9 @@ JSON line holding every figure.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import ctypes
 import itertools
 import json
 import math
@@ -85,6 +102,7 @@ import os
 import random
 import resource
 import select
+import signal
 import socket
 import statistics
 import struct
@@ -96,7 +114,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -122,12 +140,16 @@ ID_ATTITUDE = mav.MAVLINK_MSG_ID_ATTITUDE
 ID_SYSTEM_TIME = mav.MAVLINK_MSG_ID_SYSTEM_TIME
 ID_HOME = mav.MAVLINK_MSG_ID_HOME_POSITION
 ID_EXT_STATE = mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+ID_GPI = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 ID_REACHED = mav.MAVLINK_MSG_ID_MISSION_ITEM_REACHED
 ATT_NOMINAL_MS = 1000.0 / Px4Profile.default_rates_hz[ID_ATTITUDE]
 CRUISE_MPS = 5.0  # PX4 MPC_XY_CRUISE default
 CLIMB_MPS = 3.0  # PX4 MPC_Z_VEL_MAX_UP default
 ACCEPT_M = 10.0  # PX4 NAV_ACC_RAD default
-DISTURBED_CORE = 0.10  # other load on the fake's CPU above which a case is flagged
+PR_SET_PDEATHSIG = 1
+BIN_S = 0.05  # arrival bins for the burstiness figure
+FAKE_NICE = -10  # the fake's session nice value (see raise_priority)
+DISTURBED_WAIT = 0.05  # runnable-but-waiting fraction of the fake above which a case is flagged
 DECODE_IDS = {
     mav.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
     mav.MAVLINK_MSG_ID_MISSION_REQUEST,
@@ -140,12 +162,20 @@ DECODE_IDS = {
 # ------------------------------------------------------------------------------- CPUs
 
 
-def cpu_plan() -> tuple[int | None, int | None]:
-    """(CPU for the fake, CPU for the bench), or (None, None) with fewer than two CPUs."""
+class Setup(NamedTuple):
+    """Where and how the fake and the bench run."""
+
+    fake_cpu: int | None  # None: not pinned (fewer than two CPUs)
+    bench_cpu: int | None
+    nice: int  # nice value for the fake's session (0: leave it)
+
+
+def cpu_plan(nice: int) -> Setup:
+    """The first allowed CPU for the fake, the second for the bench."""
     cpus = sorted(os.sched_getaffinity(0))
     if len(cpus) < 2:
-        return None, None
-    return cpus[0], cpus[1]
+        return Setup(None, None, nice)
+    return Setup(cpus[0], cpus[1], nice)
 
 
 def proc_cpu_s(pid: int) -> float:
@@ -158,6 +188,28 @@ def proc_cpu_s(pid: int) -> float:
 def self_cpu_s() -> float:
     ru = resource.getrusage(resource.RUSAGE_SELF)
     return ru.ru_utime + ru.ru_stime
+
+
+def proc_wait_s(pid: int) -> float:
+    """Seconds process ``pid`` was runnable but waiting for a CPU (/proc/PID/schedstat)."""
+    try:
+        with open(f"/proc/{pid}/schedstat", encoding="ascii") as f:
+            return int(f.read().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
+class Snapshot(NamedTuple):
+    fake_cpu_s: float
+    fake_wait_s: float
+    bench_cpu_s: float
+    cpu_busy_s: float
+    cpu_total_s: float
+
+
+def snapshot(pid: int, setup: Setup) -> Snapshot:
+    busy, total = cpu_busy_s(setup.fake_cpu)
+    return Snapshot(proc_cpu_s(pid), proc_wait_s(pid), self_cpu_s(), busy, total)
 
 
 def cpu_busy_s(cpu: int | None) -> tuple[float, float]:
@@ -190,22 +242,46 @@ def udp_drops(ports: set[int]) -> int:
 # ------------------------------------------------------------------------------- fake process
 
 
+def raise_priority(pid: int, nice: int) -> str:
+    """Give the fake priority on its CPU over other users' processes (not over the bench).
+
+    With autogroup scheduling (``/proc/sys/kernel/sched_autogroup_enabled``) the nice value of a
+    process only counts within its session, so the fake runs in a session of its own and the
+    nice value goes on that session's group; the process nice value is set as well. Needs the
+    right to lower nice values (root or CAP_SYS_NICE); without it the fake runs at the default.
+    """
+    done = []
+    with contextlib.suppress(OSError):
+        Path(f"/proc/{pid}/autogroup").write_text(str(nice), encoding="ascii")
+        done.append("autogroup")
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, pid, nice)
+        done.append("process")
+    return f"nice {nice} ({' + '.join(done)})" if done else "default (not permitted)"
+
+
 class FakeProcess:
     """A ``fakevehicle`` process (optionally pinned to one CPU) and its ready lines."""
 
-    def __init__(self, args: list[str], count: int, cpu: int | None, timeout_s: float) -> None:
+    def __init__(
+        self, args: list[str], count: int, cpu: int | None, timeout_s: float, nice: int = 0
+    ) -> None:
         def pin() -> None:
             if cpu is not None:
                 os.sched_setaffinity(0, {cpu})
+            with contextlib.suppress(Exception):  # die with the bench (own session: no ^C)
+                ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "fakevehicle", "--count", str(count), *args],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
-            preexec_fn=pin,  # only sched_setaffinity; the bench has no other threads yet
+            preexec_fn=pin,  # affinity + prctl only; the bench has no other threads yet
+            start_new_session=True,  # its own scheduler autogroup, see raise_priority()
         )
         self.pid = self.proc.pid
+        self.priority = raise_priority(self.pid, nice) if nice else "default"
         self.ready = 0
         self.lines: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -256,6 +332,9 @@ class Window:
     systime_last: list[tuple[float, int] | None] = field(default_factory=list)
     seq_lost: int = 0
     bad: int = 0
+    bins: dict[int, int] = field(default_factory=dict)  # datagrams per BIN_S of arrival
+    speed_sum: float = 0.0  # GLOBAL_POSITION_INT ground speeds, m/s
+    speed_n: int = 0
 
     def __post_init__(self) -> None:
         self.counts = [{} for _ in range(self.n)]
@@ -403,11 +482,17 @@ class FleetLink:
                 if w.systime_first[i] is None:
                     w.systime_first[i] = stamp
                 w.systime_last[i] = stamp
+        elif msgid == ID_GPI and w is not None:
+            vx, vy = struct.unpack_from("<hh", data[10 : 10 + data[1]].ljust(28, b"\0"), 20)
+            w.speed_sum += math.hypot(vx, vy) / 100.0
+            w.speed_n += 1
         elif msgid == ID_EXT_STATE:
             self.landed[i] = data[11] if data[1] >= 2 else 0
         elif msgid == ID_HOME:
             self.seen_home[i] = True
         if w is not None:
+            b = int(now / BIN_S)
+            w.bins[b] = w.bins.get(b, 0) + 1
             if last >= 0:
                 w.seq_lost += (seq - last - 1) & 0xFF
             c = w.counts[i]
@@ -524,15 +609,13 @@ def wait_ready(link: FleetLink, timeout_s: float) -> bool:
 
 
 def measure_window(
-    link: FleetLink, proc: FakeProcess, seconds: float, speedup: float, cpus: tuple[Any, Any]
+    link: FleetLink, proc: FakeProcess, seconds: float, speedup: float, setup: Setup
 ) -> dict[str, Any]:
-    fake_cpu = cpus[0]
-    c0, s0, b0 = proc_cpu_s(proc.pid), self_cpu_s(), cpu_busy_s(fake_cpu)
+    before = snapshot(proc.pid, setup)
     link.start_window()
     link.pump(seconds)
     w = link.end_window()
-    c1, s1, b1 = proc_cpu_s(proc.pid), self_cpu_s(), cpu_busy_s(fake_cpu)
-    return summarise(link, w, speedup, c1 - c0, s1 - s0, (b1[0] - b0[0]) / max(b1[1] - b0[1], 1e-9))
+    return summarise(link, w, speedup, before, snapshot(proc.pid, setup))
 
 
 def _pctl(values: list[int], q: float) -> float | None:
@@ -540,6 +623,14 @@ def _pctl(values: list[int], q: float) -> float | None:
         return None
     s = sorted(values)
     return float(s[min(len(s) - 1, int(q * len(s)))])
+
+
+def _burst(w: Window) -> float | None:
+    """Peak datagrams in one BIN_S bin over the mean per bin across the window."""
+    if not w.bins:
+        return None
+    nbins = max(int((w.t1 - w.t0) / BIN_S), 1)
+    return round(max(w.bins.values()) / (sum(w.bins.values()) / nbins), 2)
 
 
 def _rate(w: Window, i: int, mid: int, expected_per_s: float, dt: float) -> float:
@@ -555,7 +646,7 @@ def _rate(w: Window, i: int, mid: int, expected_per_s: float, dt: float) -> floa
 
 
 def summarise(
-    link: FleetLink, w: Window, speedup: float, fake_cpu_s: float, bench_cpu_s: float, busy: float
+    link: FleetLink, w: Window, speedup: float, before: Snapshot, after: Snapshot
 ) -> dict[str, Any]:
     n = w.n
     dt = w.t1 - w.t0
@@ -581,26 +672,33 @@ def summarise(
         if first is not None and last is not None and last[0] - first[0] > 0.5:
             sim_rates.append((last[1] - first[1]) / 1000.0 / (last[0] - first[0]))
     worst_name, worst = min(((k, v["ratio"]) for k, v in per_type.items()), key=lambda kv: kv[1])
-    fake_cpu = fake_cpu_s / dt
+    fake_cpu = (after.fake_cpu_s - before.fake_cpu_s) / dt
+    busy = (after.cpu_busy_s - before.cpu_busy_s) / max(
+        after.cpu_total_s - before.cpu_total_s, 1e-9
+    )
+    wait = (after.fake_wait_s - before.fake_wait_s) / dt
     return {
         "vehicles": n,
         "speedup": speedup,
         "window_s": round(dt, 2),
         "fake_cpu_core": round(fake_cpu, 4),
         "cpu_per_vehicle_pct": round(100 * fake_cpu / n, 4),
-        "bench_cpu_core": round(bench_cpu_s / dt, 4),
+        "bench_cpu_core": round((after.bench_cpu_s - before.bench_cpu_s) / dt, 4),
         "cpu0_other_core": round(max(busy - fake_cpu, 0.0), 4),
+        "fake_runq_wait": round(wait, 4) if math.isfinite(wait) else None,
         "msgs_per_s_total": round(total / dt, 1),
         "msgs_per_s_per_vehicle": round(total / dt / n, 3),
         "configured_per_s_per_vehicle": round(expected_total, 3),
         "other_per_s_per_vehicle": round(other / dt / n, 3),
         "items_reached_per_vehicle": round(sum(c.get(ID_REACHED, 0) for c in w.counts) / n, 2),
+        "mean_ground_speed_mps": round(w.speed_sum / w.speed_n, 2) if w.speed_n else None,
         "telemetry_ratio": round(sum(vehicle_ratios) / n, 4),
         "worst_stream": worst_name,
         "worst_stream_ratio": worst,
         "min_vehicle_ratio": round(min(vehicle_ratios), 4),
         "vehicles_silent": sum(1 for c in w.counts if not c),
         "seq_gaps": w.seq_lost,
+        "burst_peak_over_mean": _burst(w),
         "bad_datagrams": w.bad,
         "att_gap_p50_ms": _pctl(w.att_gaps_ms, 0.5),
         "att_gap_p99_ms": _pctl(w.att_gaps_ms, 0.99),
@@ -628,7 +726,7 @@ def keeps_real_time(r: dict[str, Any]) -> bool:
 
 
 def run_telemetry_case(
-    n: int, window_s: float, cpus: tuple[Any, Any], console: Console, fly: bool = False
+    n: int, window_s: float, setup: Setup, console: Console, fly: bool = False
 ) -> dict[str, Any]:
     name = f"{'fly' if fly else 'idle'} {n}"
     console.print(f"[dim]{name}: starting {n} vehicle(s) ...[/dim]")
@@ -636,23 +734,28 @@ def run_telemetry_case(
     proc: FakeProcess | None = None
     try:
         proc = FakeProcess(
-            ["--connect", f"udp://127.0.0.1:{link.base}"], n, cpus[0], timeout_s=60 + n / 5
+            ["--connect", f"udp://127.0.0.1:{link.base}"],
+            n,
+            setup.fake_cpu,
+            timeout_s=60 + n / 5,
+            nice=setup.nice,
         )
         ready = wait_ready(link, 30.0)
         extra: dict[str, Any] = {}
         if fly:
             extra = start_flying(link, n)
         link.pump(2.0)  # settle (streams steady, one GCS heartbeat round done)
-        r = measure_window(link, proc, window_s, 1.0, cpus)
+        r = measure_window(link, proc, window_s, 1.0, setup)
         r["kernel_drops"] = udp_drops(link.ports)
         if fly:
             r["airborne_at_end"] = sum(1 for s in link.landed if s == mav.MAV_LANDED_STATE_IN_AIR)
         rc, _, err = proc.stop()
         r.update(
             case=name,
-            state="flying looping mission" if fly else "idle on ground, disarmed",
+            state="flying" if fly else "idle",
             ready=ready,
             startup_s=round(proc.startup_s, 2),
+            fake_priority=proc.priority,
             exit_code=rc,
             stderr_tail=err.strip()[-300:],
             **extra,
@@ -720,7 +823,7 @@ def nominal_s(i: int, pts: list[tuple[float, float, float]]) -> float:
 
 
 def run_mission_case(
-    n: int, speedup: float, cpus: tuple[Any, Any], console: Console, timeout_s: float
+    n: int, speedup: float, setup: Setup, console: Console, timeout_s: float
 ) -> dict[str, Any]:
     name = f"mission {n} @{speedup:g}x"
     console.print(f"[dim]{name}: starting ...[/dim]")
@@ -734,7 +837,7 @@ def run_mission_case(
                 "--connect", f"udp://127.0.0.1:{link.base}", "--speedup", f"{speedup:g}",
                 "--truth-log", str(truth_path),
             ],
-            n, cpus[0], timeout_s=30,
+            n, setup.fake_cpu, timeout_s=30, nice=setup.nice,
         )  # fmt: skip
         ready = wait_ready(link, 20.0)
         frame = LocalFrame(*HOME)
@@ -765,14 +868,13 @@ def run_mission_case(
         mode = cmd.command_all(vehicles, mav.MAV_CMD_DO_SET_MODE, [1.0, 4.0, 4.0])
         t_start = time.monotonic()
         boot_start = list(link.boot_ms)
-        c0, s0, b0 = proc_cpu_s(proc.pid), self_cpu_s(), cpu_busy_s(cpus[0])
+        before = snapshot(proc.pid, setup)
         link.start_window()
         link.pump(timeout_s, lambda: len(done_at) == n)
         w = link.end_window()
-        c1, s1, b1 = proc_cpu_s(proc.pid), self_cpu_s(), cpu_busy_s(cpus[0])
+        after = snapshot(proc.pid, setup)
         link.pump(0.5)
-        busy = (b1[0] - b0[0]) / max(b1[1] - b0[1], 1e-9)
-        r = summarise(link, w, speedup, c1 - c0, s1 - s0, busy)
+        r = summarise(link, w, speedup, before, after)
         r["kernel_drops"] = udp_drops(link.ports)
         rc, _, err = proc.stop()
         per_vehicle = []
@@ -790,7 +892,7 @@ def run_mission_case(
                 "items": count[i],
                 "reached": len(distinct),
                 "missing": missing,
-                "duplicates": len(seqs) - len(distinct),
+                "repeats": len(seqs) - len(distinct),
                 "complete": not missing and in_order,
                 "arm_result": arm.get(i),
                 "mode_result": mode.get(i),
@@ -810,9 +912,10 @@ def run_mission_case(
         speedups = [v["speedup"] for v in per_vehicle if v.get("speedup") is not None]
         r.update(
             case=name,
-            state="30-waypoint mission",
+            state="mission",
             ready=ready,
             startup_s=round(proc.startup_s, 2),
+            fake_priority=proc.priority,
             exit_code=rc,
             stderr_tail=err.strip()[-300:],
             upload_s=round(upload_s, 2),
@@ -873,11 +976,14 @@ def _f(x: Any, fmt: str = ".3f") -> str:
 
 
 def print_cases(console: Console, rows: list[dict[str, Any]]) -> None:
-    table = Table(title="fakevehicle bench (PX4 profile, default telemetry)", box=box.SIMPLE_HEAD)
+    table = Table(
+        title="fakevehicle bench (PX4 profile, default telemetry; msg/s/veh = achieved/configured)",
+        box=box.SIMPLE_HEAD,
+    )
     heads = [
-        "case", "state", "cpu core", "cpu/veh %", "msg/s/veh", "cfg/s/veh", "ratio",
-        "worst stream", "min veh", "other/s", "seq gaps", "k.drops", "att p99 ms",
-        "att max", "sim rate", "bench cpu", "cpu0 other", "real time",
+        "case", "state", "cpu core", "cpu/veh %", "msg/s/veh", "ratio",
+        "worst stream", "min veh", "other/s", "seq gaps", "k.drops", "burst", "att p99 ms",
+        "att max", "sim rate", "bench cpu", "cpu0 other", "wait", "real time",
     ]  # fmt: skip
     for h in heads:
         table.add_column(h, justify="left" if h in ("case", "state", "worst stream") else "right")
@@ -888,19 +994,20 @@ def print_cases(console: Console, rows: list[dict[str, Any]]) -> None:
             r["state"],
             _f(r["fake_cpu_core"]),
             _f(r["cpu_per_vehicle_pct"], ".3f"),
-            _f(r["msgs_per_s_per_vehicle"], ".1f"),
-            _f(r["configured_per_s_per_vehicle"], ".1f"),
+            f"{r['msgs_per_s_per_vehicle']:.1f}/{r['configured_per_s_per_vehicle']:g}",
             _f(r["telemetry_ratio"]),
             f"{r['worst_stream']} {r['worst_stream_ratio']:.3f}",
             _f(r["min_vehicle_ratio"]),
             _f(r["other_per_s_per_vehicle"], ".2f"),
             str(r["seq_gaps"]),
             str(r["kernel_drops"]),
+            _f(r["burst_peak_over_mean"], ".1f"),
             _f(r["att_gap_p99_ms"], ".0f"),
             _f(r["att_gap_max_ms"], ".0f"),
             _f(r["sim_clock_rate"], ".3f"),
             _f(r["bench_cpu_core"]),
             _f(r["cpu0_other_core"]),
+            _f(r["fake_runq_wait"]),
             "-" if rt is None else ("yes" if rt else "NO"),
         )
     console.print(table)
@@ -928,7 +1035,7 @@ def print_types(console: Console, rows: list[dict[str, Any]]) -> None:
 def print_mission(console: Console, r: dict[str, Any]) -> None:
     table = Table(title=f"{r['case']}: mission items reached", box=box.SIMPLE_HEAD)
     heads = [
-        "sysid", "reached", "missing", "dups", "complete", "wall s", "sim s", "speedup",
+        "sysid", "reached", "missing", "repeats", "complete", "wall s", "sim s", "speedup",
         "sim/nominal", "truth wp dist m", "truth dt s",
     ]  # fmt: skip
     for h in heads:
@@ -938,7 +1045,7 @@ def print_mission(console: Console, r: dict[str, Any]) -> None:
             str(v["sysid"]),
             f"{v['reached']}/{v['items']}",
             ",".join(map(str, v["missing"])) or "-",
-            str(v["duplicates"]),
+            str(v["repeats"]),
             "yes" if v["complete"] else "NO",
             _f(v.get("wall_s"), ".2f"),
             _f(v.get("sim_s"), ".1f"),
@@ -999,26 +1106,32 @@ def main(argv: list[str] | None = None) -> int:
         "--quick", action="store_true", help="short windows, 1/10/100 vehicles only"
     )
     parser.add_argument(
+        "--no-priority",
+        action="store_true",
+        help=f"leave the fake at the default priority (else nice {FAKE_NICE} for its session)",
+    )
+    parser.add_argument(
         "--window", type=float, help="measurement window per case, wall s (default 15, quick 6)"
     )
     args = parser.parse_args(argv)
     window = args.window or (6.0 if args.quick else 15.0)
     console = Console(highlight=False, width=None if sys.stdout.isatty() else 200)
 
-    cpus = cpu_plan()
-    if cpus[1] is not None:
-        os.sched_setaffinity(0, {cpus[1]})
+    setup = cpu_plan(0 if args.no_priority else FAKE_NICE)
+    if setup.bench_cpu is not None:
+        os.sched_setaffinity(0, {setup.bench_cpu})
     loadavg = Path("/proc/loadavg").read_text(encoding="ascii").split()[:3]
     console.print(
-        f"[dim]fake pinned to CPU {cpus[0]}, bench to CPU {cpus[1]}; loadavg {loadavg}[/dim]"
+        f"[dim]fake pinned to CPU {setup.fake_cpu}, bench to CPU {setup.bench_cpu}; "
+        f"loadavg {loadavg}[/dim]"
     )
     t0 = time.perf_counter()
     sizes = (1, 10, 100) if args.quick else (1, 10, 100, 500)
     cases = []
     for n in sizes:
-        cases.append(run_telemetry_case(n, window if n > 1 else min(window, 10.0), cpus, console))
-    cases.append(run_telemetry_case(100, window, cpus, console, fly=True))
-    mission = run_mission_case(5, 20.0, cpus, console, timeout_s=60.0 if args.quick else 90.0)
+        cases.append(run_telemetry_case(n, window if n > 1 else min(window, 10.0), setup, console))
+    cases.append(run_telemetry_case(100, window, setup, console, fly=True))
+    mission = run_mission_case(5, 20.0, setup, console, timeout_s=60.0 if args.quick else 90.0)
 
     rows = [*cases, mission]
     print_cases(console, rows)
@@ -1030,8 +1143,9 @@ def main(argv: list[str] | None = None) -> int:
             f"fly 100: uploads accepted {fly['uploads_accepted']}/100 in {fly['upload_s']} s, "
             f"armed {fly['armed']}, started {fly['mission_started']}, airborne "
             f"{fly['airborne']} after {fly['airborne_s']} s, still airborne at the end "
-            f"{fly['airborne_at_end']}, waypoints reached per vehicle in the window "
-            f"{fly['items_reached_per_vehicle']}"
+            f"{fly['airborne_at_end']}, MISSION_ITEM_REACHED per vehicle in the window "
+            f"{fly['items_reached_per_vehicle']} (with PX4's re-sends), mean ground speed "
+            f"{fly['mean_ground_speed_mps']} m/s"
         )
     st = mission["per_type"]
     console.print(
@@ -1041,11 +1155,11 @@ def main(argv: list[str] | None = None) -> int:
         f"GLOBAL_POSITION_INT {st['GLOBAL_POSITION_INT']['ratio']:.3f}, "
         f"VFR_HUD {st['VFR_HUD']['ratio']:.3f} of their rates"
     )
-    disturbed = [r["case"] for r in rows if r["cpu0_other_core"] > DISTURBED_CORE]
+    disturbed = [r["case"] for r in rows if (r["fake_runq_wait"] or 0.0) > DISTURBED_WAIT]
     if disturbed:
         console.print(
-            f"[yellow]note: other processes used > {DISTURBED_CORE:g} of the fake's core during "
-            f"{', '.join(disturbed)} (cpu0 other); those figures may be disturbed[/yellow]"
+            f"[yellow]note: the fake waited for its CPU > {DISTURBED_WAIT:g} of the time during "
+            f"{', '.join(disturbed)} (other load); those figures may be disturbed[/yellow]"
         )
     target_checks = checks(cases, mission)
     print_checks(console, target_checks)
@@ -1062,7 +1176,8 @@ def main(argv: list[str] | None = None) -> int:
         "bench": "fakevehicle",
         "quick": bool(args.quick),
         "window_s": window,
-        "cpus": {"fake": cpus[0], "bench": cpus[1]},
+        "cpus": {"fake": setup.fake_cpu, "bench": setup.bench_cpu},
+        "fake_priority": mission.get("fake_priority"),
         "cases": by_case,
         "cpu_per_vehicle_pct": {n: r["cpu_per_vehicle_pct"] for n, r in idle.items()},
         "fake_cpu_core": {r["case"]: r["fake_cpu_core"] for r in rows},
@@ -1070,6 +1185,12 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_100_fly_over_idle": ratio(
             fly["fake_cpu_core"] if fly else None, idle.get(100, {}).get("fake_cpu_core")
         ),
+        "marginal_cpu_per_vehicle_pct": {
+            f"{a}-{b}": round(
+                100 * (idle[b]["fake_cpu_core"] - idle[a]["fake_cpu_core"]) / (b - a), 4
+            )
+            for a, b in itertools.pairwise(sorted(idle))
+        },
         "cpu_per_vehicle_500_over_100": ratio(
             idle.get(500, {}).get("cpu_per_vehicle_pct"),
             idle.get(100, {}).get("cpu_per_vehicle_pct"),
