@@ -161,7 +161,7 @@ class MissionExecutor:
             ned[2] = home[2] - item.z
         else:
             ned[2] = v.frame.alt0_m - item.z
-        ned[2] = min(ned[2], home[2])  # never below the ground
+        ned[2] = min(ned[2], 0.0)  # never below the (flat) ground
         return ned
 
     def _acceptance_m(self, item: StoredItem) -> float:
@@ -212,7 +212,7 @@ class MissionExecutor:
                 v._start_takeoff(height, t)
                 self._phase = "climb"
             v.fly_to(v._hold_ned)
-            if v.height_m >= height - 0.3:
+            if v.takeoff_reached():
                 v._phase = ""
                 v.landed_state = mav.MAV_LANDED_STATE_IN_AIR
                 return True
@@ -231,7 +231,7 @@ class MissionExecutor:
                 return False
         if self._phase == "auto-takeoff":
             v.fly_to(v._hold_ned)
-            if v.height_m >= v._takeoff_height_m - 0.3:
+            if v.takeoff_reached():
                 v._phase = ""
                 v.landed_state = mav.MAV_LANDED_STATE_IN_AIR
                 self._phase = "go"

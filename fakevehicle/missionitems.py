@@ -89,6 +89,18 @@ GLOBAL_FRAMES = ABSOLUTE_FRAMES | RELATIVE_FRAMES
 SUPPORTED_FRAMES = GLOBAL_FRAMES | {mav.MAV_FRAME_MISSION}
 
 
+MAX_ABS_ALT_M = 100_000.0  # altitudes beyond this are refused (INVALID_PARAM7 / DENIED)
+
+
+def valid_position(lat_deg: float, lon_deg: float, alt_m: float | None) -> bool:
+    """True for a usable WGS84 position: finite, lat in ±90, lon in ±180, |alt| ≤ 100 km."""
+    if not (math.isfinite(lat_deg) and math.isfinite(lon_deg)):
+        return False
+    if not (-90.0 <= lat_deg <= 90.0 and -180.0 <= lon_deg <= 180.0):
+        return False
+    return alt_m is None or (math.isfinite(alt_m) and abs(alt_m) <= MAX_ABS_ALT_M)
+
+
 @dataclass(frozen=True)
 class StoredItem:
     """One plan item as received (MISSION_ITEM_INT fields; ``x``/``y`` are degE7 integers)."""
@@ -141,7 +153,7 @@ def validate_item(item: StoredItem) -> int:
             return mav.MAV_MISSION_INVALID_PARAM5_X
         if not -180e7 <= item.y <= 180e7:
             return mav.MAV_MISSION_INVALID_PARAM6_Y
-        if not math.isfinite(item.z) or abs(item.z) > 100_000:
+        if not math.isfinite(item.z) or abs(item.z) > MAX_ABS_ALT_M:
             return mav.MAV_MISSION_INVALID_PARAM7
     if (
         item.command
@@ -161,4 +173,30 @@ def validate_item(item: StoredItem) -> int:
         and not item.param1 > 0
     ):
         return mav.MAV_MISSION_INVALID_PARAM1
+    return mav.MAV_MISSION_ACCEPTED
+
+
+_POLYGON_VERTICES = (
+    mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+    mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+)
+
+
+def validate_fence(items: list[StoredItem]) -> int:
+    """MAV_MISSION_RESULT for a whole fence plan: every polygon has exactly param1 vertices."""
+    i = 0
+    while i < len(items):
+        item = items[i]
+        if item.command in _POLYGON_VERTICES:
+            count = int(item.param1) if math.isfinite(item.param1) else 0
+            group = items[i : i + count]
+            if (
+                count < 3
+                or len(group) < count
+                or any(g.command != item.command or g.param1 != item.param1 for g in group)
+            ):
+                return mav.MAV_MISSION_INVALID_PARAM1
+            i += count
+        else:
+            i += 1
     return mav.MAV_MISSION_ACCEPTED

@@ -9,6 +9,7 @@ vehicle's ``Events`` (STATUSTEXT, MISSION_ITEM_REACHED, MISSION_CURRENT, HOME_PO
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -87,7 +88,11 @@ class VehicleNode:
         """Encode and send one message from this vehicle (dropped once it has crashed)."""
         if self.vehicle.crashed:
             return
-        self.mav.send(msg)
+        try:
+            self.mav.send(msg)
+        except (struct.error, ValueError, OverflowError) as exc:  # a field out of its range
+            self.handler_errors += 1
+            self.last_handler_error = f"{msg.get_type()}: {exc!r}"
 
     def receive(self, msg: Any) -> None:
         """Handle one decoded incoming message (after the inbound impairments)."""

@@ -33,7 +33,7 @@ from fakevehicle.autopilots.base import (
 from fakevehicle.executor import MissionExecutor
 from fakevehicle.fence import Geofence
 from fakevehicle.geodesy import LocalFrame
-from fakevehicle.missionitems import StoredItem
+from fakevehicle.missionitems import StoredItem, valid_position
 from fakevehicle.world import CTRL_IDLE, CTRL_POSITION, CTRL_VELOCITY, World
 
 ACCEPTED = mav.MAV_RESULT_ACCEPTED
@@ -108,6 +108,7 @@ class Vehicle:
         self.armed = False
         self.armed_at_s = 0.0
         self.was_airborne = False
+        self.landed_and_disarmed = False  # auto-disarmed after a landing, no mode change since
         self.crashed = False
         self.failsafe: str | None = None
         self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
@@ -126,9 +127,9 @@ class Vehicle:
         self._phase = ""  # phase of the current behaviour (takeoff/rtl/land)
         self._phase_t = 0.0
         self._hold_ned: np.ndarray | None = None
-        self._takeoff_height_m = 0.0
         self._touchdown_t: float | None = None
         self._rtl_down = 0.0  # NED down of the return leg, metres
+        self._takeoff_down = 0.0  # NED down the current takeoff climbs to
         self._battery_level = 0  # 0 ok, 1 low handled, 2 critical handled
         self._last_fence_check_t = -1.0
         self.last_gcs_heartbeat_wall: float | None = None
@@ -147,6 +148,11 @@ class Vehicle:
     def height_m(self) -> float:
         """Height above the vehicle's home (flat ground), metres."""
         return float(self.home_ned[2] - self.world.pos_ned[self.i, 2])
+
+    @property
+    def agl_m(self) -> float:
+        """Height above the (flat) ground, metres."""
+        return float(-self.world.pos_ned[self.i, 2])
 
     @property
     def airborne(self) -> bool:
@@ -213,11 +219,13 @@ class Vehicle:
 
     def _disarm(self, text: str) -> None:
         self.armed = False
+        self.landed_and_disarmed = self.was_airborne and not self.airborne
         self.world.powered[self.i] = False
         self._touchdown_t = None
         if self.airborne:  # forced disarm in the air: the vehicle falls
             self.world.ctrl[self.i] = CTRL_IDLE
         self.events.statustext(mav.MAV_SEVERITY_INFO, self.profile.text("disarmed") or text)
+        self.events.mission_current()  # ArduPilot's MISSION_CURRENT.seq returns to 0 here
 
     def set_mode(self, mode: str, t: float, wall: float) -> int:
         """Switch to ``mode`` (a profile mode name); MAV_RESULT."""
@@ -243,6 +251,7 @@ class Vehicle:
     def _enter_mode(self, mode: str, t: float) -> None:
         previous_behaviour = self.behaviour
         self.mode = mode
+        self.landed_and_disarmed = False
         behaviour = self.profile.behaviour(mode)
         self._phase = ""
         self._phase_t = t
@@ -272,12 +281,16 @@ class Vehicle:
         self._start_takeoff(height, t)
         return ACCEPTED
 
+    def takeoff_reached(self) -> bool:
+        """True once the current takeoff climb has reached its altitude."""
+        return float(self.pos_ned[2]) <= self._takeoff_down + 0.3
+
     def _start_takeoff(self, height_m: float, t: float) -> None:
-        self._takeoff_height_m = height_m
         self._phase = "takeoff"
         self._phase_t = t
         self._hold_ned = self.pos_ned.copy()
-        self._hold_ned[2] = self.home_ned[2] - height_m
+        self._hold_ned[2] = min(self.home_ned[2] - height_m, -1.0)  # at least 1 m up
+        self._takeoff_down = float(self._hold_ned[2])
         if not self.airborne:
             self.landed_state = mav.MAV_LANDED_STATE_TAKEOFF
 
@@ -306,7 +319,7 @@ class Vehicle:
             self.home_ned = self.pos_ned.copy()
             self.home_ned[2] = max(self.home_ned[2], 0.0)
         else:
-            if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt or 0.0)):
+            if not valid_position(lat, lon, alt):
                 return DENIED
             self.home_ned = self.frame.to_ned(lat, lon, alt if alt is not None else 0.0)
         self.home_set = True
@@ -315,6 +328,8 @@ class Vehicle:
 
     def reposition(self, lat: float, lon: float, alt: float | None, t: float) -> int:
         """Fly to a position and hold there (PX4 Hold / ArduPilot GUIDED target)."""
+        if not valid_position(lat, lon, alt if alt is not None and math.isfinite(alt) else None):
+            return DENIED
         if not self.armed or not self.airborne:
             return self.profile.refused
         target = self.frame.to_ned(lat, lon, alt if alt is not None else 0.0)
@@ -338,14 +353,15 @@ class Vehicle:
 
     # =================================================================== plans (missions)
     def replace_plan(self, mission_type: int, items: Sequence[StoredItem]) -> None:
+        fence = Geofence(items, self.frame) if mission_type == mav.MAV_MISSION_TYPE_FENCE else None
         self.plans[mission_type] = list(items)
         self.plan_ids[mission_type] = (self.plan_ids[mission_type] + 1) & 0x7FFFFFFF or 1
         if mission_type == mav.MAV_MISSION_TYPE_MISSION:
             self.executor.reset()
             if "MIS_TOTAL" in self.params:
                 self.params["MIS_TOTAL"] = float(max(len(items), 1))
-        elif mission_type == mav.MAV_MISSION_TYPE_FENCE:
-            self.fence = Geofence(items, self.frame)
+        elif fence is not None:
+            self.fence = fence
             self.fence_breached = False
         self.events.mission_current()
 
@@ -458,14 +474,15 @@ class Vehicle:
         ) - math.pi
 
     def _update_landed(self, t: float) -> None:
-        h = self.height_m
+        h = self.agl_m
         w, i = self.world, self.i
         if not self.armed:
             if h <= _ON_GROUND_M:
                 self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
             return
-        if self.landed_state == mav.MAV_LANDED_STATE_TAKEOFF and h > _AIRBORNE_M * 2:
-            self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
+        climbing_out = self._phase == "takeoff"
+        if self.landed_state == mav.MAV_LANDED_STATE_TAKEOFF and h > 1.0 and not climbing_out:
+            self.landed_state = mav.MAV_LANDED_STATE_IN_AIR  # e.g. an offboard climb
         if h > _AIRBORNE_M:
             self.was_airborne = True
             self._touchdown_t = None
@@ -509,7 +526,7 @@ class Vehicle:
             self._start_takeoff(self.profile.takeoff_altitude_m(self.params, math.nan, home_alt), t)
         assert self._hold_ned is not None
         self.fly_to(self._hold_ned)
-        if self.height_m >= self._takeoff_height_m - 0.3:
+        if self.takeoff_reached():
             self._phase = ""
             self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
             self.events.statustext(mav.MAV_SEVERITY_INFO, "Takeoff complete")
@@ -574,10 +591,10 @@ class Vehicle:
         """Descend at the stack's landing speed over the hold point."""
         assert self._hold_ned is not None
         w, i = self.world, self.i
-        speed = self.profile.land_speed_mps(self.params, self.height_m)
+        speed = self.profile.land_speed_mps(self.params, self.agl_m)
         w.descent_mps[i] = min(speed, w.max_descent_mps[i])
         target = self._hold_ned.copy()
-        target[2] = self.home_ned[2] + 1.0  # below the ground: keeps descending at that speed
+        target[2] = 1.0  # below the ground: keeps descending at that speed until touchdown
         self.fly_to(target)
 
     # --------------------------------------------------------------------------- setpoint

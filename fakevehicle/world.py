@@ -31,7 +31,7 @@ CTRL_VELOCITY = 2
 
 _POSITION_GAIN = 1.2  # 1/s: speed per metre of error close to a target
 _GPS_NOISE_TAU_S = 30.0  # correlation time of the GPS error, seconds
-_FALL_SPEED_MPS = 12.0  # a crashed vehicle drops at this speed until it hits the ground
+_FALL_SPEED_MPS = 12.0  # a crashed or unpowered vehicle drops at this speed to the ground
 
 
 class World:
@@ -157,7 +157,7 @@ class World:
 
         idle = self.ctrl == CTRL_IDLE
         vel[idle & self.alive] = 0.0
-        dead = ~self.alive
+        dead = ~self.alive | (~self.powered & (pos[:, 2] < 0.0))  # crashed, or motors off aloft
         if dead.any():
             vel[dead, :2] = 0.0
             vel[dead, 2] = np.where(pos[dead, 2] < 0.0, _FALL_SPEED_MPS, 0.0)

@@ -111,6 +111,9 @@ class ArduPilotProfile(Profile):
     deny_too_fast = True
     vtol_state = mav.MAV_VTOL_STATE_MC
     param_index_by_name = 65535
+    timesync_interval_s = 10.0
+    silent_requests = frozenset({mav.MAVLINK_MSG_ID_CAMERA_INFORMATION})
+    uid2_hex = "66616b6576656869636c6530303030303030"  # 'fakevehicle0000000' as hex
     mission = MissionQuirks(
         home_is_seq0=True,
         request_int=False,
@@ -156,7 +159,7 @@ class ArduPilotProfile(Profile):
         "FENCE_ENABLE": ParamDef(0, INT8),
         "FENCE_ACTION": ParamDef(1, INT8),
         "FENCE_MARGIN": ParamDef(2.0),
-        "MIS_TOTAL": ParamDef(0, INT16),
+        "MIS_TOTAL": ParamDef(1, INT16),  # a fresh vehicle counts its home
         "MAV1_EXT_STAT": ParamDef(0, INT16),
         "MAV1_POSITION": ParamDef(0, INT16),
         "MAV1_EXTRA1": ParamDef(0, INT16),
@@ -171,6 +174,7 @@ class ArduPilotProfile(Profile):
             mav.MAVLINK_MSG_ID_SYS_STATUS,
             mav.MAVLINK_MSG_ID_MISSION_CURRENT,
             mav.MAVLINK_MSG_ID_GPS_RAW_INT,
+            mav.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
         ),
         mav.MAV_DATA_STREAM_POSITION: (
             mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
@@ -185,22 +189,43 @@ class ArduPilotProfile(Profile):
         ),
     }
 
+    stream_group_params: ClassVar[dict[int, str]] = {
+        mav.MAV_DATA_STREAM_EXTENDED_STATUS: "MAV1_EXT_STAT",
+        mav.MAV_DATA_STREAM_POSITION: "MAV1_POSITION",
+        mav.MAV_DATA_STREAM_EXTRA1: "MAV1_EXTRA1",
+        mav.MAV_DATA_STREAM_EXTRA2: "MAV1_EXTRA2",
+        mav.MAV_DATA_STREAM_EXTRA3: "MAV1_EXTRA3",
+    }
+
+    def mission_current_fields(
+        self,
+        current: int,
+        state: int,
+        total: int,
+        in_mission: bool,
+        flying_auto: bool,
+        armed: bool,
+    ) -> tuple[int, int, int]:
+        # seq reads 0 until the mission starts, and again once it ended and the vehicle disarmed
+        idle = state in (1, 2) or (state == 5 and not armed)
+        return (0 if idle else current), total, int(in_mission)
+
     def param_banner(self) -> list[str]:
         major, minor = self.flight_sw_version >> 24, (self.flight_sw_version >> 16) & 0xFF
-        return [f"ArduCopter V{major}.{minor}.2 (fakeveh)", "Frame: QUAD/X"]
+        return [f"ArduCopter V{major}.{minor}.2 (fakeveh)", self.uid2_hex, "Frame: QUAD/X"]
 
     def decode_set_mode(self, base_mode: float, p2: float, p3: float) -> str | None:
         if not int(nan_or(base_mode, 0)) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return None
         return self.mode_name(int(nan_or(p2, -1)))
 
-    def base_mode(self, mode: str, armed: bool) -> int:
+    def base_mode(self, mode: str, armed: bool, guided_active: bool = True) -> int:
         flags = (
             mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
             | mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         )
-        if mode in self.position_modes:
+        if mode in self.position_modes and guided_active:  # the position controller runs
             flags |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
         if armed:
             flags |= mav.MAV_MODE_FLAG_SAFETY_ARMED

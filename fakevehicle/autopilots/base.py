@@ -95,6 +95,9 @@ class Profile:
     params_bytewise: ClassVar[bool] = False  # PX4 sends integer params bytewise
     param_index_by_name: ClassVar[int | None] = None  # ArduPilot answers by-name reads with 65535
     stream_groups: ClassVar[dict[int, tuple[int, ...]]] = {}  # REQUEST_DATA_STREAM groups
+    stream_group_params: ClassVar[dict[int, str]] = {}  # group -> the param holding its rate
+    timesync_interval_s: ClassVar[float] = 0.0  # ArduPilot sends TIMESYNC(tc1=0) every 10 s
+    silent_requests: ClassVar[frozenset[int]] = frozenset()  # REQUEST_MESSAGE ids ACKed, unsent
     reached_repeats: ClassVar[int] = 0  # PX4 re-sends the last MISSION_ITEM_REACHED 10 times
 
     def text(self, key: str, **values: object) -> str:
@@ -102,10 +105,16 @@ class Profile:
         return self.texts.get(key, "").format(**values)
 
     def mission_current_fields(
-        self, has_items: bool, total: int, in_mission: bool, flying_auto: bool
-    ) -> tuple[int, int]:
-        """(total, mission_mode) as this stack fills MISSION_CURRENT."""
-        return total, int(in_mission)
+        self,
+        current: int,
+        state: int,
+        total: int,
+        in_mission: bool,
+        flying_auto: bool,
+        armed: bool,
+    ) -> tuple[int, int, int]:
+        """(seq, total, mission_mode) as this stack fills MISSION_CURRENT."""
+        return current, total, int(in_mission)
 
     def param_banner(self) -> list[str]:
         """STATUSTEXT lines sent on PARAM_REQUEST_LIST."""
@@ -131,7 +140,8 @@ class Profile:
             return None
         return self.mode_name(custom_mode)
 
-    def base_mode(self, mode: str, armed: bool) -> int:
+    def base_mode(self, mode: str, armed: bool, guided_active: bool = True) -> int:
+        """HEARTBEAT.base_mode; ``guided_active``: the position controller is running."""
         raise NotImplementedError
 
     def system_status(self, *, booted: bool, armed: bool, airborne: bool, failsafe: bool) -> int:

@@ -148,10 +148,16 @@ class Px4Profile(Profile):
     }
 
     def mission_current_fields(
-        self, has_items: bool, total: int, in_mission: bool, flying_auto: bool
-    ) -> tuple[int, int]:
+        self,
+        current: int,
+        state: int,
+        total: int,
+        in_mission: bool,
+        flying_auto: bool,
+        armed: bool,
+    ) -> tuple[int, int, int]:
         # mission_mode 1 active (mission, takeoff, land), 2 suspended; total 65535 = no mission
-        return (total if has_items else 65535), (1 if in_mission or flying_auto else 2)
+        return current, (total if total else 65535), (1 if in_mission or flying_auto else 2)
 
     def decode_set_mode(self, base_mode: float, p2: float, p3: float) -> str | None:
         if not int(nan_or(base_mode, 0)) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -166,7 +172,7 @@ class Px4Profile(Profile):
         main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
         return self.decode_set_mode(float(base_mode), float(main), float(sub))
 
-    def base_mode(self, mode: str, armed: bool) -> int:
+    def base_mode(self, mode: str, armed: bool, guided_active: bool = True) -> int:
         flags = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if mode in ("MANUAL", "ACRO"):
             flags |= mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED

@@ -223,6 +223,8 @@ class CommandService:
 
     def request_message(self, c: _Cmd) -> int:
         msg_id = int(c.p[0])
+        if msg_id in self.v.profile.silent_requests:
+            return mav.MAV_RESULT_ACCEPTED  # e.g. CAMERA_INFORMATION without a camera
         if msg_id == mav.MAVLINK_MSG_ID_PARAM_VALUE:
             return mav.MAV_RESULT_FAILED
         sent = self.node.service("telemetry").send_now(msg_id)

@@ -22,6 +22,7 @@ class HeartbeatService:
         self.node = node
         self.v = node.vehicle
         self._next_s = node.phase * HEARTBEAT_INTERVAL_S
+        self._next_timesync_s = node.phase * max(self.v.profile.timesync_interval_s, 1.0)
 
     def handlers(self) -> dict[str, Callable[[Any], None]]:
         return {"HEARTBEAT": self.on_heartbeat, "PING": self.on_ping, "TIMESYNC": self.on_timesync}
@@ -30,17 +31,23 @@ class HeartbeatService:
         if t >= self._next_s:
             self._next_s = max(self._next_s + HEARTBEAT_INTERVAL_S, t)
             self.send()
+        interval = self.v.profile.timesync_interval_s
+        if interval and t >= self._next_timesync_s:
+            self._next_timesync_s = max(self._next_timesync_s + interval, t)
+            self.node.send(self.node.mav.timesync_encode(0, int(t * 1e9)))
 
     def send(self) -> None:
         v, p = self.v, self.v.profile
+        flying = v.airborne or (v.armed and v.was_airborne)  # ACTIVE from liftoff to disarm
         status = p.system_status(
-            booted=v.booted, armed=v.armed, airborne=v.airborne, failsafe=v.failsafe is not None
+            booted=v.booted, armed=v.armed, airborne=flying, failsafe=v.failsafe is not None
         )
+        guided_active = not v.booted or not v.landed_and_disarmed
         self.node.send(
             self.node.mav.heartbeat_encode(
                 p.mav_type,
                 p.mav_autopilot,
-                p.base_mode(v.mode, v.armed),
+                p.base_mode(v.mode, v.armed, guided_active),
                 p.modes[v.mode],
                 status,
                 3,

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from fakevehicle.missionitems import StoredItem, validate_item
+from fakevehicle.missionitems import StoredItem, validate_fence, validate_item
 
 if TYPE_CHECKING:
     from fakevehicle.node import VehicleNode
@@ -173,6 +173,11 @@ class MissionService:
         up.items.append(item)
         if len(up.items) == up.count:
             self.upload = None
+            if up.mission_type == mav.MAV_MISSION_TYPE_FENCE:
+                result = validate_fence(up.items)
+                if result != mav.MAV_MISSION_ACCEPTED:
+                    self._ack(up.peer, result, up.mission_type)
+                    return
             self._commit(up.mission_type, up.items)
             self._ack(up.peer, mav.MAV_MISSION_ACCEPTED, up.mission_type)
             if up.mission_type == mav.MAV_MISSION_TYPE_MISSION:

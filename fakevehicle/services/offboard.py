@@ -53,6 +53,8 @@ class OffboardService:
         }
 
     def _rotate(self, vec: np.ndarray) -> np.ndarray:
+        if not np.all(np.isfinite(vec)):
+            return vec  # dropped later by the setpoint checks
         c, s = math.cos(self.v.yaw_rad), math.sin(self.v.yaw_rad)
         return np.array([c * vec[0] - s * vec[1], s * vec[0] + c * vec[1], vec[2]])
 

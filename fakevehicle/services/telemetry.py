@@ -64,11 +64,16 @@ class TelemetryService:
             mav.MAVLINK_MSG_ID_SYSTEM_TIME: self.system_time,
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
             mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.gps_global_origin,
+            mav.MAVLINK_MSG_ID_FLIGHT_INFORMATION: self.flight_information,
+            mav.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: self.nav_controller_output,
         }
         optional = {mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT: self.ekf_status_report}
         for msg_id in self.v.profile.extra_messages:
             self.encoders[msg_id] = optional[msg_id]
-        self.streamable = set(self.encoders) - {mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+        self.streamable = set(self.encoders) - {
+            mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+            mav.MAVLINK_MSG_ID_FLIGHT_INFORMATION,
+        }
         self.defaults = dict(self.v.profile.default_rates_hz)
         self.interval_s: dict[int, float] = {
             mid: 1.0 / hz for mid, hz in self.defaults.items() if hz > 0
@@ -154,6 +159,9 @@ class TelemetryService:
             return
         rate = msg.req_message_rate if msg.start_stop else 0
         for group in chosen:
+            param = self.v.profile.stream_group_params.get(group)
+            if param is not None:  # the rate is stored, as in ArduPilot's MAVn_* params
+                self.v.params[param] = float(rate)
             for mid in groups[group]:
                 if rate > 0:
                     self.interval_s[mid] = 1.0 / min(rate, 50)
@@ -349,10 +357,15 @@ class TelemetryService:
     def mission_current(self) -> Any:
         v = self.v
         ex = v.executor
-        total, mode = v.profile.mission_current_fields(
-            ex.has_items(), ex.total(), v.behaviour == "mission", v.behaviour in ("takeoff", "land")
+        seq, total, mode = v.profile.mission_current_fields(
+            ex.current,
+            ex.state,
+            ex.total(),
+            v.behaviour == "mission",
+            v.behaviour in ("takeoff", "land"),
+            v.armed,
         )
-        return self.node.mav.mission_current_encode(ex.current, total, ex.state, mode)
+        return self.node.mav.mission_current_encode(seq, total, ex.state, mode)
 
     def ekf_status_report(self) -> Any:
         """ArduPilot's EKF summary: attitude, velocity and, with GPS, absolute position ok."""
@@ -367,6 +380,30 @@ class TelemetryService:
         if self.v.gps_ok:
             flags |= mav.EKF_POS_HORIZ_ABS | mav.EKF_PRED_POS_HORIZ_ABS
         return self.node.mav.ekf_status_report_encode(flags, 0.02, 0.01, 0.01, 0.03, 0.0, 0.0)
+
+    def flight_information(self) -> Any:
+        v, clock = self.v, self.node.clock
+        armed_us = clock.unix_us() - int((clock.sim_s - v.armed_at_s) * 1e6) if v.armed else 0
+        return self.node.mav.flight_information_encode(
+            self.node.clock.boot_ms(), armed_us, armed_us if v.was_airborne else 0, v.sysid
+        )
+
+    def nav_controller_output(self) -> Any:
+        """Where the position controller is heading: bearing and distance to its target."""
+        w, i = self.v.world, self.v.i
+        err = w.target_ned[i] - w.pos_ned[i]
+        dist = float(np.hypot(err[0], err[1])) if w.ctrl[i] == 1 else 0.0
+        bearing = int(math.degrees(math.atan2(err[1], err[0])) % 360) if dist > 0.1 else 0
+        return self.node.mav.nav_controller_output_encode(
+            0.0,
+            0.0,
+            bearing,
+            bearing,
+            min(int(dist), 65535),
+            float(-err[2]) if dist else 0.0,
+            0.0,
+            0.0,
+        )
 
     def system_time(self) -> Any:
         return self.node.mav.system_time_encode(

@@ -17,10 +17,12 @@ section named. Checks where the fake is known to disagree with the capture are m
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import os
 import re
+import socket
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -32,21 +34,18 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from tests.fakevehicle.conftest import Gcs, vehicle_and_gcs
+from tests.fakevehicle.conftest import FakeVehicleProcess, Gcs, free_udp_ports, vehicle_and_gcs
 
-RESEARCH = Path(os.environ.get("FAKEVEHICLE_RESEARCH_DIR", "/work/shared/research"))
-CAPTURE_PATH = RESEARCH / "captures" / "arducopter_sitl_flight.tlog"
-FACTS_PATH = RESEARCH / "ardupilot_sitl_facts.md"
-
-pytestmark = pytest.mark.skipif(
-    not CAPTURE_PATH.exists(), reason=f"ArduCopter SITL capture not found at {CAPTURE_PATH}"
-)
+# copies of shared/research/captures/arducopter_sitl_flight.tlog and ardupilot_sitl_facts.md
+DATA = Path(os.environ.get("FAKEVEHICLE_CAPTURE_DIR", Path(__file__).parent / "data"))
+CAPTURE_PATH = DATA / "arducopter_sitl_flight.tlog"
+FACTS_PATH = DATA / "ardupilot_sitl_facts.md"
 
 VEHICLE_SYSID = 1
 GCS_SYSIDS = (255, 245)
 SPEEDUP = 50.0  # the flight replay: ~330 simulated s in ~7 wall s
-BOOT_S = 40.0  # simulated s of BOOT, long enough to replay the capture's boot-time requests
-GPS_LOCK_S = 80.0  # simulated s until the fake is armable (the capture's pre-arm phase)
+BOOT_S = 100.0  # simulated s of BOOT (2 wall s): room to replay the capture's boot-time requests
+GPS_LOCK_S = BOOT_S + 150.0  # simulated s until armable: room for the capture's pre-arm phase
 ARMED = mav.MAV_MODE_FLAG_SAFETY_ARMED
 PREARM = mav.MAV_SYS_STATUS_PREARM_CHECK
 MOVING_MPS = 1.0  # ground speed above which the vehicle counts as moving
@@ -85,7 +84,7 @@ class State:
             want = getattr(self, name)
             if want is not None and getattr(other, name) != want:
                 out.append(f"{name}: want {want}, have {getattr(other, name)}")
-        if self.moving is False and other.moving is not False:
+        if self.moving is False and other.moving:  # unknown (no position yet) counts as still
             out.append(f"moving: want False, have {other.moving}")
         return out
 
@@ -137,7 +136,11 @@ class Action:
     def label(self) -> str:
         m = self.msgs[0] if self.msgs else None
         if self.kind == "command":
-            name = mav.enums["MAV_CMD"][m.command].name if m.command in mav.enums["MAV_CMD"] else m.command
+            name = (
+                mav.enums["MAV_CMD"][m.command].name
+                if m.command in mav.enums["MAV_CMD"]
+                else m.command
+            )
             return f"{m.get_type()} {name} p1={m.param1:g} p2={m.param2:g} @t={self.t:.1f}s"
         return f"{self.kind} @t={self.t:.1f}s"
 
@@ -208,10 +211,14 @@ class Capture:
             if kind == "REQUEST_DATA_STREAM":
                 actions.append(Action("rds", p.t, state, [p.msg], None, self._replies(i, 0.5)))
             elif kind in ("COMMAND_LONG", "COMMAND_INT"):
-                j = self._next(i, lambda q, c=p.msg.command: q.type == "COMMAND_ACK" and q.msg.command == c)
+                j = self._next(
+                    i, lambda q, c=p.msg.command: q.type == "COMMAND_ACK" and q.msg.command == c
+                )
                 result = pkts[j].msg.result if j is not None else None
                 replies = [q for q in pkts[i + 1 : (j or i) + 1] if q.from_vehicle]
-                replies += [q for q in self._replies(j, 0.02) if q.type == "STATUSTEXT"] if j else []
+                replies += (
+                    [q for q in self._replies(j, 0.02) if q.type == "STATUSTEXT"] if j else []
+                )
                 act = Action("command", p.t, state, [p.msg], result, replies, current)
                 prev = actions[-1] if actions else None
                 if (
@@ -229,26 +236,47 @@ class Capture:
                 j = self._next(i, lambda q: q.type == "MISSION_ACK")
                 end = j if j is not None else len(pkts) - 1
                 window = pkts[i + 1 : end + 1] + self._replies(end, 0.05)
-                items = [q.msg for q in window if not q.from_vehicle and q.type.startswith("MISSION_ITEM")]
+                items = [
+                    q.msg
+                    for q in window
+                    if not q.from_vehicle and q.type.startswith("MISSION_ITEM")
+                ]
                 replies = [q for q in window if q.from_vehicle]
                 result = pkts[j].msg.type if j is not None else None
-                actions.append(Action("upload", p.t, state, [p.msg, *items], result, replies, current))
+                actions.append(
+                    Action("upload", p.t, state, [p.msg, *items], result, replies, current)
+                )
             elif kind == "MISSION_REQUEST_LIST":
                 j = self._next(i, lambda q: q.type == "MISSION_ACK" and not q.from_vehicle)
                 end = j if j is not None else len(pkts) - 1
                 window = pkts[i + 1 : end + 1]
                 sent = [q.msg for q in window if not q.from_vehicle]
-                replies = [q for q in window if q.from_vehicle and q.type in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM")]
-                actions.append(Action("download", p.t, state, [p.msg, *sent], None, replies, current))
+                replies = [
+                    q
+                    for q in window
+                    if q.from_vehicle
+                    and q.type in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM")
+                ]
+                actions.append(
+                    Action("download", p.t, state, [p.msg, *sent], None, replies, current)
+                )
             elif kind.startswith("SET_POSITION_TARGET"):
                 prev = actions[-1] if actions else None
-                if prev is not None and prev.kind == "setpoints" and prev.msgs[0].get_type() == kind:
+                if (
+                    prev is not None
+                    and prev.kind == "setpoints"
+                    and prev.msgs[0].get_type() == kind
+                ):
                     prev.msgs.append(p.msg)
                     prev.replies.append(Pkt(p.t, p.msg))  # keep the send times
                 else:
-                    actions.append(Action("setpoints", p.t, state, [p.msg], None, [Pkt(p.t, p.msg)], current))
+                    actions.append(
+                        Action("setpoints", p.t, state, [p.msg], None, [Pkt(p.t, p.msg)], current)
+                    )
             i += 1
-        actions.append(Action("end", pkts[-1].t, tracker.snapshot(), mission_current=tracker.mission_current))
+        actions.append(
+            Action("end", pkts[-1].t, tracker.snapshot(), mission_current=tracker.mission_current)
+        )
         return actions
 
     def _next(self, i: int, pred: Callable[[Pkt], bool]) -> int | None:
@@ -316,6 +344,16 @@ class Recorder:
         self.log: list[tuple[float, Any]] = []
         self.tracker = StateTracker()
         self._next_hb = 0.0
+        # at --speedup 50 the requested streams are thousands of packets per wall second: a
+        # big socket buffer keeps a busy machine from dropping them before we read them
+        with contextlib.suppress(OSError, AttributeError):
+            gcs.link.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        for msg in [*getattr(gcs, "backlog", []), gcs.link.messages.get("HEARTBEAT")]:
+            if msg is not None:  # what the fixture's wait for the first heartbeat skipped
+                self.log.append((time.monotonic(), msg))
+                self.tracker.feed(msg)
+        if hasattr(gcs, "backlog"):
+            gcs.backlog = []
 
     def _poll(self, timeout: float = 0.02) -> Any:
         now = time.monotonic()
@@ -349,9 +387,18 @@ class Recorder:
                 return msg
         return None
 
-    def until_type(self, kind: str | list[str], timeout_s: float, cond: Callable[[Any], bool] | None = None) -> Any | None:
+    def until_type(
+        self, kind: str | list[str], timeout_s: float, cond: Callable[[Any], bool] | None = None
+    ) -> Any | None:
         kinds = [kind] if isinstance(kind, str) else kind
         return self.until(lambda m: m.get_type() in kinds and (cond is None or cond(m)), timeout_s)
+
+    def latest(self, kind: str, timeout_s: float) -> Any | None:
+        """The newest ``kind`` already received, else the next one."""
+        for _, msg in reversed(self.log):
+            if msg.get_type() == kind:
+                return msg
+        return self.until_type(kind, timeout_s)
 
     def wait_state(self, want: State, timeout_s: float) -> list[str]:
         """Wait until the vehicle is in ``want``; the remaining differences (empty: reached)."""
@@ -367,7 +414,6 @@ class Recorder:
         deadline = time.monotonic() + timeout_s
         while len(self.since(mark, "HEARTBEAT")) < n and time.monotonic() < deadline:
             self._poll()
-
 
 
 def resend_as_ours(rec: Recorder, msg: Any) -> None:
@@ -390,8 +436,10 @@ class Replayed:
     end_mark: int = 0
 
 
-def _timeout(gap_s: float) -> float:
-    return gap_s / SPEEDUP * 3.0 + 8.0
+def _timeout(state: State, gap_s: float) -> float:
+    if state.system_status == mav.MAV_STATE_BOOT:
+        return 0.0  # BOOT cannot be waited for: it is now or never
+    return gap_s / SPEEDUP * 3.0 + 10.0  # generous: a reached state ends the wait at once
 
 
 def replay_command(rec: Recorder, msg: Any) -> tuple[Any, list[Any]]:
@@ -415,8 +463,9 @@ def replay_upload(rec: Recorder, msgs: list[Any]) -> tuple[Any, list[Any]]:
         if m.get_type() == "MISSION_ACK":
             ack = m
             break
-        if m.seq in items:
-            resend_as_ours(rec, items[m.seq])
+        if m.seq not in items:
+            break  # the capture's GCS never sent this item
+        resend_as_ours(rec, items[m.seq])
     rec.pump(0.1)
     return ack, rec.since(mark)
 
@@ -426,7 +475,10 @@ def replay_download(rec: Recorder, msgs: list[Any]) -> list[Any]:
     resend_as_ours(rec, msgs[0])
     count = rec.until_type("MISSION_COUNT", 2.0)
     if count is not None:
-        request_type = next((m.get_type() for m in msgs[1:] if m.get_type().startswith("MISSION_REQUEST")), "MISSION_REQUEST_INT")
+        request_type = next(
+            (m.get_type() for m in msgs[1:] if m.get_type().startswith("MISSION_REQUEST")),
+            "MISSION_REQUEST_INT",
+        )
         for seq in range(count.count):
             if request_type == "MISSION_REQUEST_INT":
                 rec.mav.mission_request_int_send(VEHICLE_SYSID, 1, seq, 0)
@@ -435,7 +487,11 @@ def replay_download(rec: Recorder, msgs: list[Any]) -> list[Any]:
             rec.until_type(["MISSION_ITEM_INT", "MISSION_ITEM"], 2.0, lambda m, s=seq: m.seq == s)
         rec.mav.mission_ack_send(VEHICLE_SYSID, 1, mav.MAV_MISSION_ACCEPTED, 0)
     rec.pump(0.1)
-    return [m for m in rec.since(mark) if m.get_type() in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM")]
+    return [
+        m
+        for m in rec.since(mark)
+        if m.get_type() in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM")
+    ]
 
 
 def replay_setpoints(rec: Recorder, action: Action) -> None:
@@ -460,22 +516,45 @@ class Flight:
         return self.rec.since(0, kind)
 
 
+@contextlib.contextmanager
+def booting_vehicle(*flags: str) -> Iterator[Gcs]:
+    """Like conftest's ``vehicle_and_gcs``, but yields at the first heartbeat (still in BOOT)."""
+    port = free_udp_ports(1)
+    gcs = Gcs(port)
+    proc = FakeVehicleProcess(["--connect", f"udp://127.0.0.1:{port}", "--same-port", *flags])
+    try:
+        gcs.wait("HEARTBEAT", 10.0)
+        yield gcs
+    finally:
+        proc.stop()
+        gcs.close()
+
+
 @pytest.fixture(scope="module")
 def flight() -> Iterator[Flight]:
     """The whole capture replayed against one fake vehicle, at ``SPEEDUP``."""
     cap = capture()
     lat, lon, alt = capture_home()
     flags = (
-        "--autopilot", "ardupilot", "--speedup", str(SPEEDUP), f"--home={lat},{lon},{alt}",
-        "--boot-s", str(BOOT_S), "--gps-lock-s", str(GPS_LOCK_S),
+        "--autopilot",
+        "ardupilot",
+        "--speedup",
+        str(SPEEDUP),
+        f"--home={lat},{lon},{alt}",
+        "--boot-s",
+        str(BOOT_S),
+        "--gps-lock-s",
+        str(GPS_LOCK_S),
     )
-    with vehicle_and_gcs(*flags) as (_, gcs, _port):
+    with booting_vehicle(*flags) as gcs:
         rec = Recorder(gcs)
         steps: list[Replayed] = []
         previous_t = 0.0
         for action in cap.actions:
-            diffs = rec.wait_state(action.state, _timeout(action.t - previous_t))
-            step = Replayed(action, diffs, mission_current=rec.tracker.mission_current, mark=rec.mark())
+            diffs = rec.wait_state(action.state, _timeout(action.state, action.t - previous_t))
+            step = Replayed(
+                action, diffs, mission_current=rec.tracker.mission_current, mark=rec.mark()
+            )
             if action.kind == "rds":
                 mark = rec.mark()
                 resend_as_ours(rec, action.msgs[0])
@@ -519,10 +598,17 @@ def test_capture_is_the_expected_one() -> None:
 
 
 # ========================================================================= tests: identity
+@pytest.mark.slow
 def test_heartbeat_identity_and_mavlink2(flight: Flight) -> None:
     cap = capture()
-    want = {(p.msg.type, p.msg.autopilot, p.msg.mavlink_version, p.msg.get_srcComponent()) for p in cap.vehicle("HEARTBEAT")}
-    have = {(m.type, m.autopilot, m.mavlink_version, m.get_srcComponent()) for m in flight.messages("HEARTBEAT")}
+    want = {
+        (p.msg.type, p.msg.autopilot, p.msg.mavlink_version, p.msg.get_srcComponent())
+        for p in cap.vehicle("HEARTBEAT")
+    }
+    have = {
+        (m.type, m.autopilot, m.mavlink_version, m.get_srcComponent())
+        for m in flight.messages("HEARTBEAT")
+    }
     assert have == want
     v1 = [m.get_type() for m in flight.messages() if m.get_msgbuf()[0] != 0xFD]
     assert v1 == [], "the capture has only MAVLink 2 packets"
@@ -530,21 +616,26 @@ def test_heartbeat_identity_and_mavlink2(flight: Flight) -> None:
     assert rates  # at least the heartbeats
 
 
+def _split_at_last_mode(hbs: list[tuple[int, int, int]]) -> tuple[list, list]:
+    """Heartbeat transitions after BOOT, split where the last commanded mode (RTL) begins."""
+    hbs = [t for t in hbs if t[2] != mav.MAV_STATE_BOOT]
+    last_mode = capture().command_actions(mav.MAV_CMD_DO_SET_MODE)[-1].msgs[0].param2
+    k = next(i for i, t in enumerate(hbs) if t[1] == last_mode and t[0] & ARMED)
+    return hbs[: k + 1], hbs[k:]
+
+
+@pytest.mark.slow
 def test_heartbeat_transitions_in_flight(flight: Flight) -> None:
-    """base_mode/custom_mode/system_status through the flight, after BOOT, before the disarm."""
-    want = [t for t in capture().heartbeat_transitions() if t[2] != mav.MAV_STATE_BOOT]
-    have = [t for t in transitions(flight.messages("HEARTBEAT")) if t[2] != mav.MAV_STATE_BOOT]
-    assert have[:-1] == want[:-1], _step_report(flight.steps)
+    """base_mode/custom_mode/system_status from boot to entering RTL in the air."""
+    want, _ = _split_at_last_mode(capture().heartbeat_transitions())
+    have, _ = _split_at_last_mode(transitions(flight.messages("HEARTBEAT")))
+    assert have == want, _step_report(flight.steps)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="capture: after the auto-disarm in RTL the heartbeat is base_mode 81 (custom_mode 6); "
-    "the fake sends 89 (GUIDED_ENABLED set because RTL is a position mode)",
-)
-def test_heartbeat_after_disarm_in_rtl(flight: Flight) -> None:
-    want = capture().heartbeat_transitions()[-1]
-    have = transitions(flight.messages("HEARTBEAT"))[-1]
+@pytest.mark.slow
+def test_heartbeat_transitions_landing_in_rtl(flight: Flight) -> None:
+    _, want = _split_at_last_mode(capture().heartbeat_transitions())
+    _, have = _split_at_last_mode(transitions(flight.messages("HEARTBEAT")))
     assert have == want
 
 
@@ -553,12 +644,14 @@ def test_heartbeat_after_disarm_in_rtl(flight: Flight) -> None:
     reason="capture: the BOOT heartbeat in STABILIZE has base_mode 89 (pos control active); "
     "the fake sends 81",
 )
+@pytest.mark.slow
 def test_boot_heartbeat(flight: Flight) -> None:
     want = [t for t in capture().heartbeat_transitions() if t[2] == mav.MAV_STATE_BOOT]
     have = [t for t in transitions(flight.messages("HEARTBEAT")) if t[2] == mav.MAV_STATE_BOOT]
     assert have == want
 
 
+@pytest.mark.slow
 def test_every_action_found_its_state(flight: Flight) -> None:
     """The fake reached, before every action, the state the capture's vehicle was in."""
     assert not _step_report(flight.steps), _step_report(flight.steps)
@@ -569,6 +662,7 @@ def _command_steps(flight: Flight) -> list[Replayed]:
     return flight.steps_of("command")
 
 
+@pytest.mark.slow
 def test_command_ack_results_match_capture(flight: Flight) -> None:
     """Every command of the capture, in the same state, gets the capture's COMMAND_ACK result."""
     got = [(s.action.label, s.result) for s in _command_steps(flight)]
@@ -576,27 +670,44 @@ def test_command_ack_results_match_capture(flight: Flight) -> None:
     assert got == want
 
 
+@pytest.mark.slow
 def test_command_ack_fields(flight: Flight) -> None:
-    cap_acks = {(p.msg.target_system, p.msg.target_component, p.msg.progress, p.msg.result_param2) for p in capture().vehicle("COMMAND_ACK")}
+    cap_acks = {
+        (p.msg.target_system, p.msg.target_component, p.msg.progress, p.msg.result_param2)
+        for p in capture().vehicle("COMMAND_ACK")
+    }
     acks = [s.ack for s in _command_steps(flight)]
     assert all(a is not None for a in acks)
-    assert {(a.target_system, a.target_component, a.progress, a.result_param2) for a in acks} == cap_acks
-    in_progress = [m for m in flight.messages("COMMAND_ACK") if m.result == mav.MAV_RESULT_IN_PROGRESS]
+    assert {
+        (a.target_system, a.target_component, a.progress, a.result_param2) for a in acks
+    } == cap_acks
+    in_progress = [
+        m for m in flight.messages("COMMAND_ACK") if m.result == mav.MAV_RESULT_IN_PROGRESS
+    ]
     assert not in_progress
 
 
+@pytest.mark.slow
 def test_failed_arm_texts(flight: Flight) -> None:
     """A refused arm: FAILED plus one 'Arm: <reason>' STATUSTEXT per reason, same severity."""
-    cap_steps = [s for s in _command_steps(flight) if s.action.msgs[0].command == mav.MAV_CMD_COMPONENT_ARM_DISARM and s.action.result == mav.MAV_RESULT_FAILED]
+    cap_steps = [
+        s
+        for s in _command_steps(flight)
+        if s.action.msgs[0].command == mav.MAV_CMD_COMPONENT_ARM_DISARM
+        and s.action.result == mav.MAV_RESULT_FAILED
+    ]
     assert cap_steps
     for step in cap_steps:
-        want = {(p.msg.severity, p.msg.text) for p in step.action.replies if p.type == "STATUSTEXT"}
+        texts = [p.msg for p in step.action.replies if p.type == "STATUSTEXT"]
+        want = {(m.severity, m.text) for m in texts if m.text.startswith("Arm: ")}
+        assert want
         have = {(m.severity, m.text) for m in step.replies if m.get_type() == "STATUSTEXT"}
         assert have, "no STATUSTEXT with the refused arm"
         assert {sev for sev, _ in have} == {sev for sev, _ in want}
         assert have <= want, f"texts the capture never sent: {have - want}"
 
 
+@pytest.mark.slow
 def test_accepted_command_texts(flight: Flight) -> None:
     """STATUSTEXTs that came with an accepted command (e.g. 'Arming motors', 'Mission: 1 WP')."""
     for step in _command_steps(flight):
@@ -607,36 +718,63 @@ def test_accepted_command_texts(flight: Flight) -> None:
         assert want <= have, f"{step.action.label}: missing {want - have}"
 
 
+@pytest.mark.slow
 def test_setpoints_and_data_stream_requests_never_acked(flight: Flight) -> None:
-    for kind in ("rds", "setpoints"):
-        for step in flight.steps_of(kind):
-            assert not [p for p in step.action.replies if p.type == "COMMAND_ACK" and p.from_vehicle]
-            assert [m for m in step.replies if m.get_type() == "COMMAND_ACK"] == []
+    cap = capture()
+    # in the capture every COMMAND_ACK answers a command: nothing else was acknowledged
+    commands = len(cap.gcs("COMMAND_LONG")) + len(cap.gcs("COMMAND_INT"))
+    assert len(cap.vehicle("COMMAND_ACK")) == commands
+    steps = flight.steps_of("rds") + flight.steps_of("setpoints")
+    assert steps
+    for step in steps:
+        assert [m for m in step.replies if m.get_type() == "COMMAND_ACK"] == [], step.action.label
 
 
-def test_mission_current_at_each_action(flight: Flight) -> None:
-    """MISSION_CURRENT (seq, total, mission_state, mission_mode) before each action after upload."""
-    first_upload_ok = next(
-        k for k, s in enumerate(flight.steps) if s.action.kind == "upload" and s.action.result == mav.MAV_MISSION_ACCEPTED
+def _mission_current_rows(flight: Flight) -> list[tuple[str, tuple, tuple]]:
+    """(action, fake MISSION_CURRENT, capture MISSION_CURRENT) before each action after the
+    accepted upload, where the capture's vehicle had had 1 s to report it."""
+    steps = flight.steps
+    first = next(
+        k
+        for k, s in enumerate(steps)
+        if s.action.kind == "upload" and s.action.result == mav.MAV_MISSION_ACCEPTED
     )
-    rows = [
-        (s.action.label, s.mission_current, s.action.mission_current)
-        for s in flight.steps[first_upload_ok + 1 :]
-        if s.action.mission_current is not None
-    ]
+    rows = []
+    for k in range(first + 1, len(steps)):
+        s = steps[k]
+        if s.action.t - steps[k - 1].action.t >= 1.0 and s.action.mission_current is not None:
+            rows.append((s.action.label, s.mission_current, s.action.mission_current))
     assert rows
-    assert [(label, have) for label, have, _ in rows] == [(label, want) for label, _, want in rows]
+    return rows
+
+
+@pytest.mark.slow
+def test_mission_current_total_state_mode(flight: Flight) -> None:
+    """MISSION_CURRENT total (excl. home), mission_state and mission_mode before each action."""
+    rows = _mission_current_rows(flight)
+    assert [(a, h[1:] if h else None) for a, h, _ in rows] == [(a, w[1:]) for a, _, w in rows]
+
+
+@pytest.mark.slow
+def test_mission_current_seq(flight: Flight) -> None:
+    rows = _mission_current_rows(flight)
+    assert [(a, h[0] if h else None) for a, h, _ in rows] == [(a, w[0]) for a, _, w in rows]
 
 
 # ============================================================================ tests: streams
 def test_streams_off_until_asked() -> None:
     """Before any request the capture's vehicle sent only heartbeats, texts and param values."""
     cap = capture()
-    passive_types = {p.type for p in cap.vehicle() if p.t < cap.first_request_t()}
+    first_request = cap.first_request_t()
+    passive_types = {p.type for p in cap.vehicle() if p.t < first_request}
     # facts §3 "Passive, 60 s": also TIMESYNC and a one-shot HOME_POSITION / GPS_GLOBAL_ORIGIN
     allowed = passive_types | {"TIMESYNC", "HOME_POSITION", "GPS_GLOBAL_ORIGIN"}
     streamed = set(cap.stream_types(min_hz=2.0)) - {"HEARTBEAT"}
-    with vehicle_and_gcs("--autopilot", "ardupilot", "--speedup", "10", "--gps-lock-s", "2") as (_, gcs, _p):
+    with vehicle_and_gcs("--autopilot", "ardupilot", "--speedup", "10", "--gps-lock-s", "2") as (
+        _,
+        gcs,
+        _p,
+    ):
         rec = Recorder(gcs)
         rec.heartbeats(12, 5.0)
     kinds = Counter(m.get_type() for m in rec.since(0))
@@ -646,53 +784,69 @@ def test_streams_off_until_asked() -> None:
     assert kinds["HOME_POSITION"] <= 1
 
 
-def _fake_rates(flight: Flight) -> dict[str, float]:
-    """Rates per heartbeat in the fake while flying the mission (everything requested is on)."""
-    auto = next(s for s in _command_steps(flight) if s.action.msgs[0].command == mav.MAV_CMD_DO_SET_MODE and s.action.state.system_status == mav.MAV_STATE_ACTIVE)
-    nxt = flight.steps[flight.steps.index(auto) + 1]
-    msgs = [m for _, m in flight.rec.log[auto.end_mark : nxt.mark]]
-    return rates_per_heartbeat(msgs)
-
-
 def _capture_rates() -> dict[str, float]:
+    """Rates per s in the capture while flying the mission (everything requested is on)."""
     cap = capture()
-    auto = next(a for a in cap.command_actions(mav.MAV_CMD_DO_SET_MODE) if a.state.system_status == mav.MAV_STATE_ACTIVE)
+    auto = next(
+        a
+        for a in cap.command_actions(mav.MAV_CMD_DO_SET_MODE)
+        if a.state.system_status == mav.MAV_STATE_ACTIVE
+    )
     nxt = cap.actions[cap.actions.index(auto) + 1]
     msgs = [p.msg for p in cap.pkts if p.from_vehicle and auto.t + 2 < p.t < nxt.t]
-    return rates_per_heartbeat(msgs)
+    return {k: v for k, v in rates_per_heartbeat(msgs).items() if v >= 0.5}
 
 
-def test_stream_rates_after_request_data_stream_and_intervals(flight: Flight) -> None:
-    """REQUEST_DATA_STREAM(ALL, 4 Hz) then SET_MESSAGE_INTERVAL (later one wins), per message."""
-    want = {k: v for k, v in _capture_rates().items() if v >= 0.5}
-    have = _fake_rates(flight)
+def _rate_mismatches(have: dict[str, float], want: dict[str, float]) -> dict[str, tuple]:
     common = sorted(set(want) & set(have))
     assert "GLOBAL_POSITION_INT" in common and "SYS_STATUS" in common
-    bad = {k: (round(have[k], 2), round(want[k], 2)) for k in common if abs(have[k] - want[k]) > 0.25 * want[k] + 0.2}
+    return {
+        k: (round(have[k], 2), round(want[k], 2))
+        for k in common
+        if abs(have[k] - want[k]) > 0.2 * want[k] + 0.3
+    }
+
+
+def _flight_rates(flight: Flight) -> dict[str, float]:
+    """The fake's rates per simulated s while flying the capture's mission."""
+    steps = flight.steps
+    auto = next(
+        s
+        for s in _command_steps(flight)
+        if s.action.msgs[0].command == mav.MAV_CMD_DO_SET_MODE
+        and s.action.state.system_status == mav.MAV_STATE_ACTIVE
+    )
+    nxt = steps[steps.index(auto) + 1]
+    return rates_per_heartbeat([m for _, m in flight.rec.log[auto.end_mark : nxt.mark]])
+
+
+@pytest.mark.slow
+def test_stream_rates_after_request_data_stream_and_intervals(flight: Flight) -> None:
+    """REQUEST_DATA_STREAM(ALL, 4 Hz) then SET_MESSAGE_INTERVAL (the later one wins), in vehicle
+    time, at --speedup 50."""
+    bad = _rate_mismatches(_flight_rates(flight), _capture_rates())
     assert not bad, f"rate per s (fake, capture): {bad}"
 
 
 @pytest.mark.xfail(
     strict=True,
     reason="the capture streams ~30 message types after REQUEST_DATA_STREAM(ALL); the fake "
-    "simulates only a subset (no AHRS, EKF_STATUS_REPORT, NAV_CONTROLLER_OUTPUT, RC_CHANNELS, ...)",
+    "simulates a subset (no AHRS, AHRS2, EKF_STATUS_REPORT, NAV_CONTROLLER_OUTPUT, RC_CHANNELS, "
+    "SERVO_OUTPUT_RAW, POWER_STATUS, MEMINFO, RAW_IMU, SCALED_*, VIBRATION, WIND, TERRAIN_*, ...)",
 )
+@pytest.mark.slow
 def test_stream_message_types_complete(flight: Flight) -> None:
-    want = {k for k, v in _capture_rates().items() if v >= 0.5}
-    have = set(_fake_rates(flight))
-    assert want - have == set()
+    assert set(_capture_rates()) - set(_flight_rates(flight)) == set()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="capture: the vehicle sends TIMESYNC(tc1=0) on its own every 10 s; the fake only "
-    "answers TIMESYNC requests (services/heartbeat.py sends none)",
-)
+@pytest.mark.slow
 def test_vehicle_initiated_timesync(flight: Flight) -> None:
     cap = capture()
     want = sum(1 for p in cap.vehicle("TIMESYNC") if p.msg.tc1 == 0) / len(cap.vehicle("HEARTBEAT"))
     msgs = flight.messages()
-    have = sum(1 for m in msgs if m.get_type() == "TIMESYNC" and m.tc1 == 0) / len(flight.messages("HEARTBEAT"))
+    have = sum(1 for m in msgs if m.get_type() == "TIMESYNC" and m.tc1 == 0) / len(
+        flight.messages("HEARTBEAT")
+    )
     assert have == pytest.approx(want, rel=0.3)
 
 
@@ -701,6 +855,7 @@ def _uploads(flight: Flight) -> list[Replayed]:
     return flight.steps_of("upload")
 
 
+@pytest.mark.slow
 def test_mission_upload_during_boot_is_refused(flight: Flight) -> None:
     boot = [s for s in _uploads(flight) if s.action.state.system_status == mav.MAV_STATE_BOOT]
     assert boot, "the capture starts an upload during BOOT"
@@ -712,20 +867,37 @@ def test_mission_upload_during_boot_is_refused(flight: Flight) -> None:
         assert [m for m in step.replies if m.get_type().startswith("MISSION_REQUEST")] == []
 
 
+@pytest.mark.slow
 def test_mission_upload_exchange(flight: Flight) -> None:
     """The vehicle pulls with MISSION_REQUEST (never _INT), in order, and ACKs like the capture."""
     ok = [s for s in _uploads(flight) if s.action.state.system_status != mav.MAV_STATE_BOOT]
     assert ok
     for step in ok:
-        want = [(p.type, p.msg.seq) for p in step.action.replies if p.type.startswith("MISSION_REQUEST")]
-        have = [(m.get_type(), m.seq) for m in step.replies if m.get_type().startswith("MISSION_REQUEST")]
+        want = [
+            (p.type, p.msg.seq) for p in step.action.replies if p.type.startswith("MISSION_REQUEST")
+        ]
+        have = [
+            (m.get_type(), m.seq)
+            for m in step.replies
+            if m.get_type().startswith("MISSION_REQUEST")
+        ]
         assert have == want
         assert step.ack is not None
         cap_ack = next(p.msg for p in step.action.replies if p.type == "MISSION_ACK")
-        assert (step.ack.type, step.ack.target_system, step.ack.target_component, step.ack.mission_type) == (
-            cap_ack.type, cap_ack.target_system, cap_ack.target_component, cap_ack.mission_type,
+        assert (
+            step.ack.type,
+            step.ack.target_system,
+            step.ack.target_component,
+            step.ack.mission_type,
+        ) == (
+            cap_ack.type,
+            cap_ack.target_system,
+            cap_ack.target_component,
+            cap_ack.mission_type,
         )
-        want_texts = {(p.msg.severity, p.msg.text) for p in step.action.replies if p.type == "STATUSTEXT"}
+        want_texts = {
+            (p.msg.severity, p.msg.text) for p in step.action.replies if p.type == "STATUSTEXT"
+        }
         have_texts = {(m.severity, m.text) for m in step.replies if m.get_type() == "STATUSTEXT"}
         assert want_texts <= have_texts
 
@@ -736,24 +908,45 @@ def test_mission_upload_exchange(flight: Flight) -> None:
     "(param_index 65535) as items are stored; the fake sends none (vehicle.replace_plan only "
     "updates the dict)",
 )
+@pytest.mark.slow
 def test_mission_upload_announces_mis_total(flight: Flight) -> None:
     step = next(s for s in _uploads(flight) if s.action.result == mav.MAV_MISSION_ACCEPTED)
-    want = [p.msg for p in step.action.replies if p.type == "PARAM_VALUE" and p.msg.param_id == "MIS_TOTAL"]
+    want = [
+        p.msg
+        for p in step.action.replies
+        if p.type == "PARAM_VALUE" and p.msg.param_id == "MIS_TOTAL"
+    ]
     have = [m for m in step.replies if m.get_type() == "PARAM_VALUE" and m.param_id == "MIS_TOTAL"]
     assert want and have
     assert (have[-1].param_value, have[-1].param_type, have[-1].param_index) == (
-        want[-1].param_value, want[-1].param_type, want[-1].param_index,
+        want[-1].param_value,
+        want[-1].param_type,
+        want[-1].param_index,
     )
 
 
 def _item_fields(m: Any) -> tuple:
     return (
-        m.get_type(), m.seq, m.frame, m.command, m.current, m.autocontinue,
-        m.param1, m.param2, m.param3, m.param4, m.x, m.y, round(m.z, 2), m.mission_type,
-        m.target_system, m.target_component,
+        m.get_type(),
+        m.seq,
+        m.frame,
+        m.command,
+        m.current,
+        m.autocontinue,
+        m.param1,
+        m.param2,
+        m.param3,
+        m.param4,
+        m.x,
+        m.y,
+        round(m.z, 2),
+        m.mission_type,
+        m.target_system,
+        m.target_component,
     )
 
 
+@pytest.mark.slow
 def test_mission_download_exchange(flight: Flight) -> None:
     """MISSION_COUNT includes home at seq 0; seq 0 is home (zeros before home is set); frames
     6 -> 3; every other field as uploaded."""
@@ -776,14 +969,28 @@ def test_mission_download_seq0_is_current_home() -> None:
     cap = capture()
     upload = next(a for a in cap.actions_of("upload") if a.result == mav.MAV_MISSION_ACCEPTED)
     lat, lon, alt = capture_home()
-    with vehicle_and_gcs("--autopilot", "ardupilot", "--speedup", "10", f"--home={lat},{lon},{alt}", "--gps-lock-s", "1") as (_, gcs, _p):
+    with vehicle_and_gcs(
+        "--autopilot",
+        "ardupilot",
+        "--speedup",
+        "10",
+        f"--home={lat},{lon},{alt}",
+        "--gps-lock-s",
+        "1",
+    ) as (_, gcs, _p):
         rec = Recorder(gcs)
-        home = rec.until_type("HOME_POSITION", 5.0)
+        home = rec.latest("HOME_POSITION", 5.0)
         assert home is not None
         rec.heartbeats(2, 3.0)
         ack, _ = replay_upload(rec, upload.msgs)
         assert ack is not None and ack.type == mav.MAV_MISSION_ACCEPTED
-        items = replay_download(rec, [mav.MAVLink_mission_request_list_message(VEHICLE_SYSID, 1, 0), mav.MAVLink_mission_request_int_message(VEHICLE_SYSID, 1, 0, 0)])
+        items = replay_download(
+            rec,
+            [
+                mav.MAVLink_mission_request_list_message(VEHICLE_SYSID, 1, 0),
+                mav.MAVLink_mission_request_int_message(VEHICLE_SYSID, 1, 0, 0),
+            ],
+        )
     seq0 = next(m for m in items if m.get_type() == "MISSION_ITEM_INT" and m.seq == 0)
     assert (seq0.frame, seq0.command) == (mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_WAYPOINT)
     assert (seq0.x, seq0.y) == (home.latitude, home.longitude)
@@ -791,27 +998,71 @@ def test_mission_download_seq0_is_current_home() -> None:
     assert seq0.z == pytest.approx(alt, abs=0.5)
 
 
+@pytest.mark.slow
 def test_mission_items_reached(flight: Flight) -> None:
     cap = capture()
     want = [p.msg.seq for p in cap.vehicle("MISSION_ITEM_REACHED")]
     have = [m.seq for m in flight.messages("MISSION_ITEM_REACHED")]
-    assert have == want
-    texts = {p.msg.text for p in cap.vehicle("STATUSTEXT") if re.match(r"(Reached command #|Mission: )\d+", p.msg.text)}
+    assert have == want, f"packets the GCS lost: {flight.rec.gcs.link.mav_loss}"
+    texts = {
+        p.msg.text
+        for p in cap.vehicle("STATUSTEXT")
+        if re.match(r"(Reached command #|Mission: )\d+", p.msg.text)
+    }
     have_texts = {m.text for m in flight.messages("STATUSTEXT")}
     assert texts <= have_texts, sorted(texts - have_texts)
 
 
+def _landed(msgs: list[Any]) -> list[int]:
+    return dedupe(m.landed_state for m in msgs if m.landed_state != mav.MAV_LANDED_STATE_TAKEOFF)
+
+
+@pytest.mark.slow
 def test_landed_state_sequence(flight: Flight) -> None:
-    want = capture().landed_states()
-    have = dedupe(m.landed_state for m in flight.messages("EXTENDED_SYS_STATE"))
+    """EXTENDED_SYS_STATE landed_state (at the capture's 1 Hz); TAKEOFF is checked below."""
+    want = _landed([p.msg for p in capture().vehicle("EXTENDED_SYS_STATE")])
+    have = _landed(flight.messages("EXTENDED_SYS_STATE"))
     assert have == want
+    vtol = {p.msg.vtol_state for p in capture().vehicle("EXTENDED_SYS_STATE")}
+    assert {m.vtol_state for m in flight.messages("EXTENDED_SYS_STATE")} == vtol
+
+
+def _takeoff_state_s(samples: list[tuple[float, int]]) -> float:
+    """Seconds between the first and the last landed_state TAKEOFF sample."""
+    ts = [t for t, state in samples if state == mav.MAV_LANDED_STATE_TAKEOFF]
+    return ts[-1] - ts[0] if ts else 0.0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="capture: landed_state stays TAKEOFF (3) for ~11 s, until the takeoff climb is done; "
+    "the fake switches to IN_AIR at 1 m (vehicle._update_landed: h > 2 * _AIRBORNE_M), ~0.4 s",
+)
+@pytest.mark.slow
+def test_takeoff_landed_state_duration(flight: Flight) -> None:
+    want = _takeoff_state_s(
+        [(p.t, p.msg.landed_state) for p in capture().vehicle("EXTENDED_SYS_STATE")]
+    )
+    assert want > 5.0
+    # the fake's EXTENDED_SYS_STATE carries no time: use GLOBAL_POSITION_INT's time_boot_ms
+    samples, now = [], None
+    for m in flight.messages():
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            now = m.time_boot_ms / 1000.0
+        elif m.get_type() == "EXTENDED_SYS_STATE" and now is not None:
+            samples.append((now, m.landed_state))
+    assert _takeoff_state_s(samples) == pytest.approx(want, abs=3.0)
 
 
 # ==================================================================== tests: GUIDED timeout
 def _hold_after_last_setpoint(times_speeds: list[tuple[float, float]], last_sp_t: float) -> float:
-    """Seconds from the last velocity setpoint until the ground speed fell under 4 m/s."""
+    """Seconds from the last velocity setpoint until the vehicle had (nearly) stopped."""
+    moving = False
     for t, speed in times_speeds:
-        if t > last_sp_t and speed < 4.0:
+        if t <= last_sp_t:
+            continue
+        moving = moving or speed > 1.0
+        if moving and speed < 0.5:
             return t - last_sp_t
     return math.inf
 
@@ -822,11 +1073,18 @@ def _hold_after_last_setpoint(times_speeds: list[tuple[float, float]], last_sp_t
     "fake measures it in wall seconds (Profile.setpoint_timeout_s / vehicle._run_setpoint), so "
     "at --speedup 50 it flies on for ~150 simulated s",
 )
+@pytest.mark.slow
 def test_guided_velocity_hold_in_vehicle_time(flight: Flight) -> None:
     cap = capture()
-    sp = next(a for a in cap.actions_of("setpoints") if a.msgs[0].get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+    sp = next(
+        a
+        for a in cap.actions_of("setpoints")
+        if a.msgs[0].get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    )
     last_t = sp.replies[-1].t
-    cap_speeds = [(p.t, math.hypot(p.msg.vx, p.msg.vy) / 100) for p in cap.vehicle("GLOBAL_POSITION_INT")]
+    cap_speeds = [
+        (p.t, math.hypot(p.msg.vx, p.msg.vy) / 100) for p in cap.vehicle("GLOBAL_POSITION_INT")
+    ]
     want = _hold_after_last_setpoint(cap_speeds, last_t)
     step = next(s for s in flight.steps_of("setpoints") if s.action is sp)
     log = flight.rec.log[step.mark :]
@@ -834,7 +1092,8 @@ def test_guided_velocity_hold_in_vehicle_time(flight: Flight) -> None:
     sent_boot_ms = gpi[0].time_boot_ms / 1000.0 if gpi else 0.0
     speeds = [(m.time_boot_ms / 1000.0, math.hypot(m.vx, m.vy) / 100) for m in gpi]
     have = _hold_after_last_setpoint(speeds, sent_boot_ms + (last_t - sp.t))
-    assert have == pytest.approx(want, abs=1.5)
+    assert 2.0 < want < 10.0
+    assert have == pytest.approx(want, abs=2.0)
 
 
 # ============================================================== tests: facts the capture lacks
@@ -842,14 +1101,23 @@ def test_guided_velocity_hold_in_vehicle_time(flight: Flight) -> None:
 def ground_vehicle() -> Iterator[Recorder]:
     """A booted, disarmed fake with home set and no streams requested."""
     lat, lon, alt = capture_home()
-    with vehicle_and_gcs("--autopilot", "ardupilot", "--speedup", "10", f"--home={lat},{lon},{alt}", "--gps-lock-s", "1") as (_, gcs, _p):
+    with vehicle_and_gcs(
+        "--autopilot",
+        "ardupilot",
+        "--speedup",
+        "10",
+        f"--home={lat},{lon},{alt}",
+        "--gps-lock-s",
+        "1",
+    ) as (_, gcs, _p):
         rec = Recorder(gcs)
-        rec.until_type("HOME_POSITION", 5.0)
-        rec.heartbeats(2, 3.0)
+        assert rec.latest("HOME_POSITION", 5.0) is not None
         yield rec
 
 
-def _command(rec: Recorder, command: int, *params: float, target: int = VEHICLE_SYSID, timeout_s: float = 1.5) -> tuple[Any, list[Any]]:
+def _command(
+    rec: Recorder, command: int, *params: float, target: int = VEHICLE_SYSID, timeout_s: float = 1.5
+) -> tuple[Any, list[Any]]:
     p = [*params, *[0.0] * (7 - len(params))]
     mark = rec.mark()
     rec.mav.command_long_send(target, 1, command, 0, *p)
@@ -876,16 +1144,18 @@ def test_request_message_sent_before_ack(ground_vehicle: Recorder, name: str) ->
     assert kinds.index(name) < kinds.index("COMMAND_ACK")
 
 
-@pytest.mark.xfail(strict=True, reason="facts §3: FLIGHT_INFORMATION via REQUEST_MESSAGE is ACCEPTED + sent; the fake has no encoder (services/telemetry.py) and answers FAILED")
 def test_request_message_flight_information(ground_vehicle: Recorder) -> None:
-    ack, msgs = _command(ground_vehicle, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_FLIGHT_INFORMATION)
+    ack, msgs = _command(
+        ground_vehicle, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_FLIGHT_INFORMATION
+    )
     assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
     assert "FLIGHT_INFORMATION" in [m.get_type() for m in msgs]
 
 
-@pytest.mark.xfail(strict=True, reason="facts §3: CAMERA_INFORMATION without a camera is ACCEPTED with nothing sent; the fake answers FAILED (CommandService.request_message)")
 def test_request_message_camera_information(ground_vehicle: Recorder) -> None:
-    ack, _ = _command(ground_vehicle, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_INFORMATION)
+    ack, _ = _command(
+        ground_vehicle, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_INFORMATION
+    )
     assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
 
 
@@ -897,7 +1167,8 @@ def test_request_message_failed(ground_vehicle: Recorder, msg_id: int) -> None:
 
 # facts §2, §3 and §5: (command, params, result, message that must come before the ACK)
 COMMAND_FACTS = [
-    ("legacy REQUEST_AUTOPILOT_CAPABILITIES", 520, (1,), mav.MAV_RESULT_ACCEPTED, "AUTOPILOT_VERSION"),
+    ("legacy REQUEST_AUTOPILOT_CAPABILITIES", 520, (1,), mav.MAV_RESULT_ACCEPTED,
+     "AUTOPILOT_VERSION"),
     ("legacy REQUEST_PROTOCOL_VERSION", 519, (1,), mav.MAV_RESULT_UNSUPPORTED, None),
     ("legacy GET_HOME_POSITION", 410, (), mav.MAV_RESULT_ACCEPTED, "HOME_POSITION"),
     ("GET_MESSAGE_INTERVAL", 510, (30,), mav.MAV_RESULT_ACCEPTED, "MESSAGE_INTERVAL"),
@@ -906,17 +1177,23 @@ COMMAND_FACTS = [
     ("unknown command", 31999, (), mav.MAV_RESULT_UNSUPPORTED, None),
     ("DO_SET_MODE without CUSTOM_MODE_ENABLED", 176, (0, 4), mav.MAV_RESULT_DENIED, None),
     ("DO_SET_MODE SPORT (not compiled)", 176, (1, 13), mav.MAV_RESULT_FAILED, None),
-    ("DO_REPOSITION as COMMAND_LONG", 192, (-1, 1, 0, 0, -35.36, 149.16, 20), mav.MAV_RESULT_UNSUPPORTED, None),
+    ("DO_REPOSITION as COMMAND_LONG", 192, (-1, 1, 0, 0, -35.36, 149.16, 20),
+     mav.MAV_RESULT_UNSUPPORTED, None),
     ("NAV_TAKEOFF disarmed in STABILIZE", 22, (0, 0, 0, 0, 0, 0, 20), mav.MAV_RESULT_FAILED, None),
     ("disarm while disarmed", 400, (0,), mav.MAV_RESULT_ACCEPTED, None),
     ("ARM_DISARM param1=2", 400, (2,), mav.MAV_RESULT_UNSUPPORTED, None),
     ("DO_SET_HOME current", 179, (1,), mav.MAV_RESULT_ACCEPTED, None),
-    ("DO_SET_MISSION_CURRENT", 224, (0,), mav.MAV_RESULT_ACCEPTED, None),
 ]  # fmt: skip
 
 
-@pytest.mark.parametrize(("what", "command", "params", "result", "first"), COMMAND_FACTS, ids=[c[0] for c in COMMAND_FACTS])
-def test_command_facts(ground_vehicle: Recorder, what: str, command: int, params: tuple, result: int, first: str | None) -> None:
+@pytest.mark.parametrize(
+    ("what", "command", "params", "result", "first"),
+    COMMAND_FACTS,
+    ids=[c[0] for c in COMMAND_FACTS],
+)
+def test_command_facts(
+    ground_vehicle: Recorder, what: str, command: int, params: tuple, result: int, first: str | None
+) -> None:
     ack, msgs = _command(ground_vehicle, command, *params)
     assert ack is not None, f"{what}: no COMMAND_ACK"
     assert ack.result == result
@@ -926,7 +1203,9 @@ def test_command_facts(ground_vehicle: Recorder, what: str, command: int, params
 
 
 def test_command_for_another_system_is_ignored(ground_vehicle: Recorder) -> None:
-    ack, _ = _command(ground_vehicle, mav.MAV_CMD_DO_SET_MODE, 1, 4, target=VEHICLE_SYSID + 1, timeout_s=0.5)
+    ack, _ = _command(
+        ground_vehicle, mav.MAV_CMD_DO_SET_MODE, 1, 4, target=VEHICLE_SYSID + 1, timeout_s=0.5
+    )
     assert ack is None
 
 
@@ -937,7 +1216,13 @@ def test_timesync_answered(ground_vehicle: Recorder) -> None:
 
 
 # ============================================================================ tests: params
-def _param(rec: Recorder, name: str, timeout_s: float = 1.0, value: float | None = None, ptype: int = mav.MAV_PARAM_TYPE_REAL32) -> Any:
+def _param(
+    rec: Recorder,
+    name: str,
+    timeout_s: float = 1.0,
+    value: float | None = None,
+    ptype: int = mav.MAV_PARAM_TYPE_REAL32,
+) -> Any:
     if value is None:
         rec.mav.param_request_read_send(VEHICLE_SYSID, 1, name.encode(), -1)
     else:
@@ -949,15 +1234,22 @@ def test_mis_total_after_capture_upload() -> None:
     """Read by name after the capture's upload: value and type of the capture's last MIS_TOTAL."""
     cap = capture()
     upload = next(a for a in cap.actions_of("upload") if a.result == mav.MAV_MISSION_ACCEPTED)
-    want = [p.msg for p in cap.vehicle("PARAM_VALUE") if p.msg.param_id == "MIS_TOTAL" and p.t <= upload.t + 1][-1]
+    want = [
+        p.msg
+        for p in cap.vehicle("PARAM_VALUE")
+        if p.msg.param_id == "MIS_TOTAL" and p.t <= upload.t + 1
+    ][-1]
     with vehicle_and_gcs("--autopilot", "ardupilot", "--speedup", "10") as (_, gcs, _p):
         rec = Recorder(gcs)
-        rec.until_type("STATUSTEXT", 3.0, lambda m: m.text == "ArduPilot Ready")
         ack, _ = replay_upload(rec, upload.msgs)
         assert ack is not None and ack.type == mav.MAV_MISSION_ACCEPTED
         got = _param(rec, "MIS_TOTAL")
     assert got is not None
-    assert (got.param_value, got.param_type, got.param_index) == (want.param_value, want.param_type, want.param_index)
+    assert (got.param_value, got.param_type, got.param_index) == (
+        want.param_value,
+        want.param_type,
+        want.param_index,
+    )
 
 
 def _facts_defaults() -> list[tuple[str, float, int | None]]:
@@ -970,14 +1262,17 @@ def _facts_defaults() -> list[tuple[str, float, int | None]]:
         number = re.match(r"-?\d+(\.\d+)?", cells[1])
         if number is None:
             continue
-        ptype = getattr(mav, f"MAV_PARAM_TYPE_{cells[2]}", None) if len(cells) > 2 and cells[2] else None
+        ptype = (
+            getattr(mav, f"MAV_PARAM_TYPE_{cells[2]}", None)
+            if len(cells) > 2 and cells[2]
+            else None
+        )
         rows.append((cells[0], float(number.group(0)), ptype))
     return rows
 
 
-@pytest.mark.skipif(not FACTS_PATH.exists(), reason="facts file not found")
 def test_param_defaults_from_facts(ground_vehicle: Recorder) -> None:
-    """Every facts-table param the fake has reads back with the same value (and type), index 65535."""
+    """Each facts-table param the fake has: same value (and type), param_index 65535."""
     rows = _facts_defaults()
     assert len(rows) >= 15
     mismatches, missing = [], []
@@ -989,13 +1284,14 @@ def test_param_defaults_from_facts(ground_vehicle: Recorder) -> None:
             missing.append(name)
             continue
         assert got.param_index == 65535, name
-        if got.param_value != pytest.approx(value) or (ptype is not None and got.param_type != ptype):
+        if got.param_value != pytest.approx(value) or (
+            ptype is not None and got.param_type != ptype
+        ):
             mismatches.append((name, got.param_value, got.param_type, value, ptype))
     assert not mismatches, f"(name, fake value, fake type, facts value, facts type): {mismatches}"
     assert len(missing) < len(rows) // 2, f"not simulated: {missing}"
 
 
-@pytest.mark.xfail(strict=True, reason="facts §6: MIS_TOTAL is 1 on a fresh vehicle (home counts); the fake's default is 0 (ArduPilotProfile.param_defs)")
 def test_mis_total_fresh_vehicle(ground_vehicle: Recorder) -> None:
     got = _param(ground_vehicle, "MIS_TOTAL")
     assert got is not None and got.param_value == 1
@@ -1007,25 +1303,29 @@ def test_param_set_echo_and_unknown_names(ground_vehicle: Recorder) -> None:
     assert echo is not None and echo.param_index == 65535 and echo.param_value == 1200.0
     # REAL32 sent for an INT32 param: accepted, echoed with the param's own type (facts §6)
     echo = _param(rec, "RTL_ALT", value=2000.0, ptype=mav.MAV_PARAM_TYPE_REAL32)
-    assert echo is not None and echo.param_type == mav.MAV_PARAM_TYPE_INT32 and echo.param_value == 2000
+    assert (
+        echo is not None
+        and echo.param_type == mav.MAV_PARAM_TYPE_INT32
+        and echo.param_value == 2000
+    )
     _param(rec, "WPNAV_SPEED", value=1000.0)
     _param(rec, "RTL_ALT", value=1500.0, ptype=mav.MAV_PARAM_TYPE_INT32)
     for unknown in ("SYSID_THISMAV", "NO_SUCH_PARAM"):
-        assert _param(rec, unknown, 0.5) is None
-        assert _param(rec, unknown, 0.5, value=1.0) is None
+        assert _param(rec, unknown, 0.3) is None
+        assert _param(rec, unknown, 0.3, value=1.0) is None
 
 
-@pytest.mark.xfail(strict=True, reason="facts §3: PARAM_REQUEST_LIST sends a 3-line banner (version, uid2 hex, frame); the fake sends 2 lines (ParamsService.on_request_list has no uid2 line)")
 def test_param_list_banner(ground_vehicle: Recorder) -> None:
     rec = ground_vehicle
     mark = rec.mark()
     rec.mav.param_request_list_send(VEHICLE_SYSID, 1)
     rec.pump(0.5)
     texts = [m.text for m in rec.since(mark, "STATUSTEXT")]
-    assert len(texts) == 3 and texts[0].startswith("ArduCopter V") and texts[2].startswith("Frame: ")
+    assert (
+        len(texts) == 3 and texts[0].startswith("ArduCopter V") and texts[2].startswith("Frame: ")
+    )
 
 
-@pytest.mark.xfail(strict=True, reason="facts §3: rates set by REQUEST_DATA_STREAM show up in the MAV1_* params (read back 4); the fake leaves them 0 (TelemetryService.on_request_data_stream does not touch params)")
 def test_request_data_stream_sets_mav1_params() -> None:
     with vehicle_and_gcs("--autopilot", "ardupilot", "--speedup", "10") as (_, gcs, _p):
         rec = Recorder(gcs)

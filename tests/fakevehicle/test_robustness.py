@@ -35,10 +35,12 @@ from tests.fakevehicle.conftest import FakeVehicleProcess, Gcs, free_udp_ports, 
 
 M = mavutil.mavlink
 SYSID = 1
-SPEEDUP = 10.0
+SPEEDUP = 20.0  # targeted tests
+FUZZ_SPEEDUP = 10.0  # fuzzed vehicles (fewer physics steps per wall second: more CPU for input)
+FAST_BOOT = ("--boot-s", "0.2", "--gps-lock-s", "0.4")
 HOME_ALT_M = 488.0  # --home default: the (flat) ground is at this altitude AMSL
 FUZZ_DATAGRAMS = 100_000
-FUZZ_BURST = 250  # datagrams between two PING round trips (keeps the vehicle's socket unflooded)
+FUZZ_BURST = 100  # datagrams between two PING round trips (the vehicle's socket buffer holds ~250)
 PING_MAGIC = 0x5EED_0000_0000
 
 # ------------------------------------------------------------------------------------ helpers
@@ -49,6 +51,7 @@ class Sim:
     """One running fakevehicle with its GCS, raw hostile socket and control channel."""
 
     autopilot: str
+    speedup: float
     proc: FakeVehicleProcess
     gcs: Gcs
     control_port: int
@@ -69,20 +72,20 @@ class Sim:
 
 
 @contextlib.contextmanager
-def running(autopilot: str, *flags: str) -> Iterator[Sim]:
-    """A vehicle of ``autopilot`` at ``SPEEDUP``; on exit: no traceback, no handler exception."""
+def running(autopilot: str, *flags: str, speedup: float = SPEEDUP) -> Iterator[Sim]:
+    """A vehicle of ``autopilot`` at ``speedup``; on exit: no traceback, no handler exception."""
     control_port = free_udp_ports(1)
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     raw.bind(("127.0.0.1", 0))
-    args = ["--autopilot", autopilot, "--speedup", str(SPEEDUP)]
+    args = ["--autopilot", autopilot, "--speedup", str(speedup), *FAST_BOOT]
     if autopilot == "ardupilot":
         args += ["--stream-rate", "4"]  # ArduCopter streams are off until a GCS asks
     args += ["--control", f"udp://127.0.0.1:{control_port}", *flags]
     try:
         with vehicle_and_gcs(*args) as (proc, gcs, _port):
-            addr = gcs.link.last_address
-            assert addr is not None, "no vehicle address learned from its heartbeat"
-            sim = Sim(autopilot, proc, gcs, control_port, tuple(addr[:2]), raw)
+            clients = sorted(gcs.link.clients)  # pymavlink udpin: who sent us datagrams
+            assert len(clients) == 1, f"vehicle address not learned from its heartbeat: {clients}"
+            sim = Sim(autopilot, speedup, proc, gcs, control_port, tuple(clients[0][:2]), raw)
             yield sim
             dead = sim.stderr_if_dead()
             assert not dead, f"fakevehicle died:\n{dead[-3000:]}"
@@ -114,7 +117,7 @@ def wait_ack(sim: Sim, command: int, timeout_s: float = 3.0) -> int:
 
 
 def command(sim: Sim, cmd: int, *params: float, timeout_s: float = 3.0) -> int:
-    time.sleep(0.02)  # never within the vehicle's resend window of an identical command
+    time.sleep(0.02)  # keeps two identical commands apart on the wire
     return sim.gcs.command(SYSID, cmd, *params, timeout_s=timeout_s)
 
 
@@ -642,9 +645,9 @@ def ping_barrier(sim: Sim, k: int, sender: mav.MAVLink) -> None:
     """PING the vehicle through the fuzzed socket; its answer proves it handled what came before."""
     stamp = PING_MAGIC + k
     data = frame(sender.ping_encode(stamp, k & 0xFFFFFFFF, 0, 0), sender)
-    for _attempt in range(3):
+    for _attempt in range(6):
         sim.send_raw(data)
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline:
             msg = sim.gcs.link.recv_match(type="PING", blocking=True, timeout=0.1)
             if msg is not None and msg.time_usec == stamp:
@@ -652,26 +655,33 @@ def ping_barrier(sim: Sim, k: int, sender: mav.MAVLink) -> None:
         if sim.proc.proc.poll() is not None:
             break
     dead = sim.stderr_if_dead()
-    pytest.fail(f"vehicle stopped answering PING after {k * FUZZ_BURST} fuzz datagrams\n{dead}")
+    pytest.fail(f"{sim.autopilot} stopped answering PING after {k * FUZZ_BURST} datagrams\n{dead}")
+
+
+FAST_DESCENT = {"px4": ("MPC_Z_VEL_MAX_DN", 25.0), "ardupilot": ("LAND_SPEED_HIGH", 2500.0)}
+FUZZ_PHYSICS = "defaults:\n  descent_rate_mps: 30\n"  # lets the recovery land from far up quickly
 
 
 def recover(sim: Sim) -> None:
     """Bring a fuzzed vehicle back into a known state: defaults, no plans, on the ground."""
     gcs = sim.gcs
     gcs.heartbeat()
-    time.sleep(0.6)  # past every resend window of fuzzed commands
     gcs.drain(0.1)
     set_rate(sim, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0)
     restore_params(sim)
     assert command(sim, M.MAV_CMD_DO_CHANGE_SPEED, 1, -2) == M.MAV_RESULT_ACCEPTED
     hb = heartbeat(sim)
     gpi = position(sim)
-    if armed(hb) or abs(gpi.alt / 1000.0 - HOME_ALT_M) > 0.3:
-        # a fuzzed takeoff is legitimate: land it (at most a few hundred metres up)
-        height = max(gpi.alt / 1000.0 - HOME_ALT_M, 0.0)
+    height = gpi.alt / 1000.0 - HOME_ALT_M
+    if armed(hb) or abs(height) > 0.3:
+        # fuzzed arming and takeoffs are legitimate: land at a fast descent rate
+        name, value = FAST_DESCENT[sim.autopilot]
+        gcs.mav.param_set_send(SYSID, 1, name.encode(), value, REAL32)
+        gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == name)
         assert command(sim, M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
-        timeout = (height / 0.5 + 10.0) / SPEEDUP + 5.0
-        wait_until(sim, f"landed from {height:.0f} m", timeout, on_ground_disarmed)
+        timeout = (max(height, 0.0) / 10.0 + 10.0) / sim.speedup + 5.0
+        wait_until(sim, f"landed and disarmed from {height:.0f} m", timeout, on_ground_disarmed)
+        restore_params(sim)
     # MISSION_CLEAR_ALL of every plan type (fence and rally too)
     gcs.mav.mission_clear_all_send(SYSID, 1, M.MAV_MISSION_TYPE_ALL)
     ack = gcs.wait("MISSION_ACK", 3.0, lambda m: m.get_srcSystem() == SYSID)
@@ -681,42 +691,62 @@ def recover(sim: Sim) -> None:
 # --------------------------------------------------------------------------------------- tests
 
 
+def check_heartbeat_rate(sim: Sim) -> None:
+    """Heartbeats continue at 1 Hz simulated (``speedup`` per wall second)."""
+    sim.gcs.drain(0.1)
+    t0 = time.monotonic()
+    beats = 0
+    while time.monotonic() - t0 < 1.0:
+        msg = sim.gcs.link.recv_match(type="HEARTBEAT", blocking=True, timeout=0.1)
+        if msg is not None and msg.get_srcSystem() == SYSID:
+            beats += 1
+    expected = 1.0 * sim.speedup
+    assert 0.6 * expected <= beats <= 1.5 * expected, f"{sim.autopilot}: {beats} heartbeats in 1 s"
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_fuzz_then_fly(autopilot: str) -> None:
-    """100 000 random and mutated datagrams, then: alive, 1 Hz heartbeats, and it still flies."""
-    names = PX4_PARAMS if autopilot == "px4" else ARDUPILOT_PARAMS
-    fuzzer = Fuzzer(seed=20261212 + (autopilot == "ardupilot"), param_names=names)
-    with running(autopilot) as sim:
-        position(sim, 5.0)  # GPS lock before the storm, so that fuzzed commands can act
+def test_fuzz_then_fly(tmp_path: Any) -> None:
+    """100 000 random and mutated datagrams to each stack, then: alive, heartbeats, it flies.
+
+    The PX4 and the ArduPilot vehicle (two processes) are fuzzed at the same time, burst by
+    burst, each burst followed by a PING round trip through the same socket.
+    """
+    config = tmp_path / "vehicles.yaml"
+    config.write_text(FUZZ_PHYSICS)
+    flags = ("--config", str(config))
+    with contextlib.ExitStack() as stack:
+        sims = [
+            stack.enter_context(running(ap, *flags, speedup=FUZZ_SPEEDUP))
+            for ap in ("px4", "ardupilot")
+        ]
+        fuzzers = [
+            Fuzzer(20261212, PX4_PARAMS),
+            Fuzzer(20261213, ARDUPILOT_PARAMS),
+        ]
+        for sim in sims:
+            position(sim, 5.0)  # GPS lock before the storm, so that fuzzed commands can act
         pinger = encoder(251, 190)
-        sent = 0
+        sent = [0, 0]
         k = 0
-        while sent < FUZZ_DATAGRAMS:
-            for _ in range(FUZZ_BURST):
-                sim.send_raw(fuzzer.datagram())
-                sent += 1
+        while min(sent) < FUZZ_DATAGRAMS:
             k += 1
-            ping_barrier(sim, k, pinger)
-        assert sent >= 100_000
-        assert sim.proc.proc.poll() is None, sim.stderr_if_dead()
-        assert sim.status()["handler_errors"] == 0, "message handlers raised during the fuzz"
-
-        # heartbeats continue at 1 Hz simulated (SPEEDUP per wall second)
-        sim.gcs.drain(0.1)
-        t0 = time.monotonic()
-        beats = 0
-        while time.monotonic() - t0 < 2.0:
-            msg = sim.gcs.link.recv_match(type="HEARTBEAT", blocking=True, timeout=0.1)
-            if msg is not None and msg.get_srcSystem() == SYSID:
-                beats += 1
-        expected = 2.0 * SPEEDUP
-        assert 0.6 * expected <= beats <= 1.5 * expected, f"{beats} heartbeats in 2 s"
-
-        recover(sim)
-        height = takeoff_height(autopilot)
-        takeoff(sim, height)
-        land(sim)
+            for n, (sim, fuzzer) in enumerate(zip(sims, fuzzers, strict=True)):
+                for _ in range(FUZZ_BURST):
+                    sim.send_raw(fuzzer.datagram())
+                sent[n] += FUZZ_BURST
+            for sim in sims:
+                ping_barrier(sim, k, pinger)
+        assert min(sent) >= 100_000
+        for sim, fuzzer in zip(sims, fuzzers, strict=True):
+            assert sim.proc.proc.poll() is None, sim.stderr_if_dead()
+            errors = sim.status()["handler_errors"]
+            assert errors == 0, f"{sim.autopilot}: {errors} message handler(s) raised"
+            assert fuzzer.stats["valid"] > 30_000 and fuzzer.stats["mutated"] > 20_000
+        for sim in sims:
+            check_heartbeat_rate(sim)
+            recover(sim)
+            takeoff(sim, takeoff_height(sim.autopilot))
+            land(sim)
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
@@ -1193,3 +1223,36 @@ def test_hostile_param_messages(autopilot: str) -> None:
         assert echo.param_value == defaults[name][0]
         others = [m for m in sim.gcs.drain(0.3) if m.get_type() == "PARAM_VALUE"]
         assert all(m.param_id == name for m in others), [m.param_id for m in others]
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_lands_after_home_set_below_the_ground(autopilot: str) -> None:
+    """DO_SET_HOME with an altitude off the ground (here 0 m AMSL) must not stop the landing.
+
+    The land detector must use the ground, not home: otherwise the vehicle sits on the ground
+    armed forever (home below) or "lands" and disarms in mid-air (home above).
+    """
+    with running(autopilot) as sim:
+        position(sim, 5.0)
+        takeoff(sim, takeoff_height(autopilot))
+        result = command(sim, M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, 47.397742, 8.545594, 0.0)
+        assert result == M.MAV_RESULT_ACCEPTED
+        land(sim, timeout_s=6.0)
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_negative_speed_parameters_do_not_run_away(autopilot: str) -> None:
+    """A negative descent-speed parameter must not make a hovering vehicle climb away."""
+    with running(autopilot) as sim:
+        position(sim, 5.0)
+        height = takeoff_height(autopilot)
+        takeoff(sim, height)
+        name, value = (
+            ("MPC_Z_VEL_MAX_DN", -5.0) if autopilot == "px4" else ("WPNAV_SPEED_DN", -500.0)
+        )
+        sim.gcs.mav.param_set_send(SYSID, 1, name.encode(), value, REAL32)
+        sim.gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == name)
+        assert command(sim, M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
+        time.sleep(1.0)
+        gpi = position(sim)
+        assert gpi.alt / 1000.0 - HOME_ALT_M < height + 1.0, gpi.alt / 1000.0 - HOME_ALT_M
