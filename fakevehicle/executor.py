@@ -211,7 +211,7 @@ class MissionExecutor:
             if self._phase == "go":
                 v._start_takeoff(height, t)
                 self._phase = "climb"
-            v.fly_to(v._hold_ned)
+            v.climb_out(t)
             if v.takeoff_reached():
                 v._phase = ""
                 v.landed_state = mav.MAV_LANDED_STATE_IN_AIR
@@ -230,7 +230,7 @@ class MissionExecutor:
                 v.world.ctrl[v.i] = 0  # ArduCopter needs a NAV_TAKEOFF to leave the ground
                 return False
         if self._phase == "auto-takeoff":
-            v.fly_to(v._hold_ned)
+            v.climb_out(t)
             if v.takeoff_reached():
                 v._phase = ""
                 v.landed_state = mav.MAV_LANDED_STATE_IN_AIR

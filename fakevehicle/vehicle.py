@@ -130,6 +130,7 @@ class Vehicle:
         self._touchdown_t: float | None = None
         self._rtl_down = 0.0  # NED down of the return leg, metres
         self._takeoff_down = 0.0  # NED down the current takeoff climbs to
+        self._takeoff_t = 0.0  # simulated time the current takeoff was commanded
         self._battery_level = 0  # 0 ok, 1 low handled, 2 critical handled
         self._last_fence_check_t = -1.0
         self.last_gcs_heartbeat_wall: float | None = None
@@ -281,6 +282,14 @@ class Vehicle:
         self._start_takeoff(height, t)
         return ACCEPTED
 
+    def climb_out(self, t: float) -> None:
+        """Fly the takeoff climb, after the motors' spool-up time on the ground."""
+        assert self._hold_ned is not None
+        if self.agl_m < _ON_GROUND_M and t - self._takeoff_t < self.profile.takeoff_spool_s:
+            self.world.ctrl[self.i] = CTRL_IDLE
+            return
+        self.fly_to(self._hold_ned)
+
     def takeoff_reached(self) -> bool:
         """True once the current takeoff climb has reached its altitude."""
         return float(self.pos_ned[2]) <= self._takeoff_down + 0.3
@@ -291,6 +300,7 @@ class Vehicle:
         self._hold_ned = self.pos_ned.copy()
         self._hold_ned[2] = min(self.home_ned[2] - height_m, -1.0)  # at least 1 m up
         self._takeoff_down = float(self._hold_ned[2])
+        self._takeoff_t = t
         if not self.airborne:
             self.landed_state = mav.MAV_LANDED_STATE_TAKEOFF
 
@@ -524,8 +534,7 @@ class Vehicle:
         if self._phase != "takeoff":
             _, _, home_alt = self.home_geodetic()
             self._start_takeoff(self.profile.takeoff_altitude_m(self.params, math.nan, home_alt), t)
-        assert self._hold_ned is not None
-        self.fly_to(self._hold_ned)
+        self.climb_out(t)
         if self.takeoff_reached():
             self._phase = ""
             self.landed_state = mav.MAV_LANDED_STATE_IN_AIR

@@ -112,6 +112,7 @@ class ArduPilotProfile(Profile):
     vtol_state = mav.MAV_VTOL_STATE_MC
     param_index_by_name = 65535
     timesync_interval_s = 10.0
+    takeoff_spool_s = 2.0  # observed ≈2 s from NAV_TAKEOFF to the climb (TKOFF_SLEW_TIME)
     silent_requests = frozenset({mav.MAVLINK_MSG_ID_CAMERA_INFORMATION})
     uid2_hex = "66616b6576656869636c6530303030303030"  # 'fakevehicle0000000' as hex
     mission = MissionQuirks(

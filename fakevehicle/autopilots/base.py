@@ -98,6 +98,7 @@ class Profile:
     stream_group_params: ClassVar[dict[int, str]] = {}  # group -> the param holding its rate
     timesync_interval_s: ClassVar[float] = 0.0  # ArduPilot sends TIMESYNC(tc1=0) every 10 s
     silent_requests: ClassVar[frozenset[int]] = frozenset()  # REQUEST_MESSAGE ids ACKed, unsent
+    takeoff_spool_s: ClassVar[float] = 1.0  # motors spool up this long before the climb
     reached_repeats: ClassVar[int] = 0  # PX4 re-sends the last MISSION_ITEM_REACHED 10 times
 
     def text(self, key: str, **values: object) -> str:

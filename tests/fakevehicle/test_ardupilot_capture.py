@@ -1035,8 +1035,8 @@ def _takeoff_state_s(samples: list[tuple[float, int]]) -> float:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="capture: landed_state stays TAKEOFF (3) for ~11 s, until the takeoff climb is done; "
-    "the fake switches to IN_AIR at 1 m (vehicle._update_landed: h > 2 * _AIRBORNE_M), ~0.4 s",
+    reason="capture: landed_state stays TAKEOFF (3) for ~10 s, until the takeoff climb is done; "
+    "the fake reports TAKEOFF for ~3 s of vehicle time in this replay (vehicle._update_landed)",
 )
 @pytest.mark.slow
 def test_takeoff_landed_state_duration(flight: Flight) -> None:
