@@ -1,0 +1,65 @@
+"""ArduCopter: custom_mode is the mode number; streams are off until asked; seq 0 is home."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from fleetctl.autopilots.base import GUIDED, HOLD, LAND, MISSION, RTL, Autopilot
+from fleetctl.client.command import CommandClient
+from fleetctl.client.params import ParamsClient
+
+_MODES = {
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    7: "CIRCLE",
+    9: "LAND",
+    11: "DRIFT",
+    13: "SPORT",
+    16: "POSHOLD",
+    17: "BRAKE",
+    21: "SMART_RTL",
+}
+_ROLES = {HOLD: 5, MISSION: 3, RTL: 6, LAND: 9, GUIDED: 4}
+
+
+class ArduPilot(Autopilot):
+    name = "ardupilot"
+    home_is_seq0 = True
+    force_arm_magic = 2989.0
+    # Copter streams nothing by default: ask for everything fleetctl reads
+    streams_hz: ClassVar[dict[int, float]] = {
+        mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+        mav.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+        mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+        mav.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+        mav.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+        mav.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+        mav.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+        mav.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    }
+
+    def mode_params(self, role: str) -> tuple[float, float, float]:
+        return float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(_ROLES[role]), 0.0
+
+    def mode_name(self, custom_mode: int) -> str:
+        return _MODES.get(custom_mode, f"MODE({custom_mode})")
+
+    def mode_role(self, custom_mode: int) -> str | None:
+        return next((role for role, number in _ROLES.items() if number == custom_mode), None)
+
+    async def takeoff(
+        self, commands: CommandClient, params: ParamsClient, height_m: float, home_amsl_m: float
+    ) -> None:
+        await self.set_mode(commands, GUIDED)  # NAV_TAKEOFF only works in GUIDED
+        await commands.long(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, height_m)
+
+    async def start_mission(self, commands: CommandClient) -> None:
+        await self.set_mode(commands, MISSION)
+        await commands.long(mav.MAV_CMD_MISSION_START, 0, 0)

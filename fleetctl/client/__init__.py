@@ -1,0 +1,1 @@
+"""Vehicle clients, one module per MAVLink microservice (command, mission, params, telemetry)."""

@@ -1,0 +1,159 @@
+"""Command microservice, client side: COMMAND_LONG / COMMAND_INT with retries and reasons.
+
+Each command is sent, then retransmitted after ``ack_timeout_s`` without a COMMAND_ACK, up to
+``retries`` times (COMMAND_LONG's ``confirmation`` counts the resends). IN_PROGRESS stops the
+resends and waits up to ``in_progress_timeout_s`` for the final result. ACCEPTED returns; any
+other result raises ``CommandDenied`` carrying the MAV_RESULT and the STATUSTEXT the autopilot
+sent around it ("Arm: Need Position Estimate", "Arming denied: ..."), which is what the
+operator needs to see. Silence raises ``CommandTimeout``. "Accepted" means the vehicle will
+try; callers verify the effect from telemetry.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from fleetctl.link import LinkTimeout, VehicleLink
+
+__all__ = ["CommandClient", "CommandDenied", "CommandError", "CommandPolicy", "CommandTimeout"]
+
+_REASON_WINDOW_S = 0.3  # STATUSTEXT this close before the command or after its ACK is its reason
+
+
+class CommandError(Exception):
+    """A command that did not succeed."""
+
+    def __init__(self, sysid: int, command: int, message: str) -> None:
+        super().__init__(message)
+        self.sysid = sysid
+        self.command = command
+
+
+class CommandDenied(CommandError):
+    """The vehicle answered with a result other than ACCEPTED."""
+
+    def __init__(self, sysid: int, command: int, result: int, reason: str) -> None:
+        self.result = result
+        self.reason = reason
+        name = command_name(command)
+        text = f"vehicle {sysid}: {name} {result_name(result)}"
+        super().__init__(sysid, command, f"{text}: {reason}" if reason else text)
+
+
+class CommandTimeout(CommandError):
+    """No COMMAND_ACK after every retry."""
+
+
+def command_name(command: int) -> str:
+    entry = mav.enums["MAV_CMD"].get(command)
+    return entry.name.removeprefix("MAV_CMD_") if entry is not None else f"command {command}"
+
+
+def result_name(result: int) -> str:
+    entry = mav.enums["MAV_RESULT"].get(result)
+    return entry.name.removeprefix("MAV_RESULT_") if entry is not None else f"result {result}"
+
+
+@dataclass(frozen=True)
+class CommandPolicy:
+    """Timeouts (wall seconds) and retries (research: about 1 s × 3, longer after IN_PROGRESS)."""
+
+    ack_timeout_s: float = 1.0
+    retries: int = 3
+    in_progress_timeout_s: float = 30.0
+
+
+class CommandClient:
+    """Sends commands to one vehicle's autopilot (component 1)."""
+
+    def __init__(self, link: VehicleLink, policy: CommandPolicy | None = None) -> None:
+        self.link = link
+        self.policy = policy or CommandPolicy()
+        self.sent = 0
+        self.retransmissions = 0
+        self._texts: deque[tuple[float, int, str]] = deque(maxlen=32)
+        link.subscribe("STATUSTEXT", self._on_text)
+
+    def _on_text(self, msg: Any) -> None:
+        self._texts.append((time.monotonic(), msg.severity, msg.text))
+
+    def recent_texts(self, since_wall: float) -> list[str]:
+        """STATUSTEXT lines received since ``since_wall`` (monotonic seconds)."""
+        return [text for t, _, text in self._texts if t >= since_wall]
+
+    async def long(self, command: int, *params: float, policy: CommandPolicy | None = None) -> int:
+        """Send COMMAND_LONG (params 1..7, missing ones 0); returns MAV_RESULT_ACCEPTED."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+
+        def build(attempt: int) -> Any:
+            return self.link.mav.command_long_encode(
+                self.link.sysid, self.link.compid, command, min(attempt, 255), *p
+            )
+
+        return await self._run(command, build, policy or self.policy)
+
+    async def int_(
+        self,
+        command: int,
+        frame: int,
+        params: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        lat_deg: float = 0.0,
+        lon_deg: float = 0.0,
+        alt_m: float = 0.0,
+        policy: CommandPolicy | None = None,
+    ) -> int:
+        """Send COMMAND_INT (positions in degrees / metres in ``frame``); MAV_RESULT_ACCEPTED."""
+        x = round(lat_deg * 1e7) if math.isfinite(lat_deg) else 0
+        y = round(lon_deg * 1e7) if math.isfinite(lon_deg) else 0
+
+        def build(attempt: int) -> Any:
+            return self.link.mav.command_int_encode(
+                self.link.sysid, self.link.compid, frame, command, 0, 0, *params, x, y, alt_m
+            )
+
+        return await self._run(command, build, policy or self.policy)
+
+    async def _run(self, command: int, build: Any, policy: CommandPolicy) -> int:
+        link = self.link
+        started = time.monotonic() - _REASON_WINDOW_S
+
+        def is_ack(msg: Any) -> bool:
+            return msg.command == command
+
+        for attempt in range(policy.retries + 1):
+            if attempt:
+                self.retransmissions += 1
+            link.send(build(attempt))
+            self.sent += 1
+            try:
+                ack = await link.wait_for("COMMAND_ACK", policy.ack_timeout_s, is_ack)
+            except LinkTimeout:
+                continue
+            if ack.result == mav.MAV_RESULT_IN_PROGRESS:
+                try:
+                    ack = await link.wait_for(
+                        "COMMAND_ACK",
+                        policy.in_progress_timeout_s,
+                        lambda m: is_ack(m) and m.result != mav.MAV_RESULT_IN_PROGRESS,
+                    )
+                except LinkTimeout:
+                    break
+            if ack.result == mav.MAV_RESULT_ACCEPTED:
+                return ack.result
+            if not self.recent_texts(started + _REASON_WINDOW_S - 0.05):
+                await asyncio.sleep(_REASON_WINDOW_S)  # PX4 may send the reason after the ACK
+            reason = "; ".join(dict.fromkeys(self.recent_texts(started)))
+            raise CommandDenied(link.sysid, command, ack.result, reason)
+        raise CommandTimeout(
+            link.sysid,
+            command,
+            f"vehicle {link.sysid}: {command_name(command)} not acknowledged "
+            f"({policy.retries + 1} tries, {policy.ack_timeout_s:g} s each)",
+        )

@@ -1,0 +1,360 @@
+"""The MAVLink link layer: asyncio UDP endpoints, pymavlink as codec only, routing by system id.
+
+``MavNetwork`` owns every UDP endpoint the orchestrator uses and one ``VehicleLink`` per system
+id it hears from. Endpoints come from connection strings:
+
+- ``udpin://HOST:PORT`` (also ``udp://``): bind and listen; each vehicle is answered at the
+  address it last sent from (PX4 SITL toward a ground station, ArduPilot ``udpclient``);
+- ``udpout://HOST:PORT``: send to that address from an ephemeral port (a vehicle or router
+  that listens).
+
+One endpoint may carry many system ids (behind mavlink-router, or ``fakevehicle --same-port``);
+several vehicles naming the same connection string share it. Each datagram is decoded on its
+own (a truncated or garbled frame never spoils the next). The network sends a GCS HEARTBEAT at
+1 Hz to every vehicle it knows (ArduPilot's GCS failsafe needs it) and tracks per vehicle: last
+HEARTBEAT, autopilot and vehicle type, packets received and lost (from MAVLink sequence
+numbers), and when it last heard anything. Nothing here blocks the event loop.
+
+Wall times are ``time.monotonic()`` seconds.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+from urllib.parse import urlsplit
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+__all__ = [
+    "GCS_COMPID",
+    "GCS_SYSID",
+    "HEARTBEAT_TIMEOUT_S",
+    "ConnectionUrl",
+    "LinkError",
+    "LinkTimeout",
+    "MavNetwork",
+    "VehicleLink",
+]
+
+GCS_SYSID = 255
+GCS_COMPID = mav.MAV_COMP_ID_MISSIONPLANNER  # 190
+HEARTBEAT_INTERVAL_S = 1.0
+HEARTBEAT_TIMEOUT_S = 5.0  # a vehicle silent (any message) this long counts as lost
+_ANY = "*"
+
+
+class LinkError(Exception):
+    """A connection string or socket problem (one line, for the CLI)."""
+
+
+class LinkTimeout(LinkError):
+    """Nothing matching arrived in time."""
+
+
+@dataclass(frozen=True)
+class ConnectionUrl:
+    """A parsed connection string: ``listen`` (udpin) or send-to (udpout)."""
+
+    listen: bool
+    host: str
+    port: int
+
+    @classmethod
+    def parse(cls, text: str) -> ConnectionUrl:
+        parts = urlsplit(text)
+        scheme = parts.scheme.lower()
+        if scheme not in ("udp", "udpin", "udpout") or not parts.hostname:
+            raise LinkError(
+                f"connection {text!r}: expected udpin://HOST:PORT or udpout://HOST:PORT"
+            )
+        try:
+            port = parts.port
+        except ValueError:
+            port = None
+        if port is None or not 1 <= port <= 65535:
+            raise LinkError(f"connection {text!r}: the port must be 1..65535")
+        return cls(scheme != "udpout", parts.hostname, port)
+
+    def __str__(self) -> str:
+        return f"{'udpin' if self.listen else 'udpout'}://{self.host}:{self.port}"
+
+
+class _Endpoint(asyncio.DatagramProtocol):
+    """One UDP socket; decodes datagrams and hands messages to the network."""
+
+    def __init__(self, network: MavNetwork, url: ConnectionUrl) -> None:
+        self.network = network
+        self.url = url
+        self.transport: asyncio.DatagramTransport | None = None
+        self.parser = mav.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.codec = mav.MAVLink(self, srcSystem=network.gcs_sysid, srcComponent=network.gcs_compid)
+        self.fixed_peer = None if url.listen else (url.host, url.port)
+        self._out_addr: tuple[str, int] | None = None
+        self.bad_datagrams = 0
+
+    # pymavlink's codec writes packed frames here
+    def write(self, data: bytes) -> None:
+        if self.transport is not None and self._out_addr is not None:
+            with contextlib.suppress(OSError):
+                self.transport.sendto(data, self._out_addr)
+
+    def send(self, msg: Any, addr: tuple[str, int] | None) -> bool:
+        target = addr or self.fixed_peer
+        if target is None or self.transport is None or self.transport.is_closing():
+            return False
+        self._out_addr = target
+        self.codec.send(msg)
+        return True
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def error_received(self, exc: Exception) -> None:
+        pass  # ICMP unreachable while a vehicle is down: keep listening
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        p = self.parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mav.HEADER_LEN_V1 + 2
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception:  # pymavlink raises assorted errors on hostile input
+            self.bad_datagrams += 1
+            return
+        for msg in msgs:
+            if isinstance(msg, mav.MAVLink_bad_data):
+                self.bad_datagrams += 1
+                continue
+            self.network._dispatch(msg, self, addr)
+
+
+class VehicleLink:
+    """What the orchestrator knows of one vehicle's link, and how to talk to it.
+
+    Handlers: ``subscribe(type, fn)`` calls ``fn(msg)`` for every message of that MAVLink type
+    (``"*"`` for all) from this vehicle; ``wait_for`` awaits the next matching one.
+    """
+
+    def __init__(self, network: MavNetwork, sysid: int, endpoint: _Endpoint | None) -> None:
+        self.network = network
+        self.sysid = sysid
+        self.compid = mav.MAV_COMP_ID_AUTOPILOT1
+        self.endpoint = endpoint
+        self.addr: tuple[str, int] | None = None
+        self.heartbeat: Any = None
+        self.last_heartbeat_wall: float | None = None
+        self.last_heard_wall: float | None = None
+        self.first_heard_wall: float | None = None
+        self.received = 0
+        self.lost = 0
+        self.sent = 0
+        self.sources: set[tuple[str, int]] = set()  # addresses this sysid was heard from
+        self.latest: dict[str, Any] = {}
+        self._last_seq: dict[int, int] = {}
+        self._handlers: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
+
+    # ------------------------------------------------------------------------------ state
+    @property
+    def autopilot(self) -> int | None:
+        """MAV_AUTOPILOT from the last HEARTBEAT (None before one arrived)."""
+        return None if self.heartbeat is None else self.heartbeat.autopilot
+
+    def connected(self, now: float | None = None) -> bool:
+        """Heard from within ``HEARTBEAT_TIMEOUT_S`` (any message counts, as libmav does)."""
+        if self.last_heard_wall is None:
+            return False
+        now = time.monotonic() if now is None else now
+        return now - self.last_heard_wall <= HEARTBEAT_TIMEOUT_S
+
+    def loss_fraction(self) -> float:
+        """Share of this vehicle's packets lost on the way in (from sequence gaps)."""
+        total = self.received + self.lost
+        return self.lost / total if total else 0.0
+
+    # ---------------------------------------------------------------------------- traffic
+    def send(self, msg: Any) -> bool:
+        """Send ``msg`` to this vehicle; False if its address is not known yet."""
+        if self.endpoint is None:
+            return False
+        ok = self.endpoint.send(msg, self.addr)
+        if ok:
+            self.sent += 1
+        return ok
+
+    @property
+    def mav(self) -> Any:
+        """The pymavlink codec, for building messages (``link.mav.command_long_encode(...)``)."""
+        assert self.endpoint is not None, "vehicle not heard yet"
+        return self.endpoint.codec
+
+    def subscribe(self, msg_type: str, handler: Callable[[Any], None]) -> Callable[[], None]:
+        """Call ``handler(msg)`` for each ``msg_type`` message; returns the unsubscribe."""
+        self._handlers[msg_type].append(handler)
+
+        def unsubscribe() -> None:
+            with contextlib.suppress(ValueError):
+                self._handlers[msg_type].remove(handler)
+
+        return unsubscribe
+
+    async def wait_for(
+        self,
+        msg_types: str | Iterable[str],
+        timeout_s: float,
+        predicate: Callable[[Any], bool] | None = None,
+    ) -> Any:
+        """The next message of one of ``msg_types`` (matching ``predicate``); LinkTimeout."""
+        types = [msg_types] if isinstance(msg_types, str) else list(msg_types)
+        future: asyncio.Future = asyncio.get_running_loop().create_future()
+
+        def handler(msg: Any) -> None:
+            if not future.done() and (predicate is None or predicate(msg)):
+                future.set_result(msg)
+
+        unsubscribers = [self.subscribe(t, handler) for t in types]
+        try:
+            async with asyncio.timeout(timeout_s):
+                return await future
+        except TimeoutError:
+            raise LinkTimeout(
+                f"vehicle {self.sysid}: no {'/'.join(types)} within {timeout_s:g} s"
+            ) from None
+        finally:
+            for unsubscribe in unsubscribers:
+                unsubscribe()
+
+    def _receive(self, msg: Any, endpoint: _Endpoint, addr: tuple[str, int]) -> None:
+        now = time.monotonic()
+        self.endpoint = endpoint
+        self.addr = addr if endpoint.url.listen else None
+        self.sources.add(addr)
+        if self.first_heard_wall is None:
+            self.first_heard_wall = now
+        self.last_heard_wall = now
+        self.received += 1
+        comp = msg.get_srcComponent()
+        seq = msg.get_seq()
+        last = self._last_seq.get(comp)
+        if last is not None:
+            gap = (seq - last - 1) % 256
+            if gap < 128:  # larger "gaps" are reordering or a restarted sender
+                self.lost += gap
+        self._last_seq[comp] = seq
+        msg_type = msg.get_type()
+        if msg_type == "HEARTBEAT" and comp == self.compid:
+            self.heartbeat = msg
+            self.last_heartbeat_wall = now
+        self.latest[msg_type] = msg
+        for handler in (*self._handlers.get(msg_type, ()), *self._handlers.get(_ANY, ())):
+            handler(msg)
+
+
+class MavNetwork:
+    """Every endpoint and vehicle link of one orchestrator."""
+
+    def __init__(self, gcs_sysid: int = GCS_SYSID, gcs_compid: int = GCS_COMPID) -> None:
+        self.gcs_sysid = gcs_sysid
+        self.gcs_compid = gcs_compid
+        self.endpoints: dict[ConnectionUrl, _Endpoint] = {}
+        self.vehicles: dict[int, VehicleLink] = {}
+        self.on_new_vehicle: Callable[[VehicleLink], None] | None = None
+        self._heartbeat_task: asyncio.Task | None = None
+
+    async def open(self, connection: str | ConnectionUrl) -> ConnectionUrl:
+        """Open (or reuse) the endpoint for a connection string."""
+        url = (
+            connection if isinstance(connection, ConnectionUrl) else ConnectionUrl.parse(connection)
+        )
+        if url in self.endpoints:
+            return url
+        loop = asyncio.get_running_loop()
+        try:
+            if url.listen:
+                _, endpoint = await loop.create_datagram_endpoint(
+                    lambda: _Endpoint(self, url), local_addr=(url.host, url.port)
+                )
+            else:
+                _, endpoint = await loop.create_datagram_endpoint(
+                    lambda: _Endpoint(self, url), local_addr=("0.0.0.0", 0)
+                )
+        except OSError as exc:
+            raise LinkError(f"{url}: cannot open the UDP socket ({exc.strerror or exc})") from None
+        self.endpoints[url] = endpoint
+        if self._heartbeat_task is None:
+            self._heartbeat_task = asyncio.create_task(self._heartbeats(), name="gcs-heartbeat")
+        return url
+
+    def vehicle(self, sysid: int, connection: ConnectionUrl | None = None) -> VehicleLink:
+        """The link of ``sysid`` (created, unheard, if new; ``connection`` names its endpoint)."""
+        link = self.vehicles.get(sysid)
+        if link is None:
+            endpoint = self.endpoints.get(connection) if connection is not None else None
+            link = self.vehicles[sysid] = VehicleLink(self, sysid, endpoint)
+        return link
+
+    def _dispatch(self, msg: Any, endpoint: _Endpoint, addr: tuple[str, int]) -> None:
+        sysid = msg.get_srcSystem()
+        if sysid == self.gcs_sysid or sysid == 0:
+            return  # our own id echoed back by a router, or nonsense
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self.gcs_sysid):
+            return  # addressed to another ground station
+        new = sysid not in self.vehicles
+        link = self.vehicle(sysid)
+        link._receive(msg, endpoint, addr)
+        if new and self.on_new_vehicle is not None:
+            self.on_new_vehicle(link)
+
+    async def _heartbeats(self) -> None:
+        """1 Hz GCS HEARTBEAT, once per destination (vehicles behind one router share one)."""
+        while True:
+            destinations: set[tuple[ConnectionUrl, tuple[str, int] | None]] = set()
+            for link in self.vehicles.values():
+                if link.endpoint is not None:
+                    destinations.add((link.endpoint.url, link.addr))
+            for url, endpoint in self.endpoints.items():
+                if endpoint.fixed_peer is not None:  # udpout: a listening vehicle learns us
+                    destinations.add((url, None))
+            for url, addr in destinations:
+                endpoint = self.endpoints.get(url)
+                if endpoint is not None:
+                    endpoint.send(
+                        endpoint.codec.heartbeat_encode(
+                            mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE
+                        ),
+                        addr,
+                    )
+            await asyncio.sleep(HEARTBEAT_INTERVAL_S)
+
+    async def wait_for_vehicles(self, sysids: Iterable[int], timeout_s: float) -> set[int]:
+        """Wait until every sysid sent a HEARTBEAT; returns those still missing after timeout."""
+        wanted = set(sysids)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            missing = {
+                s
+                for s in wanted
+                if self.vehicles.get(s) is None or self.vehicles[s].heartbeat is None
+            }
+            if not missing or time.monotonic() >= deadline:
+                return missing
+            await asyncio.sleep(0.05)
+
+    async def close(self) -> None:
+        if self._heartbeat_task is not None:
+            self._heartbeat_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._heartbeat_task
+            self._heartbeat_task = None
+        for endpoint in self.endpoints.values():
+            if endpoint.transport is not None:
+                endpoint.transport.close()
+        self.endpoints.clear()

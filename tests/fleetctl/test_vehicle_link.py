@@ -1,0 +1,165 @@
+"""fleetctl's link layer and vehicle clients against real fakevehicle processes over UDP."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from fleetctl.client.command import CommandDenied, CommandPolicy
+from fleetctl.link import LinkError, MavNetwork
+from fleetctl.vehicle import Vehicle
+from tests.fakevehicle.conftest import FakeVehicleProcess, free_udp_ports
+
+
+def _fake(*flags: str, count: int = 1) -> tuple[FakeVehicleProcess, int]:
+    port = free_udp_ports(1)
+    proc = FakeVehicleProcess(
+        ["--connect", f"udp://127.0.0.1:{port}", "--same-port", *flags], count=count
+    )
+    return proc, port
+
+
+async def _connect(port: int, sysids: set[int], **kw) -> tuple[MavNetwork, list[Vehicle]]:
+    network = MavNetwork()
+    await network.open(f"udpin://127.0.0.1:{port}")
+    missing = await network.wait_for_vehicles(sysids, 10.0)
+    assert not missing, f"no heartbeat from {missing}"
+    return network, [Vehicle.attach(network.vehicles[s], **kw) for s in sorted(sysids)]
+
+
+async def _fly_and_return(vehicle: Vehicle) -> None:
+    await vehicle.prepare()
+    await vehicle.wait_until(
+        lambda s: s.global_position_ok and s.prearm_ok and s.home is not None, 15.0, "ready"
+    )
+    await vehicle.arm()
+    await vehicle.wait_until(lambda s: s.armed, 5.0, "armed")
+    await vehicle.takeoff(8.0)
+    await vehicle.wait_until(lambda s: s.rel_alt_m > 7.5 and s.in_air, 20.0, "takeoff to 8 m")
+    await vehicle.return_to_launch()
+    await vehicle.wait_until(
+        lambda s: not s.armed and s.landed_state == mav.MAV_LANDED_STATE_ON_GROUND,
+        40.0,
+        "landed and disarmed",
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_three_vehicles_on_one_port_take_off_and_return(autopilot: str) -> None:
+    proc, port = _fake("--autopilot", autopilot, "--speedup", "10", count=3)
+
+    async def run() -> list[Vehicle]:
+        network, vehicles = await _connect(port, {1, 2, 3})
+        try:
+            assert {v.autopilot.name for v in vehicles} == {autopilot}
+            await asyncio.gather(*(_fly_and_return(v) for v in vehicles))
+            return vehicles
+        finally:
+            await network.close()
+
+    try:
+        vehicles = asyncio.run(asyncio.wait_for(run(), 120))
+    finally:
+        rc, _, err = proc.stop()
+    assert rc == 0 and "Traceback" not in err
+    for v in vehicles:
+        assert v.state.mode_role == "rtl"
+        assert v.link.loss_fraction() == 0.0
+        assert abs(v.state.rel_alt_m) < 0.3
+        assert not v.telemetry.refused_streams
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "result", "words"),
+    [
+        ("px4", mav.MAV_RESULT_TEMPORARILY_REJECTED, "global position"),
+        ("ardupilot", mav.MAV_RESULT_FAILED, "Need Position Estimate"),
+    ],
+)
+def test_arm_refusal_carries_the_autopilots_reason(autopilot: str, result: int, words: str) -> None:
+    proc, port = _fake("--autopilot", autopilot, "--gps-lock-s", "600")
+
+    async def run() -> CommandDenied:
+        network, (vehicle,) = await _connect(port, {1})
+        try:
+            with pytest.raises(CommandDenied) as denied:
+                await vehicle.arm()
+            return denied.value
+        finally:
+            await network.close()
+
+    try:
+        denial = asyncio.run(run())
+    finally:
+        proc.stop()
+    assert denial.result == result
+    assert words in denial.reason and words in str(denial)
+    assert str(denial).startswith("vehicle 1: COMPONENT_ARM_DISARM")
+
+
+def test_lossy_link_counts_loss_and_retransmits() -> None:
+    proc, port = _fake("--autopilot", "px4", "--loss", "0.2", "--seed", "3")
+
+    async def run() -> Vehicle:
+        network, (vehicle,) = await _connect(
+            port, {1}, policy=CommandPolicy(ack_timeout_s=0.3, retries=8)
+        )
+        try:
+            await vehicle.prepare()
+            for _ in range(12):
+                await vehicle.commands.long(
+                    mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+                )
+            await asyncio.sleep(2.0)
+            return vehicle
+        finally:
+            await network.close()
+
+    try:
+        vehicle = asyncio.run(asyncio.wait_for(run(), 90))
+    finally:
+        proc.stop()
+    assert 0.1 < vehicle.link.loss_fraction() < 0.3
+    assert vehicle.retransmissions > 0
+
+
+def test_udpout_reaches_a_listening_vehicle() -> None:
+    port = free_udp_ports(1)
+    proc = FakeVehicleProcess(["--listen", f"udp://127.0.0.1:{port}", "--autopilot", "ardupilot"])
+
+    async def run() -> str:
+        network = MavNetwork()
+        await network.open(f"udpout://127.0.0.1:{port}")
+        try:
+            assert not await network.wait_for_vehicles({1}, 5.0)  # our heartbeat made it answer
+            vehicle = Vehicle.attach(network.vehicles[1])
+            await vehicle.set_mode("hold")
+            await vehicle.wait_until(lambda s: s.mode == "LOITER", 3.0, "LOITER")
+            return vehicle.autopilot.name
+        finally:
+            await network.close()
+
+    try:
+        assert asyncio.run(run()) == "ardupilot"
+    finally:
+        proc.stop()
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["tcp://1.2.3.4:5760", "udpin://127.0.0.1", "udpin://127.0.0.1:70000", "serial:///dev/x"],
+)
+def test_bad_connection_strings_are_one_line_errors(text: str) -> None:
+    async def run() -> None:
+        network = MavNetwork()
+        try:
+            await network.open(text)
+        finally:
+            await network.close()
+
+    with pytest.raises(LinkError) as err:
+        asyncio.run(run())
+    assert "\n" not in str(err.value) and "connection" in str(err.value)
