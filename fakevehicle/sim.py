@@ -124,7 +124,6 @@ class Simulation:
                 self.world,
                 self.frame,
                 profile,
-                events=None,  # type: ignore[arg-type]
                 boot_s=o.boot_s,
                 gps_lock_s=o.gps_lock_s,
             )

@@ -60,6 +60,22 @@ class Events(Protocol):
     def home_position(self) -> None: ...
 
 
+class SilentEvents:
+    """Events that go nowhere: a vehicle before its MAVLink node is attached."""
+
+    def statustext(self, severity: int, text: str) -> None:
+        pass
+
+    def item_reached(self, seq: int) -> None:
+        pass
+
+    def mission_current(self) -> None:
+        pass
+
+    def home_position(self) -> None:
+        pass
+
+
 class Setpoint:
     """The last offboard/guided setpoint: position and/or velocity (NED) and yaw."""
 
@@ -88,7 +104,7 @@ class Vehicle:
         world: World,
         frame: LocalFrame,
         profile: Profile,
-        events: Events,
+        events: Events | None = None,
         *,
         boot_s: float = 1.0,
         gps_lock_s: float = 3.0,
@@ -98,7 +114,7 @@ class Vehicle:
         self.world = world
         self.frame = frame
         self.profile = profile
-        self.events = events
+        self.events: Events = events or SilentEvents()
         self.params: dict[str, float] = profile.initial_params(sysid)
         self.boot_s = boot_s
         self.gps_lock_s = gps_lock_s
