@@ -157,6 +157,8 @@ class VehicleLink:
         self.lost = 0
         self.sent = 0
         self.sources: set[tuple[str, int]] = set()  # addresses this sysid was heard from
+        self.handler_errors = 0
+        self.last_handler_error = ""
         self.latest: dict[str, Any] = {}
         self._last_seq: dict[int, int] = {}
         self._handlers: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
@@ -254,7 +256,11 @@ class VehicleLink:
             self.last_heartbeat_wall = now
         self.latest[msg_type] = msg
         for handler in (*self._handlers.get(msg_type, ()), *self._handlers.get(_ANY, ())):
-            handler(msg)
+            try:
+                handler(msg)
+            except Exception as exc:  # one broken handler must not starve the others
+                self.handler_errors += 1
+                self.last_handler_error = f"{msg_type}: {exc!r}"
 
 
 class MavNetwork:
@@ -295,9 +301,11 @@ class MavNetwork:
     def vehicle(self, sysid: int, connection: ConnectionUrl | None = None) -> VehicleLink:
         """The link of ``sysid`` (created, unheard, if new; ``connection`` names its endpoint)."""
         link = self.vehicles.get(sysid)
+        endpoint = self.endpoints.get(connection) if connection is not None else None
         if link is None:
-            endpoint = self.endpoints.get(connection) if connection is not None else None
             link = self.vehicles[sysid] = VehicleLink(self, sysid, endpoint)
+        elif link.endpoint is None:
+            link.endpoint = endpoint
         return link
 
     def _dispatch(self, msg: Any, endpoint: _Endpoint, addr: tuple[str, int]) -> None:

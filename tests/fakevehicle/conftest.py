@@ -9,7 +9,6 @@ with helpers that wait for a message type under a timeout.
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
 import socket
 import subprocess
@@ -20,8 +19,6 @@ from typing import Any
 
 import pytest
 from pymavlink import mavutil
-
-os.environ.setdefault("MAVLINK20", "1")
 
 
 def free_udp_ports(count: int) -> int:
