@@ -12,6 +12,7 @@ File format (YAML; every key optional, units in the names)::
       hover_power_w: 180.0    # electrical power in hover, watts
       drag_power_w_per_mps2: 0.6   # extra power per (air speed)², W/(m/s)²
       scan_width_m: 40.0      # camera footprint width (reported in the truth log)
+      gps_lock_s: 3           # simulated s until the GPS fix (default: --gps-lock-s)
     vehicles:                 # overrides by system id
       1: {max_speed_mps: 8, scan_width_m: 20}
       3: {battery_wh: 40}
@@ -45,6 +46,7 @@ class VehiclePhysics:
     hover_power_w: float = 180.0
     drag_power_w_per_mps2: float = 0.6
     scan_width_m: float = 40.0
+    gps_lock_s: float | None = None  # simulated s until GPS fix (None: the --gps-lock-s flag)
 
 
 class _PhysicsModel(BaseModel):
@@ -58,6 +60,7 @@ class _PhysicsModel(BaseModel):
     hover_power_w: float | None = Field(None, gt=0, le=100000)
     drag_power_w_per_mps2: float | None = Field(None, ge=0, le=1000)
     scan_width_m: float | None = Field(None, gt=0, le=10000)
+    gps_lock_s: float | None = Field(None, ge=0, le=1e6)
 
 
 class _FileModel(BaseModel):

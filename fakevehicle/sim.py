@@ -81,6 +81,7 @@ class Simulation:
         self.frame = LocalFrame(*o.home)
         n = o.count
         physics = list(o.physics) or [VehiclePhysics() for _ in range(n)]
+        self.physics = physics
         start = np.zeros((n, 3))
         start[:, 0] = SPACING_M * (np.arange(n) // 10)
         start[:, 1] = SPACING_M * (np.arange(n) % 10)
@@ -125,7 +126,7 @@ class Simulation:
                 self.frame,
                 profile,
                 boot_s=o.boot_s,
-                gps_lock_s=o.gps_lock_s,
+                gps_lock_s=self._gps_lock_s(i),
             )
             impair = Impairments(o.seed * 1000 + i)
             for key, value in o.link.items():
@@ -154,6 +155,10 @@ class Simulation:
             )
             lines.append(f"fakevehicle: control channel on udp {o.control.host}:{o.control.port}")
         return lines
+
+    def _gps_lock_s(self, i: int) -> float:
+        own = self.physics[i].gps_lock_s
+        return self.options.gps_lock_s if own is None else own
 
     async def _open_endpoint(self, loop: asyncio.AbstractEventLoop, offset: int) -> UdpEndpoint:
         o = self.options

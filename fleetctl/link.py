@@ -156,7 +156,7 @@ class VehicleLink:
         self.received = 0
         self.lost = 0
         self.sent = 0
-        self.sources: set[tuple[str, int]] = set()  # addresses this sysid was heard from
+        self.sources: dict[tuple[str, int], float] = {}  # address -> last heard (wall s)
         self.handler_errors = 0
         self.last_handler_error = ""
         self.latest: dict[str, Any] = {}
@@ -175,6 +175,12 @@ class VehicleLink:
             return False
         now = time.monotonic() if now is None else now
         return now - self.last_heard_wall <= HEARTBEAT_TIMEOUT_S
+
+    def recent_sources(self, window_s: float = 3.0) -> int:
+        """How many addresses sent this system id within ``window_s``: more than one means
+        two vehicles share the id (a vehicle that restarts on a new port ages out)."""
+        now = time.monotonic()
+        return sum(1 for t in self.sources.values() if now - t <= window_s)
 
     def loss_fraction(self) -> float:
         """Share of this vehicle's packets lost on the way in (from sequence gaps)."""
@@ -237,7 +243,7 @@ class VehicleLink:
         now = time.monotonic()
         self.endpoint = endpoint
         self.addr = addr if endpoint.url.listen else None
-        self.sources.add(addr)
+        self.sources[addr] = now
         if self.first_heard_wall is None:
             self.first_heard_wall = now
         self.last_heard_wall = now

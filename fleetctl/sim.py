@@ -1,0 +1,226 @@
+"""``--sim``: the bundled fakevehicle processes standing in for a fleet.
+
+``SimFleet.start(fleet, ...)`` writes a fakevehicle ``vehicles.yaml`` from the fleet's recipes
+(maximum speed, acceleration, climb rate, battery energy for the recipe's endurance at its
+cruise power, scan width), starts one ``python -m fakevehicle`` per autopilot stack at the
+fleet's home (vehicles a few metres apart, system ids 1..N in fleet order), each vehicle
+sending to its own free UDP port on 127.0.0.1, and gives back the connection string fleetctl
+listens on for each vehicle. ``stop()`` ends the processes (SIGTERM, then SIGKILL).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import socket
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from mission.recipes import Fleet, VehicleSpec
+
+__all__ = ["SimError", "SimFleet", "SimVehicle", "physics_of"]
+
+_READY_TIMEOUT_S = 20.0
+_HOVER_SHARE = 0.8  # share of the recipe's cruise power spent hovering; the rest is drag
+
+
+class SimError(Exception):
+    """The simulated fleet could not be started (one line, for the CLI)."""
+
+
+@dataclass(frozen=True)
+class SimVehicle:
+    """One simulated vehicle: fleet id, system id, stack and the connection fleetctl uses."""
+
+    vehicle_id: str
+    sysid: int
+    autopilot: str
+    connection: str
+
+
+def physics_of(spec: VehicleSpec) -> dict[str, float]:
+    """fakevehicle physics (SI units) matching a fleet vehicle's recipe."""
+    cruise_w = spec.cruise_power_w
+    speed = max(spec.speed_mps, 1.0)
+    return {
+        "max_speed_mps": spec.max_speed_mps,
+        "accel_mps2": spec.accel_mps2,
+        "climb_rate_mps": spec.climb_rate_mps,
+        "battery_wh": cruise_w * spec.endurance_s / 3600.0,
+        "hover_power_w": _HOVER_SHARE * cruise_w,
+        "drag_power_w_per_mps2": (1.0 - _HOVER_SHARE) * cruise_w / speed**2,
+        "scan_width_m": spec.scan_width_m,
+    }
+
+
+def _free_port_block(count: int) -> int:
+    """A base port such that base..base+count-1 are free on 127.0.0.1 (UDP)."""
+    for _ in range(100):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            base = probe.getsockname()[1]
+        if base + count > 65535:
+            continue
+        held = []
+        try:
+            for k in range(count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                held.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in held:
+                s.close()
+    raise SimError("no block of free UDP ports on 127.0.0.1 for the simulated fleet")
+
+
+@dataclass
+class SimFleet:
+    """Running fakevehicle processes for a fleet."""
+
+    vehicles: list[SimVehicle]
+    processes: list[asyncio.subprocess.Process] = field(default_factory=list)
+    truth_logs: list[Path] = field(default_factory=list)
+
+    @classmethod
+    async def start(
+        cls,
+        fleet: Fleet,
+        work_dir: Path,
+        speedup: float = 1.0,
+        extra_flags: Sequence[str] = (),
+        per_vehicle: dict[str, dict[str, float]] | None = None,
+    ) -> SimFleet:
+        """Start the fleet's simulators; ``per_vehicle`` adds fakevehicle config keys by id."""
+        work_dir.mkdir(parents=True, exist_ok=True)
+        groups: dict[str, list[tuple[int, VehicleSpec]]] = {}
+        for index, spec in enumerate(fleet.vehicles):
+            stack = "ardupilot" if spec.autopilot == "ardupilot" else "px4"
+            groups.setdefault(stack, []).append((index + 1, spec))
+        sim = cls(vehicles=[])
+        try:
+            for stack, members in groups.items():
+                await sim._start_group(
+                    fleet, stack, members, work_dir, speedup, extra_flags, per_vehicle or {}
+                )
+        except BaseException:
+            await sim.stop()
+            raise
+        sim.vehicles.sort(key=lambda v: v.sysid)
+        return sim
+
+    async def _start_group(
+        self,
+        fleet: Fleet,
+        stack: str,
+        members: list[tuple[int, VehicleSpec]],
+        work_dir: Path,
+        speedup: float,
+        extra_flags: Sequence[str],
+        per_vehicle: dict[str, dict[str, float]],
+    ) -> None:
+        # fakevehicle numbers a process's vehicles first_sysid, first_sysid+1, ...: give each
+        # vehicle its own process when the sysids of a stack are not consecutive
+        runs: list[list[tuple[int, VehicleSpec]]] = []
+        for sysid, spec in members:
+            if runs and runs[-1][-1][0] == sysid - 1:
+                runs[-1].append((sysid, spec))
+            else:
+                runs.append([(sysid, spec)])
+        for run in runs:
+            first = run[0][0]
+            config = {
+                "vehicles": {
+                    k + 1: {**physics_of(spec), **per_vehicle.get(spec.id, {})}
+                    for k, (_, spec) in enumerate(run)
+                }
+            }
+            config_path = work_dir / f"fakevehicle_{stack}_{first}.yaml"
+            config_path.write_text(yaml.safe_dump(config, sort_keys=False), encoding="utf-8")
+            truth = work_dir / f"truth_{stack}_{first}.csv"
+            base = _free_port_block(len(run))
+            home = f"{fleet.home_lat_deg},{fleet.home_lon_deg},{fleet.home_alt_m}"
+            args = [
+                sys.executable,
+                "-m",
+                "fakevehicle",
+                "--count",
+                str(len(run)),
+                "--first-sysid",
+                str(first),
+                "--autopilot",
+                stack,
+                "--connect",
+                f"udp://127.0.0.1:{base}",
+                "--home",
+                home,
+                "--speedup",
+                str(speedup),
+                "--config",
+                str(config_path),
+                "--truth-log",
+                str(truth),
+                *extra_flags,
+            ]
+            proc = await asyncio.create_subprocess_exec(
+                *args,
+                stdout=asyncio.subprocess.PIPE,
+                stderr=asyncio.subprocess.PIPE,
+                start_new_session=True,  # Ctrl-C at the terminal goes to fleetctl, not to them
+            )
+            self.processes.append(proc)
+            self.truth_logs.append(truth)
+            await self._wait_ready(proc, len(run))
+            for k, (sysid, spec) in enumerate(run):
+                self.vehicles.append(
+                    SimVehicle(spec.id, sysid, stack, f"udpin://127.0.0.1:{base + k}")
+                )
+
+    @staticmethod
+    async def _wait_ready(proc: asyncio.subprocess.Process, count: int) -> None:
+        assert proc.stdout is not None and proc.stderr is not None
+        ready = 0
+        try:
+            async with asyncio.timeout(_READY_TIMEOUT_S):
+                while ready < count:
+                    line = await proc.stdout.readline()
+                    if not line:
+                        err = (await proc.stderr.read()).decode(errors="replace").strip()
+                        raise SimError(
+                            f"fakevehicle exited: {err.splitlines()[-1] if err else '?'}"
+                        )
+                    if b" ready on " in line:
+                        ready += 1
+        except TimeoutError:
+            raise SimError(f"fakevehicle not ready after {_READY_TIMEOUT_S:g} s") from None
+        # keep draining its output so the pipe never fills up
+        asyncio.get_running_loop().create_task(_drain(proc))
+
+    async def stop(self) -> None:
+        """Stop every simulator process (they flush their truth logs on SIGTERM)."""
+        for proc in self.processes:
+            if proc.returncode is None:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.send_signal(signal.SIGTERM)
+        for proc in self.processes:
+            try:
+                async with asyncio.timeout(10.0):
+                    await proc.wait()
+            except TimeoutError:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.kill()
+                await proc.wait()
+
+
+async def _drain(proc: asyncio.subprocess.Process) -> None:
+    assert proc.stdout is not None
+    with contextlib.suppress(Exception):
+        while await proc.stdout.readline():
+            pass
