@@ -1,0 +1,85 @@
+"""The runner flies a real plan on simulated vehicles: every item reached, all landed at home."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+from pyproj import Geod
+
+from fleetctl.link import MavNetwork
+from fleetctl.preflight import FleetMember, run_preflight
+from fleetctl.runner import fly
+from fleetctl.sim import SimFleet
+from fleetctl.vehicle import Vehicle
+from mission.area import build_area, parse_geojson_polygons
+from mission.plan import plan
+from mission.recipes import parse_fleet
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+SPEEDUP = 20
+
+
+def _small_area(lat: float, lon: float) -> str:
+    """A 300 m × 220 m rectangle starting 150 m north-east of home (GeoJSON, lon/lat)."""
+    d_lat, d_lon = 1 / 111_132, 1 / (111_132 * 0.637)
+    x0, y0 = lon + 150 * d_lon, lat + 150 * d_lat
+    ring = [
+        [x0, y0],
+        [x0 + 300 * d_lon, y0],
+        [x0 + 300 * d_lon, y0 + 220 * d_lat],
+        [x0, y0 + 220 * d_lat],
+        [x0, y0],
+    ]
+    return json.dumps({"type": "Polygon", "coordinates": [ring]})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_three_vehicles_fly_a_plan_end_to_end(autopilot: str, tmp_path: Path) -> None:
+    fleet = parse_fleet((CONFIGS / "fleet_heterogeneous5.yaml").read_text(), "hetero5")
+    fleet = dataclasses.replace(
+        fleet,
+        vehicles=tuple(dataclasses.replace(v, autopilot=autopilot) for v in fleet.vehicles[:3]),
+    )
+    area = build_area(
+        parse_geojson_polygons(_small_area(fleet.home_lat_deg, fleet.home_lon_deg), "small"),
+        reference_lonlat=fleet.home_lonlat,
+    )
+    the_plan = plan(area, fleet)
+
+    async def run():
+        sim = await SimFleet.start(fleet, tmp_path, speedup=SPEEDUP)
+        network = MavNetwork()
+        try:
+            for v in sim.vehicles:
+                await network.open(v.connection)
+            by_sysid: dict[int, Vehicle] = {}
+            members = [
+                FleetMember(v.vehicle_id, v.sysid, 300.0, 1500.0, v.autopilot) for v in sim.vehicles
+            ]
+            rows = await run_preflight(network, members, by_sysid, timeout_s=15)
+            assert all(r.ok for r in rows), [r.problems for r in rows]
+            vehicles = {v.vehicle_id: by_sysid[v.sysid] for v in sim.vehicles}
+            return await asyncio.wait_for(fly(the_plan, vehicles, speedup=SPEEDUP), 240)
+        finally:
+            await network.close()
+            await sim.stop()
+
+    flights = asyncio.run(run())
+    geod = Geod(ellps="WGS84")
+    for f, vp in zip(flights, the_plan.vehicles, strict=True):
+        assert f.completed, f.events
+        assert f.items >= 4 and f.distance_m > 100
+        _, _, dist = geod.inv(
+            fleet.home_lon_deg, fleet.home_lat_deg, f.track[-1][2], f.track[-1][1]
+        )
+        assert dist < 60, f"{f.vehicle_id} ended {dist:.0f} m from home"
+        assert abs(f.track[-1][3]) < 0.5
+        # the vehicle's own clock: the flight took about what the plan predicted (scan + return;
+        # the stacks' RTL climbs and slow final descents make it longer)
+        predicted = vp.scan_end_s + vp.return_s
+        assert 0.7 * predicted < f.flight_time_s < 2.0 * predicted, (f.flight_time_s, predicted)
