@@ -25,6 +25,9 @@ from fakevehicle.missionitems import NAV_COMMANDS, NAV_LOITERS, NAV_WAYPOINT_LIK
 if TYPE_CHECKING:
     from fakevehicle.vehicle import Vehicle
 
+_LOOKAHEAD_MIN_M = 3.0  # the leg-following aim point is at least this far ahead, metres
+_LOOKAHEAD_S = 0.8  # ... and this many seconds of flight ahead
+
 MISSION_STATE_NO_MISSION = 1
 MISSION_STATE_NOT_STARTED = 2
 MISSION_STATE_ACTIVE = 3
@@ -45,6 +48,8 @@ class MissionExecutor:
         self._next_target: np.ndarray | None = None  # the next waypoint, if flown through
         self._jumps: dict[int, int] = {}  # DO_JUMP seq -> jumps done
         self._jump_to: int | None = None
+        self._leg_start: np.ndarray | None = None  # where the current leg begins (world NED)
+        self._last_nav_target: np.ndarray | None = None
 
     # --------------------------------------------------------------------------- queries
     @property
@@ -68,6 +73,7 @@ class MissionExecutor:
         self.state = MISSION_STATE_NOT_STARTED if self.has_items() else MISSION_STATE_NO_MISSION
         self._phase = ""
         self._target = None
+        self._last_nav_target = None
         self._jumps.clear()
 
     def set_current(self, seq: int) -> bool:
@@ -91,6 +97,7 @@ class MissionExecutor:
         self.state = MISSION_STATE_ACTIVE
         self._phase = ""
         self._target = None
+        self._last_nav_target = None  # resume from where the vehicle is
         text = self.v.profile.text("mission_enter", seq=self.current)
         if text:
             self.v.events.statustext(mav.MAV_SEVERITY_INFO, text)
@@ -128,6 +135,10 @@ class MissionExecutor:
         jumped = self._jump_to
         if jumped is not None:
             nxt, self._jump_to = jumped, None
+        if item.command in NAV_WAYPOINT_LIKE and self._target is not None:
+            self._last_nav_target = self._target  # the next leg starts here
+        elif item.command in NAV_COMMANDS:
+            self._last_nav_target = None
         self._phase = ""
         self._target = None
         if nxt >= len(self.items):
@@ -204,6 +215,7 @@ class MissionExecutor:
         if self._target is None:
             self._target = self._item_ned(item)
             self._next_target = self._pass_through_next(item)
+            self._leg_start = self._last_nav_target
             self._phase = "go"
         target = self._target
         if cmd == mav.MAV_CMD_NAV_TAKEOFF:
@@ -257,7 +269,7 @@ class MissionExecutor:
             return t - self._phase_t >= max(item.param1 if math.isfinite(item.param1) else 0, 0)
         # waypoints and loiters
         if self._phase == "go":
-            v.fly_to(target, self._corner_speed(target))
+            self._follow_leg(target)
             dist_h = math.hypot(*(v.pos_ned[:2] - target[:2]))
             dist_v = abs(v.pos_ned[2] - target[2])
             if dist_h <= self._acceptance_m(item) and dist_v <= max(2.0, self._acceptance_m(item)):
@@ -274,6 +286,26 @@ class MissionExecutor:
         elif cmd not in NAV_LOITERS and cmd not in NAV_WAYPOINT_LIKE:
             hold = 0.0
         return t - self._phase_t >= max(hold, 0.0)
+
+    def _follow_leg(self, target: np.ndarray) -> None:
+        """Fly along the line from the previous waypoint to ``target``, as autopilots do
+        (PX4 and ArduPilot track the leg, they do not head straight at the waypoint): aim at a
+        point a little ahead on the line and brake for the waypoint itself."""
+        v = self.v
+        start = self._leg_start
+        pass_speed = self._corner_speed(target)
+        seg = target[:2] - start[:2] if start is not None else None
+        length = float(np.hypot(*seg)) if seg is not None else 0.0
+        if start is None or length < 1.0:
+            v.fly_to(target, pass_speed)
+            return
+        unit = seg / length
+        along = float(np.clip(np.dot(v.pos_ned[:2] - start[:2], unit), 0.0, length))
+        speed = float(np.hypot(*v.vel_ned[:2]))
+        ahead = min(along + max(_LOOKAHEAD_MIN_M, _LOOKAHEAD_S * speed), length)
+        carrot = target.copy()
+        carrot[:2] = start[:2] + unit * ahead
+        v.fly_to(carrot, pass_speed, path_remaining_m=length - along)
 
     def _run_do(self, item: StoredItem) -> None:
         v = self.v

@@ -469,9 +469,16 @@ class Vehicle:
         w.climb_mps[i] = min(up, w.max_climb_mps[i])
         w.descent_mps[i] = min(down, w.max_descent_mps[i])
 
-    def fly_to(self, target_ned: np.ndarray, pass_speed_mps: float = 0.0) -> None:
+    def fly_to(
+        self,
+        target_ned: np.ndarray,
+        pass_speed_mps: float = 0.0,
+        path_remaining_m: float = math.nan,
+    ) -> None:
+        """Position control toward ``target_ned``; see ``World`` for the speed arguments."""
         w, i = self.world, self.i
         w.ctrl[i] = CTRL_POSITION
+        w.path_remaining_m[i] = path_remaining_m
         w.target_ned[i] = target_ned
         w.pass_speed_mps[i] = pass_speed_mps
 

@@ -6,7 +6,8 @@ stepping one. Each vehicle's flight logic (``vehicle.py``) only writes its contr
 - ``CTRL_IDLE``: on the ground (or crashed), no motion;
 - ``CTRL_POSITION``: fly to ``target_ned`` at up to ``cruise_mps`` horizontally, arriving with
   ``pass_speed_mps`` (0 stops there; a waypoint that is passed through keeps some speed),
-  vertical speed within ``climb_mps`` / ``descent_mps``;
+  vertical speed within ``climb_mps`` / ``descent_mps``; when ``path_remaining_m`` is set the
+  target is a look-ahead point on a mission leg and braking is for the leg's end that far on;
 - ``CTRL_VELOCITY``: track ``target_vel_ned`` (m/s), clipped to the vehicle's limits.
 
 Accelerations are limited horizontally and vertically; the ground (flat, at the origin's
@@ -57,6 +58,7 @@ class World:
         self.target_ned = self.pos_ned.copy()
         self.target_vel_ned = np.zeros((n, 3))
         self.pass_speed_mps = np.zeros(n)
+        self.path_remaining_m = np.full(n, np.nan)  # along-path distance to the leg's end
         self.max_speed_mps = np.array([p.max_speed_mps for p in physics])
         self.cruise_mps = self.max_speed_mps.copy()
         self.accel_mps2 = np.array([p.accel_mps2 for p in physics])
@@ -109,10 +111,12 @@ class World:
         # position control: brake so as to arrive at pass_speed, proportional close in
         err = self.target_ned - pos
         dist_h = np.hypot(err[:, 0], err[:, 1])
+        # on a path leg the target is a point ahead on the line; brake for the leg's end
+        to_go = np.where(np.isnan(self.path_remaining_m), dist_h, self.path_remaining_m)
         limit_h = np.minimum(self.cruise_mps, self.max_speed_mps)
-        brake = np.sqrt(self.pass_speed_mps**2 + 1.6 * self.accel_mps2 * dist_h)
+        brake = np.sqrt(self.pass_speed_mps**2 + 1.6 * self.accel_mps2 * to_go)
         speed_h = np.minimum(
-            limit_h, np.minimum(brake, _POSITION_GAIN * dist_h + self.pass_speed_mps)
+            limit_h, np.minimum(brake, _POSITION_GAIN * to_go + self.pass_speed_mps)
         )
         with np.errstate(invalid="ignore", divide="ignore"):
             unit = np.where(dist_h[:, None] > 1e-6, err[:, :2] / dist_h[:, None], 0.0)

@@ -22,11 +22,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import struct
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Any, BinaryIO
 from urllib.parse import urlsplit
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -159,6 +161,7 @@ class VehicleLink:
         self.sources: dict[tuple[str, int], float] = {}  # address -> last heard (wall s)
         self.handler_errors = 0
         self.last_handler_error = ""
+        self.tlog: BinaryIO | None = None
         self.latest: dict[str, Any] = {}
         self._last_seq: dict[int, int] = {}
         self._handlers: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
@@ -195,7 +198,25 @@ class VehicleLink:
         ok = self.endpoint.send(msg, self.addr)
         if ok:
             self.sent += 1
+            self._log(msg)
         return ok
+
+    def open_tlog(self, path: Path) -> None:
+        """Log every message to and from this vehicle to ``path`` in the ``.tlog`` format
+        (each packet behind its 64-bit big-endian UNIX time in microseconds)."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.tlog = path.open("wb")
+
+    def close_tlog(self) -> None:
+        if self.tlog is not None:
+            self.tlog.close()
+            self.tlog = None
+
+    def _log(self, msg: Any) -> None:
+        if self.tlog is not None:
+            buf = msg.get_msgbuf()
+            if buf:
+                self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + bytes(buf))
 
     @property
     def mav(self) -> Any:
@@ -261,6 +282,7 @@ class VehicleLink:
             self.heartbeat = msg
             self.last_heartbeat_wall = now
         self.latest[msg_type] = msg
+        self._log(msg)
         for handler in (*self._handlers.get(msg_type, ()), *self._handlers.get(_ANY, ())):
             try:
                 handler(msg)

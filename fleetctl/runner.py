@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from pymavlink.dialects.v20 import ardupilotmega as mav
 from pyproj import Geod
 
 from fleetctl.autopilots.base import HOLD
@@ -56,6 +57,8 @@ class VehicleFlight:
     battery_start_pct: float = math.nan
     battery_end_pct: float = math.nan
     completed: bool = False
+    scan_seqs: frozenset[int] = frozenset()  # mission seqs whose incoming leg scans
+    scan_width_m: float = 0.0
 
     def event(self, text: str) -> None:
         self.events.append(text)
@@ -75,6 +78,23 @@ class VehicleFlight:
         return self.landed_at_s - self.armed_at_s
 
 
+def scanning_seqs(items: list, vp: VehiclePlan, first_seq: int) -> frozenset[int]:
+    """Mission seqs of the waypoints whose incoming leg is a scanning leg of the route.
+
+    ``build_mission_items`` emits one NAV_WAYPOINT per route point after the first, in order,
+    so the k-th waypoint (k = 1, 2, ...) ends route segment k - 1.
+    """
+    seqs = []
+    k = 0
+    for seq, item in enumerate(items):
+        if seq < first_seq or item.command != mav.MAV_CMD_NAV_WAYPOINT:
+            continue
+        k += 1
+        if k - 1 < len(vp.route.scanning) and vp.route.scanning[k - 1]:
+            seqs.append(seq)
+    return frozenset(seqs)
+
+
 async def _fly_one(
     plan: Plan, vp: VehiclePlan, vehicle: Vehicle, record: VehicleFlight, speedup: float
 ) -> None:
@@ -86,6 +106,8 @@ async def _fly_one(
         items = with_home_seq0(items, *state.home)
         record.first_item_seq = 1
     record.items = len(items)
+    record.scan_seqs = scanning_seqs(items, vp, record.first_item_seq)
+    record.scan_width_m = vp.vehicle.scan_width_m
 
     def on_position(msg: Any) -> None:
         record.track.append(

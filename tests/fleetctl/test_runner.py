@@ -11,6 +11,7 @@ import pytest
 from pyproj import Geod
 
 from fleetctl.link import MavNetwork
+from fleetctl.live_coverage import measured_coverage
 from fleetctl.preflight import FleetMember, run_preflight
 from fleetctl.runner import fly
 from fleetctl.sim import SimFleet
@@ -70,6 +71,9 @@ def test_three_vehicles_fly_a_plan_end_to_end(autopilot: str, tmp_path: Path) ->
             await sim.stop()
 
     flights = asyncio.run(run())
+    measured = measured_coverage(the_plan, flights, 0.95)
+    assert measured.coverage >= 0.95, measured.coverage  # the plan predicts >= 99.5 %
+    assert measured.time_to_target_s < 1.3 * the_plan.coverage.time_to_target_s
     geod = Geod(ellps="WGS84")
     for f, vp in zip(flights, the_plan.vehicles, strict=True):
         assert f.completed, f.events
