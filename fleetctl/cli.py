@@ -263,6 +263,88 @@ def mission_plan(
         _print_plan(plan, out, len(written))
 
 
+@mission_app.command("fly")
+def mission_fly(
+    area: Annotated[
+        Path, typer.Option("--area", help="Scan area: GeoJSON polygon(s), WGS84 lon/lat.")
+    ],
+    fleet: Annotated[
+        Path, typer.Option("--fleet", help="Fleet YAML: home, altitude, recipes, vehicles.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output directory (created if needed).")],
+    no_fly: Annotated[
+        Path | None,
+        typer.Option("--no-fly", help="No-fly zones: GeoJSON polygon(s), WGS84 lon/lat."),
+    ] = None,
+    sim: Annotated[
+        bool,
+        typer.Option(
+            "--sim/--no-sim",
+            help="Fly the bundled fakevehicle simulators instead of the fleet's connections.",
+        ),
+    ] = False,
+    speedup: Annotated[
+        float, typer.Option("--speedup", help="With --sim: simulated time per wall time.")
+    ] = 1.0,
+    target_coverage: Annotated[
+        float,
+        typer.Option("--target-coverage", help="Fraction of the area that counts as scanned."),
+    ] = 0.95,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Write the live view as JSON lines on stdout.")
+    ] = False,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the planner's clustering.")] = 0,
+) -> None:
+    """Plan, preflight and fly the mission; report measured coverage and times."""
+    if not (0.0 < target_coverage <= 1.0):
+        _fail(f"--target-coverage {target_coverage}: must be in (0, 1]")
+    if not (math.isfinite(speedup) and 0.0 < speedup <= 100.0):
+        _fail(f"--speedup {speedup}: must be in (0, 100]")
+    if speedup != 1.0 and not sim:
+        _fail("--speedup needs --sim: real vehicles fly in real time")
+    from mission.errors import MissionError
+
+    try:
+        plan, _ = _plan_and_write(
+            area_path=area,
+            fleet_path=fleet,
+            no_fly_path=no_fly,
+            out_dir=out,
+            target_coverage=target_coverage,
+            strategy="auto",
+            split="time",
+            sidelap=None,
+            subregions=None,
+            sweep_angle_deg=None,
+            seed=seed,
+        )
+    except (MissionError, _Failure) as exc:
+        _fail(str(exc))
+
+    import asyncio
+
+    from rich.console import Console
+
+    from fleetctl.fly import fly_mission
+
+    def emit(event: dict) -> None:
+        typer.echo(json.dumps(event, default=str, allow_nan=False))
+
+    console = Console(stderr=as_json, highlight=False)
+    code = asyncio.run(
+        fly_mission(
+            plan,
+            out,
+            sim=sim,
+            speedup=speedup,
+            target_coverage=target_coverage,
+            console=console,
+            emit=emit if as_json else None,
+        )
+    )
+    raise typer.Exit(code)
+
+
 def _plan_and_write(
     *,
     area_path: Path,

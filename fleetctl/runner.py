@@ -166,14 +166,19 @@ async def _return_all(vehicles: dict[str, Vehicle]) -> None:
 
 
 async def fly(
-    plan: Plan, vehicles: dict[str, Vehicle], speedup: float = 1.0
+    plan: Plan,
+    vehicles: dict[str, Vehicle],
+    speedup: float = 1.0,
+    records: dict[str, VehicleFlight] | None = None,
 ) -> list[VehicleFlight]:
     """Fly ``plan``; one ``VehicleFlight`` per planned vehicle (raises on the first failure,
-    after sending every vehicle in the air back to launch)."""
-    records = {
-        vp.vehicle.id: VehicleFlight(vp.vehicle.id, vehicles[vp.vehicle.id].sysid)
-        for vp in plan.vehicles
-    }
+    after sending every vehicle in the air back to launch). Pass ``records`` to keep what was
+    recorded when the flight is cancelled."""
+    if records is None:
+        records = {}
+    for vp in plan.vehicles:
+        vid = vp.vehicle.id
+        records.setdefault(vid, VehicleFlight(vid, vehicles[vid].sysid))
     started = time.monotonic()
     try:
         async with asyncio.TaskGroup() as group:

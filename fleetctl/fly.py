@@ -1,0 +1,271 @@
+"""``fleetctl mission fly``: connect (or start ``--sim`` vehicles), preflight, fly, report.
+
+The flow is plan → connect → preflight → fly → report. With ``--sim`` the bundled fakevehicle
+processes stand in for the fleet (``fleetctl/sim.py``). SIGINT or SIGTERM during the flight
+sends RTL to every vehicle at once, waits for them to land (under ``--sim`` the simulators are
+stopped only afterwards), writes the partial report and exits 130. Outputs in ``DIR``:
+``report.json`` (measured coverage, overlap and mission time in vehicle seconds, the plan's
+prediction, per vehicle distance, time, energy, items reached, retransmissions and events),
+``heatmap.png`` (measured pass counts) and ``tlogs/<vehicle>.tlog`` (every message both ways).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import json
+import math
+import signal
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from fleetctl.export import vehicle_file_stem
+from fleetctl.heatmap import render_heatmap
+from fleetctl.link import LinkError, MavNetwork
+from fleetctl.live_coverage import measured_coverage
+from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
+from fleetctl.runner import VehicleFlight, fly
+from fleetctl.sim import SimFleet
+from fleetctl.vehicle import Vehicle
+from mission.model import Plan
+
+__all__ = ["EXIT_INTERRUPTED", "EXIT_PREFLIGHT", "fly_mission"]
+
+EXIT_PREFLIGHT = 3
+EXIT_INTERRUPTED = 130
+_CONNECT_TIMEOUT_S = 20.0
+
+
+def _preflight_table(rows: list[PreflightRow]) -> Table:
+    table = Table(title="preflight")
+    for col in ("vehicle", "sysid", "autopilot", "gps", "battery", "needed", "status"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(
+            r.vehicle_id,
+            str(r.sysid),
+            r.autopilot,
+            r.gps,
+            "-" if math.isnan(r.battery_pct) else f"{r.battery_pct:.0f} %",
+            f"{r.battery_needed_pct:.0f} %",
+            "ok" if r.ok else "; ".join(r.problems),
+        )
+    return table
+
+
+def _live_table(plan: Plan, vehicles: dict[str, Vehicle], started: float) -> Table:
+    table = Table(title=f"mission fly · {time.monotonic() - started:.0f} s")
+    for col in (
+        "vehicle",
+        "mode",
+        "armed",
+        "battery",
+        "progress",
+        "alt m",
+        "link loss",
+        "last warning",
+    ):
+        table.add_column(col)
+    for vp in plan.vehicles:
+        v = vehicles[vp.vehicle.id]
+        s = v.state
+        table.add_row(
+            vp.vehicle.id,
+            s.mode,
+            "yes" if s.armed else "no",
+            "-" if math.isnan(s.battery_remaining_pct) else f"{s.battery_remaining_pct:.0f} %",
+            f"{len(s.reached)}/{max(s.mission_total, 0)}",
+            "-" if math.isnan(s.rel_alt_m) else f"{s.rel_alt_m:.0f}",
+            f"{v.link.loss_fraction():.0%}",
+            s.warnings[-1] if s.warnings else "",
+        )
+    return table
+
+
+def _vehicle_report(flight: VehicleFlight, vp: Any) -> dict[str, Any]:
+    spec = vp.vehicle
+    battery_wh = spec.cruise_power_w * spec.endurance_s / 3600.0
+    used = flight.battery_start_pct - flight.battery_end_pct
+    return {
+        "id": flight.vehicle_id,
+        "sysid": flight.sysid,
+        "completed": flight.completed,
+        "items": flight.items,
+        "distance_m": round(flight.distance_m, 1),
+        "flight_time_s": None
+        if math.isnan(flight.flight_time_s)
+        else round(flight.flight_time_s, 1),
+        "energy_used_wh": None if math.isnan(used) else round(used / 100.0 * battery_wh, 1),
+        "battery_used_pct": None if math.isnan(used) else round(used, 1),
+        "retransmissions": flight.retransmissions,
+        "predicted_time_s": round(vp.scan_end_s + vp.return_s, 1),
+        "events": flight.events,
+    }
+
+
+def _write_report(
+    out: Path, plan: Plan, flights: list[VehicleFlight], target: float, status: str
+) -> dict[str, Any]:
+    measured = measured_coverage(plan, flights, target)
+    report = {
+        "status": status,
+        "coverage": round(measured.coverage, 4),
+        "overlap": round(measured.overlap, 4),
+        "target_coverage": target,
+        "mission_time_s": None
+        if math.isinf(measured.time_to_target_s)
+        else round(measured.time_to_target_s, 1),
+        "predicted_mission_time_s": round(plan.predicted_mission_time_s, 1),
+        "retransmissions": sum(f.retransmissions for f in flights),
+        "vehicles": [_vehicle_report(f, vp) for f, vp in zip(flights, plan.vehicles, strict=True)],
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.json").write_text(json.dumps(report, indent=2), encoding="utf-8")
+    render_heatmap(dataclasses.replace(plan, coverage=measured), out / "heatmap.png")
+    return report
+
+
+async def _attach_links(network: MavNetwork, connections: list[tuple[str, str]]) -> dict[str, int]:
+    """Open every connection and map vehicle id -> the system id heard on it."""
+    urls = {}
+    for vehicle_id, connection in connections:
+        urls[vehicle_id] = await network.open(connection)
+    deadline = time.monotonic() + _CONNECT_TIMEOUT_S
+    sysids: dict[str, int] = {}
+    while len(sysids) < len(urls) and time.monotonic() < deadline:
+        for vehicle_id, url in urls.items():
+            for link in network.vehicles.values():
+                if link.endpoint is not None and link.endpoint.url == url and link.heartbeat:
+                    sysids.setdefault(vehicle_id, link.sysid)
+        await asyncio.sleep(0.1)
+    return sysids
+
+
+async def fly_mission(
+    plan: Plan,
+    out: Path,
+    *,
+    sim: bool,
+    speedup: float,
+    target_coverage: float,
+    console: Console,
+    emit: Callable[[dict[str, Any]], None] | None = None,
+) -> int:
+    """Fly ``plan``; the process exit code (0 done, 3 preflight refused, 130 interrupted)."""
+    fleet = plan.fleet
+    sim_fleet = await SimFleet.start(fleet, out / "sim", speedup=speedup) if sim else None
+    network = MavNetwork()
+    loop = asyncio.get_running_loop()
+    flight_task: asyncio.Task | None = None
+    interrupted = False
+
+    def interrupt() -> None:
+        nonlocal interrupted
+        interrupted = True
+        if flight_task is not None and not flight_task.done():
+            flight_task.cancel()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, interrupt)
+    try:
+        if sim_fleet is not None:
+            connections = [(v.vehicle_id, v.connection) for v in sim_fleet.vehicles]
+        else:
+            connections = [(v.id, v.connection) for v in fleet.vehicles]
+        sysids = await _attach_links(network, connections)
+        for vehicle_id, sysid in sysids.items():
+            network.vehicles[sysid].open_tlog(
+                out / "tlogs" / f"{vehicle_file_stem(vehicle_id)}.tlog"
+            )
+        members = [
+            FleetMember(
+                vp.vehicle.id,
+                sysids.get(vp.vehicle.id, -1),
+                vp.scan_end_s + vp.return_s,
+                vp.vehicle.endurance_s,
+                vp.vehicle.autopilot,
+            )
+            for vp in plan.vehicles
+        ]
+        by_sysid: dict[int, Vehicle] = {}
+        rows = await run_preflight(network, members, by_sysid, timeout_s=30.0)
+        console.print(_preflight_table(rows))
+        if emit:
+            emit({"event": "preflight", "rows": [dataclasses.asdict(r) for r in rows]})
+        if not all(r.ok for r in rows):
+            console.print("preflight failed: nothing was flown")
+            return EXIT_PREFLIGHT
+        vehicles = {vp.vehicle.id: by_sysid[sysids[vp.vehicle.id]] for vp in plan.vehicles}
+        started = time.monotonic()
+        records: dict[str, VehicleFlight] = {}
+        flight_task = asyncio.create_task(fly(plan, vehicles, speedup=speedup, records=records))
+        flights: list[VehicleFlight] | None = None
+        with Live(
+            _live_table(plan, vehicles, started), console=console, refresh_per_second=2
+        ) as live:
+            while not flight_task.done():
+                await asyncio.wait({flight_task}, timeout=0.5)
+                live.update(_live_table(plan, vehicles, started))
+                if emit:
+                    emit(
+                        {
+                            "event": "state",
+                            "vehicles": {k: _state_event(v) for k, v in vehicles.items()},
+                        }
+                    )
+        with contextlib.suppress(asyncio.CancelledError):
+            flights = flight_task.result() if not flight_task.cancelled() else None
+        if flights is None:  # interrupted: the runner already sent RTL; wait for the landings
+            console.print("interrupted: every vehicle was sent RTL; waiting for them to land")
+            await _wait_landed(vehicles, timeout_s=600.0 / max(speedup, 1.0) + 60.0)
+            flights = [records[vp.vehicle.id] for vp in plan.vehicles]
+        status = "interrupted" if interrupted else "completed"
+        report = _write_report(out, plan, flights, target_coverage, status)
+        if emit:
+            emit({"event": "report", **{k: v for k, v in report.items() if k != "vehicles"}})
+        console.print(
+            f"{status}: coverage {report['coverage']:.1%} (target {target_coverage:.0%}), "
+            f"mission time {report['mission_time_s']} s (predicted "
+            f"{report['predicted_mission_time_s']} s); report in {out / 'report.json'}"
+        )
+        return EXIT_INTERRUPTED if interrupted else 0
+    except LinkError as exc:
+        console.print(f"error: {exc}")
+        return 2
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+        for link in network.vehicles.values():
+            link.close_tlog()
+        await network.close()
+        if sim_fleet is not None:
+            await sim_fleet.stop()
+
+
+def _state_event(v: Vehicle) -> dict[str, Any]:
+    s = v.state
+    return {
+        "mode": s.mode,
+        "armed": s.armed,
+        "lat": s.lat_deg,
+        "lon": s.lon_deg,
+        "rel_alt_m": s.rel_alt_m,
+        "battery_pct": s.battery_remaining_pct,
+        "reached": len(s.reached),
+        "loss": round(v.link.loss_fraction(), 3),
+    }
+
+
+async def _wait_landed(vehicles: dict[str, Vehicle], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if all(not v.state.armed for v in vehicles.values()):
+            return
+        await asyncio.sleep(0.2)
