@@ -12,7 +12,6 @@ prediction, per vehicle distance, time, energy, items reached, retransmissions a
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import dataclasses
 import json
 import math
@@ -32,13 +31,14 @@ from fleetctl.link import LinkError, MavNetwork
 from fleetctl.live_coverage import measured_coverage
 from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
 from fleetctl.runner import VehicleFlight, fly
-from fleetctl.sim import SimFleet
+from fleetctl.sim import SimError, SimFleet
 from fleetctl.vehicle import Vehicle
 from mission.model import Plan
 
 __all__ = ["EXIT_INTERRUPTED", "EXIT_PREFLIGHT", "fly_mission"]
 
 EXIT_PREFLIGHT = 3
+EXIT_FAILED = 4
 EXIT_INTERRUPTED = 130
 _CONNECT_TIMEOUT_S = 20.0
 
@@ -158,23 +158,30 @@ async def fly_mission(
     console: Console,
     emit: Callable[[dict[str, Any]], None] | None = None,
 ) -> int:
-    """Fly ``plan``; the process exit code (0 done, 3 preflight refused, 130 interrupted)."""
+    """Fly ``plan``; the exit code: 0 done, 3 preflight refused, 4 a vehicle failed,
+    130 interrupted (SIGINT/SIGTERM)."""
     fleet = plan.fleet
-    sim_fleet = await SimFleet.start(fleet, out / "sim", speedup=speedup) if sim else None
+    sim_fleet: SimFleet | None = None
     network = MavNetwork()
     loop = asyncio.get_running_loop()
     flight_task: asyncio.Task | None = None
+    main_task = asyncio.current_task()
     interrupted = False
 
     def interrupt() -> None:
         nonlocal interrupted
         interrupted = True
-        if flight_task is not None and not flight_task.done():
-            flight_task.cancel()
+        if flight_task is not None:
+            if not flight_task.done():
+                flight_task.cancel()
+        elif main_task is not None:
+            main_task.cancel()  # before takeoff: stop connecting / preflight, fly nothing
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, interrupt)
     try:
+        if sim:
+            sim_fleet = await SimFleet.start(fleet, out / "sim", speedup=speedup)
         if sim_fleet is not None:
             connections = [(v.vehicle_id, v.connection) for v in sim_fleet.vehicles]
         else:
@@ -220,13 +227,18 @@ async def fly_mission(
                             "vehicles": {k: _state_event(v) for k, v in vehicles.items()},
                         }
                     )
-        with contextlib.suppress(asyncio.CancelledError):
-            flights = flight_task.result() if not flight_task.cancelled() else None
-        if flights is None:  # interrupted: the runner already sent RTL; wait for the landings
-            console.print("interrupted: every vehicle was sent RTL; waiting for them to land")
+        failure = None
+        if not flight_task.cancelled():
+            try:
+                flights = flight_task.result()
+            except Exception as exc:  # a vehicle failed: the runner sent everyone RTL
+                failure = "; ".join(_leaf_messages(exc))
+                console.print(f"error: {failure}")
+        if flights is None:  # interrupted or failed: wait for the vehicles to land
+            console.print("every vehicle was sent RTL; waiting for them to land")
             await _wait_landed(vehicles, timeout_s=600.0 / max(speedup, 1.0) + 60.0)
             flights = [records[vp.vehicle.id] for vp in plan.vehicles]
-        status = "interrupted" if interrupted else "completed"
+        status = "interrupted" if interrupted else "failed" if failure else "completed"
         report = _write_report(out, plan, flights, target_coverage, status)
         if emit:
             emit({"event": "report", **{k: v for k, v in report.items() if k != "vehicles"}})
@@ -235,8 +247,13 @@ async def fly_mission(
             f"mission time {report['mission_time_s']} s (predicted "
             f"{report['predicted_mission_time_s']} s); report in {out / 'report.json'}"
         )
-        return EXIT_INTERRUPTED if interrupted else 0
-    except LinkError as exc:
+        return EXIT_INTERRUPTED if interrupted else EXIT_FAILED if failure else 0
+    except asyncio.CancelledError:
+        if not interrupted:
+            raise
+        console.print("interrupted before takeoff: nothing was flown")
+        return EXIT_INTERRUPTED
+    except (LinkError, SimError) as exc:
         console.print(f"error: {exc}")
         return 2
     finally:
@@ -261,6 +278,13 @@ def _state_event(v: Vehicle) -> dict[str, Any]:
         "reached": len(s.reached),
         "loss": round(v.link.loss_fraction(), 3),
     }
+
+
+def _leaf_messages(exc: BaseException) -> list[str]:
+    """The messages of an exception, or of every exception inside an ExceptionGroup."""
+    if isinstance(exc, BaseExceptionGroup):
+        return [m for sub in exc.exceptions for m in _leaf_messages(sub)]
+    return [str(exc) or type(exc).__name__]
 
 
 async def _wait_landed(vehicles: dict[str, Vehicle], timeout_s: float) -> None:

@@ -119,6 +119,38 @@ def test_sigint_mid_flight_returns_everyone_and_exits_130(tmp_path: Path) -> Non
         assert _metres(float(row["lat"]), float(row["lon"])) < 60, sysid
 
 
+@pytest.mark.slow
+def test_sigint_before_takeoff_flies_nothing(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "fleetctl",
+            "mission",
+            "fly",
+            "--sim",
+            "--area",
+            str(_small_area(tmp_path / "area.geojson")),
+            "--fleet",
+            str(FLEET),
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not list((tmp_path / "out" / "sim").glob("*.yaml")):
+        time.sleep(0.05)  # the simulators are starting; preflight follows (GPS takes 3 s at 1x)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "nothing was flown" in out + err
+    assert not (tmp_path / "out" / "report.json").exists()
+
+
 def test_fly_refuses_bad_input_in_one_line(tmp_path: Path) -> None:
     run = subprocess.run(
         [
