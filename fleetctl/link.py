@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 import struct
 import time
 from collections import defaultdict
@@ -49,6 +50,7 @@ GCS_COMPID = mav.MAV_COMP_ID_MISSIONPLANNER  # 190
 HEARTBEAT_INTERVAL_S = 1.0
 HEARTBEAT_TIMEOUT_S = 5.0  # a vehicle silent (any message) this long counts as lost
 _ANY = "*"
+_RECEIVE_BUFFER_BYTES = 4 << 20
 
 
 class LinkError(Exception):
@@ -117,6 +119,10 @@ class _Endpoint(asyncio.DatagramProtocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
+        sock = transport.get_extra_info("socket")
+        if sock is not None:  # many vehicles on one port: room for bursts (best effort)
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RECEIVE_BUFFER_BYTES)
 
     def error_received(self, exc: Exception) -> None:
         pass  # ICMP unreachable while a vehicle is down: keep listening

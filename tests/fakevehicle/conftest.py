@@ -78,6 +78,17 @@ class FakeVehicleProcess:
         return self.proc.returncode, out, err
 
 
+def _big_receive_buffer(sock: socket.socket, size: int = 8 << 20) -> None:
+    for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if option is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, option, size)
+            return
+        except OSError:
+            continue
+
+
 class Gcs:
     """A pymavlink ground station listening on ``port`` (the vehicle connects to it)."""
 
@@ -89,6 +100,10 @@ class Gcs:
             dialect="ardupilotmega",
         )
         self.mav = self.link.mav
+        # at high speedups telemetry arrives at hundreds of datagrams per second: with the
+        # default receive buffer (~200 small datagrams) a test that pauses for half a second
+        # would lose the very reply it then waits for
+        _big_receive_buffer(self.link.port)
         self.backlog: list[Any] = []  # messages skipped by wait(), newest last
 
     def heartbeat(self) -> None:
