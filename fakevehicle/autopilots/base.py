@@ -9,6 +9,7 @@ The vehicle and the services never test ``if ardupilot``: they ask the profile.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -55,7 +56,7 @@ class MissionQuirks:
     takes_off_in_mission: bool = True  # PX4 climbs on its own before the first waypoint
 
 
-class Profile:
+class Profile(ABC):
     """Base class of the autopilot profiles (PX4, ArduPilot)."""
 
     name: ClassVar[str]
@@ -131,9 +132,9 @@ class Profile:
     def behaviour(self, mode: str) -> str:
         return self.behaviours.get(mode, MANUAL)
 
+    @abstractmethod
     def decode_set_mode(self, base_mode: float, p2: float, p3: float) -> str | None:
         """The mode a DO_SET_MODE (param1..3) asks for, or None if it names none."""
-        raise NotImplementedError
 
     def decode_custom_mode(self, base_mode: int, custom_mode: int) -> str | None:
         """The mode a SET_MODE message (base_mode, custom_mode) asks for."""
@@ -141,27 +142,29 @@ class Profile:
             return None
         return self.mode_name(custom_mode)
 
+    @abstractmethod
     def base_mode(self, mode: str, armed: bool, guided_active: bool = True) -> int:
         """HEARTBEAT.base_mode; ``guided_active``: the position controller is running."""
-        raise NotImplementedError
 
-    def system_status(self, *, booted: bool, armed: bool, airborne: bool, failsafe: bool) -> int:
-        raise NotImplementedError
+    @abstractmethod
+    def system_status(
+        self, *, booted: bool, armed: bool, airborne: bool, failsafe: bool
+    ) -> int: ...
 
     # ---------------------------------------------------------------------------- texts
-    def arm_refused_texts(self, reasons: list[str]) -> list[tuple[int, str]]:
-        raise NotImplementedError
+    @abstractmethod
+    def arm_refused_texts(self, reasons: list[str]) -> list[tuple[int, str]]: ...
 
-    def mode_refused_text(self, mode: str, why: str) -> str:
-        raise NotImplementedError
+    @abstractmethod
+    def mode_refused_text(self, mode: str, why: str) -> str: ...
 
     def waypoint_texts(self, seq: int, next_seq: int | None) -> list[str]:
         return [] if next_seq is not None else ["Mission finished, loitering"]
 
     # ----------------------------------------------------------------------- behaviour
+    @abstractmethod
     def takeoff_altitude_m(self, params: dict[str, float], p7: float, home_alt_m: float) -> float:
         """Takeoff height above home (m) for NAV_TAKEOFF with param7 = ``p7``."""
-        raise NotImplementedError
 
     def after_takeoff_mode(self, current: str) -> str:
         """The mode a finished NAV_TAKEOFF command leaves the vehicle in."""
@@ -171,33 +174,33 @@ class Profile:
         """The mode after the last mission item completed."""
         return current
 
-    def cruise_speed_mps(self, params: dict[str, float]) -> float:
-        raise NotImplementedError
+    @abstractmethod
+    def cruise_speed_mps(self, params: dict[str, float]) -> float: ...
 
-    def acceptance_radius_m(self, params: dict[str, float]) -> float:
-        raise NotImplementedError
+    @abstractmethod
+    def acceptance_radius_m(self, params: dict[str, float]) -> float: ...
 
-    def climb_descent_mps(self, params: dict[str, float]) -> tuple[float, float]:
-        raise NotImplementedError
+    @abstractmethod
+    def climb_descent_mps(self, params: dict[str, float]) -> tuple[float, float]: ...
 
-    def land_speed_mps(self, params: dict[str, float], height_m: float) -> float:
-        raise NotImplementedError
+    @abstractmethod
+    def land_speed_mps(self, params: dict[str, float], height_m: float) -> float: ...
 
-    def rtl_height_m(self, params: dict[str, float]) -> float:
-        raise NotImplementedError
+    @abstractmethod
+    def rtl_height_m(self, params: dict[str, float]) -> float: ...
 
-    def rtl_loiter_s(self, params: dict[str, float]) -> float:
-        raise NotImplementedError
+    @abstractmethod
+    def rtl_loiter_s(self, params: dict[str, float]) -> float: ...
 
-    def disarm_after_landing_s(self, params: dict[str, float]) -> float:
-        raise NotImplementedError
+    @abstractmethod
+    def disarm_after_landing_s(self, params: dict[str, float]) -> float: ...
 
-    def preflight_disarm_s(self, params: dict[str, float]) -> float:
-        raise NotImplementedError
+    @abstractmethod
+    def preflight_disarm_s(self, params: dict[str, float]) -> float: ...
 
+    @abstractmethod
     def setpoint_timeout_s(self, params: dict[str, float]) -> float:
         """Wall seconds without a setpoint before the setpoint mode gives up."""
-        raise NotImplementedError
 
     def setpoint_needs_stream(self) -> bool:
         """True if entering the setpoint mode needs setpoints to be streaming already (PX4)."""
@@ -207,17 +210,17 @@ class Profile:
         """Mode to switch to when setpoints stop (None: stop and hold in the same mode)."""
         return None
 
+    @abstractmethod
     def low_battery_action(self, params: dict[str, float], fraction: float) -> str | None:
         """'rtl', 'land' or None for the battery ``fraction`` left."""
-        raise NotImplementedError
 
+    @abstractmethod
     def gcs_loss_failsafe(self, params: dict[str, float]) -> tuple[float, str] | None:
         """(timeout wall s, 'rtl'/'land'/'hold') when GCS heartbeats stop, or None (off)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def fence_action(self, params: dict[str, float]) -> str | None:
         """'rtl', 'hold', 'land' or None (warn only) on a geofence breach."""
-        raise NotImplementedError
 
     def initial_params(self, sysid: int) -> dict[str, float]:
         values = {name: d.default for name, d in self.param_defs.items()}

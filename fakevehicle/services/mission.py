@@ -15,7 +15,7 @@ rewrites (ArduPilot: seq 0 is home, frames without _INT). Timers are wall time.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -161,7 +161,7 @@ class MissionService:
             return
         item = _stored(msg, is_int)
         if item.mission_type != up.mission_type:
-            item = StoredItem(**{**item.__dict__, "mission_type": up.mission_type})
+            item = replace(item, mission_type=up.mission_type)
         result = validate_item(item)
         if self.v.profile.mission.home_is_seq0 and item.seq == 0:
             result = mav.MAV_MISSION_ACCEPTED  # ArduPilot replaces seq 0 with home anyway
@@ -243,10 +243,10 @@ class MissionService:
         item = items[seq]
         if not rewrite:
             current = 1 if mission_type == 0 and seq == v.executor.current else 0
-            return StoredItem(**{**item.__dict__, "current": current})
+            return replace(item, current=current)
         frame = _NON_INT_FRAME.get(item.frame, item.frame)
         param2 = 0.0 if item.command == mav.MAV_CMD_NAV_WAYPOINT else item.param2
-        return StoredItem(**{**item.__dict__, "frame": frame, "current": 0, "param2": param2})
+        return replace(item, frame=frame, current=0, param2=param2)
 
     def on_request(self, msg: Any, is_int: bool) -> None:
         mtype = getattr(msg, "mission_type", 0)

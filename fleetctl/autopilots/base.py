@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -18,7 +19,7 @@ LAND = "land"
 GUIDED = "guided"  # PX4 OFFBOARD / ArduPilot GUIDED
 
 
-class Autopilot:
+class Autopilot(ABC):
     """What a ground station must do differently per flight stack."""
 
     name: ClassVar[str]
@@ -27,27 +28,27 @@ class Autopilot:
     # MAVLink message id -> Hz, requested with SET_MESSAGE_INTERVAL after connecting
     streams_hz: ClassVar[dict[int, float]]
 
+    @abstractmethod
     def mode_params(self, role: str) -> tuple[float, float, float]:
         """DO_SET_MODE param1..3 for a mode role (HOLD, MISSION, RTL, LAND, GUIDED)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def mode_name(self, custom_mode: int) -> str:
         """The stack's name of a HEARTBEAT custom_mode."""
-        raise NotImplementedError
 
+    @abstractmethod
     def mode_role(self, custom_mode: int) -> str | None:
         """The role (HOLD, MISSION, ...) of a custom_mode, or None for other modes."""
-        raise NotImplementedError
 
     async def set_mode(self, commands: CommandClient, role: str) -> None:
         """Switch to the mode of ``role`` (DO_SET_MODE; raises CommandDenied)."""
         await commands.long(mav.MAV_CMD_DO_SET_MODE, *self.mode_params(role))
 
+    @abstractmethod
     async def takeoff(
         self, commands: CommandClient, params: ParamsClient, height_m: float, home_amsl_m: float
     ) -> None:
         """Take off to ``height_m`` above home (the vehicle must be armed)."""
-        raise NotImplementedError
 
-    async def start_mission(self, commands: CommandClient) -> None:
-        raise NotImplementedError
+    @abstractmethod
+    async def start_mission(self, commands: CommandClient) -> None: ...

@@ -140,8 +140,6 @@ def test_ardupilot_mission_home_seq0_and_frame_rewrite(ardupilot_vehicle) -> Non
     gcs.mav.mission_request_int_send(1, 1, 1, 0)
     wp = gcs.wait("MISSION_ITEM_INT", 2.0, lambda m: m.seq == 1)
     assert wp.frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT and wp.current == 0
-    status = gcs.wait("MISSION_CURRENT", 5.0) if False else None  # streams are off until asked
-    assert status is None
     gcs.mav.mission_clear_all_send(1, 1, 0)
     assert gcs.wait("MISSION_ACK").type == mav.MAV_MISSION_ACCEPTED
     gcs.mav.mission_request_list_send(1, 1, 0)
