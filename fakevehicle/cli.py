@@ -56,6 +56,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cut", action="append", default=[], help="SYSID@T+SECONDS link cut")
     p.add_argument("--crash", action="append", default=[], help="SYSID@T: vehicle falls at T")
     p.add_argument("--battery-fail", action="append", default=[], help="SYSID@T: battery fails")
+    p.add_argument(
+        "--safety-on",
+        action="append",
+        default=[],
+        help="SYSID@T: safety switch engaged from T (arming refused)",
+    )
     p.add_argument("--wind", default="0@0", help="SPEED@FROM_DEG, e.g. 5@270 (5 m/s from west)")
     p.add_argument("--gust", type=float, default=0.0, help="gust standard deviation, m/s")
     p.add_argument("--gps-noise", type=float, default=0.0, help="GPS error std deviation, m")
@@ -128,6 +134,7 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
         raise ValueError("the ports PORT..PORT+count-1 must stay below 65536")
     scheduled = [parse_scheduled("crash", s) for s in args.crash]
     scheduled += [parse_scheduled("battery_fail", s) for s in args.battery_fail]
+    scheduled += [parse_scheduled("safety_on", s) for s in args.safety_on]
     scheduled += [parse_scheduled("cut", s, with_duration=True) for s in args.cut]
     valid = {sysid_of(args.first_sysid, i) for i in range(args.count)}
     for fault in scheduled:

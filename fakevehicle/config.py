@@ -13,6 +13,7 @@ File format (YAML; every key optional, units in the names)::
       drag_power_w_per_mps2: 0.6   # extra power per (air speed)², W/(m/s)²
       scan_width_m: 40.0      # camera footprint width (reported in the truth log)
       gps_lock_s: 3           # simulated s until the GPS fix (default: --gps-lock-s)
+      safety_on: false        # hardware safety switch engaged at start: arming is refused
     vehicles:                 # overrides by system id
       1: {max_speed_mps: 8, scan_width_m: 20}
       3: {battery_wh: 40}
@@ -47,6 +48,7 @@ class VehiclePhysics:
     drag_power_w_per_mps2: float = 0.6
     scan_width_m: float = 40.0
     gps_lock_s: float | None = None  # simulated s until GPS fix (None: the --gps-lock-s flag)
+    safety_on: bool = False  # safety switch engaged at start (arming refused until released)
 
 
 class _PhysicsModel(BaseModel):
@@ -61,6 +63,7 @@ class _PhysicsModel(BaseModel):
     drag_power_w_per_mps2: float | None = Field(None, ge=0, le=1000)
     scan_width_m: float | None = Field(None, gt=0, le=10000)
     gps_lock_s: float | None = Field(None, ge=0, le=1e6)
+    safety_on: bool | None = None
 
 
 class _FileModel(BaseModel):

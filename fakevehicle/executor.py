@@ -269,7 +269,7 @@ class MissionExecutor:
             return t - self._phase_t >= max(item.param1 if math.isfinite(item.param1) else 0, 0)
         # waypoints and loiters
         if self._phase == "go":
-            self._follow_leg(target)
+            self._follow_leg(target, self._acceptance_m(item))
             dist_h = math.hypot(*(v.pos_ned[:2] - target[:2]))
             dist_v = abs(v.pos_ned[2] - target[2])
             if dist_h <= self._acceptance_m(item) and dist_v <= max(2.0, self._acceptance_m(item)):
@@ -287,7 +287,7 @@ class MissionExecutor:
             hold = 0.0
         return t - self._phase_t >= max(hold, 0.0)
 
-    def _follow_leg(self, target: np.ndarray) -> None:
+    def _follow_leg(self, target: np.ndarray, accept_m: float) -> None:
         """Fly along the line from the previous waypoint to ``target``, as autopilots do
         (PX4 and ArduPilot track the leg, they do not head straight at the waypoint): aim at a
         point a little ahead on the line and brake for the waypoint itself."""
@@ -300,12 +300,19 @@ class MissionExecutor:
             v.fly_to(target, pass_speed)
             return
         unit = seg / length
-        along = float(np.clip(np.dot(v.pos_ned[:2] - start[:2], unit), 0.0, length))
+        rel = v.pos_ned[:2] - start[:2]
+        along = float(np.clip(np.dot(rel, unit), 0.0, length))
+        cross = abs(float(unit[0] * rel[1] - unit[1] * rel[0]))
+        to_target = float(np.hypot(*(target[:2] - v.pos_ned[:2])))
+        if along >= length - 1e-6 or cross > accept_m:
+            # overshot the waypoint (a turn too tight for the speed) or far off the line:
+            # come back and stop there, as the stacks do, instead of circling it at speed
+            pass_speed = 0.0
         speed = float(np.hypot(*v.vel_ned[:2]))
         ahead = min(along + max(_LOOKAHEAD_MIN_M, _LOOKAHEAD_S * speed), length)
         carrot = target.copy()
         carrot[:2] = start[:2] + unit * ahead
-        v.fly_to(carrot, pass_speed, path_remaining_m=length - along)
+        v.fly_to(carrot, pass_speed, path_remaining_m=max(length - along, to_target))
 
     def _run_do(self, item: StoredItem) -> None:
         v = self.v

@@ -8,6 +8,9 @@ answered with one JSON object ``{"ok": true, ...}`` or ``{"ok": false, "error": 
 - ``{"op": "cut", "sysid": 2, "seconds": 5}``: the link is dead both ways for 5 wall seconds
 - ``{"op": "crash", "sysid": 3}``: the vehicle falls and never talks again
 - ``{"op": "battery_fail", "sysid": 1}``: the remaining energy drops to 3 %
+- ``{"op": "safety_on", "sysid": 2}`` / ``"safety_off"``: the hardware safety switch is
+  engaged (arming refused with the stack's text; pre-arm health in SYS_STATUS stays good, as
+  on a real vehicle whose switch nobody pressed) or released
 - ``{"op": "status"}``: every vehicle's true state and link settings
 
 ``send_control(host, port, {...})`` is a small client for tests and scripts.
@@ -102,7 +105,15 @@ def apply(sim: Simulation, request: dict[str, Any]) -> dict[str, Any]:
         for node in nodes:
             node.vehicle.fail_battery()
         return {"ok": True}
-    return {"ok": False, "error": f"unknown op {op!r} (link, cut, crash, battery_fail, status)"}
+    if op in ("safety_on", "safety_off"):
+        for node in nodes:
+            node.vehicle.safety_engaged = op == "safety_on"
+        return {"ok": True}
+    return {
+        "ok": False,
+        "error": f"unknown op {op!r} (link, cut, crash, battery_fail, safety_on, safety_off, "
+        "status)",
+    }
 
 
 def fire_due(sim: Simulation, t: float) -> None:

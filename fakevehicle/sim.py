@@ -128,6 +128,7 @@ class Simulation:
                 boot_s=o.boot_s,
                 gps_lock_s=self._gps_lock_s(i),
             )
+            vehicle.safety_engaged = self.physics[i].safety_on
             impair = Impairments(o.seed * 1000 + i)
             for key, value in o.link.items():
                 setattr(impair, key, value)

@@ -138,6 +138,7 @@ class Vehicle:
         self.plan_ids = {0: 0, 1: 0, 2: 0}
         self.fence = Geofence([], frame)
         self.fence_breached = False
+        self.safety_engaged = False  # hardware safety switch not pressed: arming refused
         self.executor = MissionExecutor(self)
         self.setpoint: Setpoint | None = None
         self._phase = ""  # phase of the current behaviour (takeoff/rtl/land)
@@ -204,6 +205,8 @@ class Vehicle:
         if self.armed:
             return ACCEPTED
         reasons = [] if force else self.prearm_failures()
+        if not force and self.safety_engaged:
+            reasons.append(self.profile.text("safety_switch"))
         if not force and self.mode in self.profile.unarmable_modes:
             reasons.append(self.profile.text("unarmable_mode"))
         needs_stream = self.behaviour == SETPOINT and self.profile.setpoint_needs_stream()
@@ -691,9 +694,19 @@ class Vehicle:
                 f"Failsafe: battery {which} ({frac * 100:.0f}%), {action.upper()}",
             )
             self._failsafe_action(action, t)
-        if not self.fence.empty and t - self._last_fence_check_t >= 0.2:
+        circle_m = self.profile.fence_circle_m(self.params)
+        fenced = not self.fence.empty or circle_m is not None
+        if fenced and self.armed and t - self._last_fence_check_t >= 0.2:
             self._last_fence_check_t = t
-            breached = self.fence.breached(float(self.pos_ned[0]), float(self.pos_ned[1]))
+            n, e = float(self.pos_ned[0]), float(self.pos_ned[1])
+            breached = (
+                not self.fence.empty
+                and self.profile.fence_polygons_enforced(self.params)
+                and self.fence.breached(n, e)
+            )
+            if circle_m is not None:
+                home_n, home_e = float(self.home_ned[0]), float(self.home_ned[1])
+                breached = breached or math.hypot(n - home_n, e - home_e) > circle_m
             if breached and not self.fence_breached:
                 fence_action = self.profile.fence_action(self.params)
                 self.events.statustext(mav.MAV_SEVERITY_CRITICAL, "Geofence breached")

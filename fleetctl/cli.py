@@ -41,6 +41,14 @@ class Strategy(StrEnum):
     swarm = "swarm"
 
 
+class ArmRefusal(StrEnum):
+    """What ``mission fly`` does when vehicles refuse to arm."""
+
+    ask = "ask"
+    abort = "abort"
+    fly = "fly"
+
+
 class Split(StrEnum):
     """Mirror of ``mission.plan.SPLITS``."""
 
@@ -294,14 +302,40 @@ def mission_fly(
         bool, typer.Option("--json", help="Write the live view as JSON lines on stdout.")
     ] = False,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the planner's clustering.")] = 0,
+    if_arm_refused: Annotated[
+        ArmRefusal,
+        typer.Option(
+            "--if-arm-refused",
+            help="When vehicles refuse to arm: ask the operator (abort without a terminal), "
+            "abort, or fly without them (re-planned).",
+        ),
+    ] = ArmRefusal.ask,
+    geofence: Annotated[
+        bool,
+        typer.Option(
+            "--geofence/--no-geofence",
+            help="Upload and enable a fence around the area and routes, with the no-fly zones.",
+        ),
+    ] = True,
+    sim_loss: Annotated[
+        float,
+        typer.Option("--sim-loss", help="With --sim: packet loss on every link, both ways (0..1)."),
+    ] = 0.0,
 ) -> None:
-    """Plan, preflight and fly the mission; report measured coverage and times."""
+    """Plan, preflight and fly the mission; report measured coverage and times.
+
+    Ctrl-C at a terminal asks whether to keep flying, return all to launch or land all; a
+    second Ctrl-C, SIGTERM, or SIGINT without a terminal returns every vehicle to launch."""
     if not (0.0 < target_coverage <= 1.0):
         _fail(f"--target-coverage {target_coverage}: must be in (0, 1]")
     if not (math.isfinite(speedup) and 0.0 < speedup <= 100.0):
         _fail(f"--speedup {speedup}: must be in (0, 100]")
     if speedup != 1.0 and not sim:
         _fail("--speedup needs --sim: real vehicles fly in real time")
+    if not (math.isfinite(sim_loss) and 0.0 <= sim_loss < 1.0):
+        _fail(f"--sim-loss {sim_loss}: must be in [0, 1)")
+    if sim_loss and not sim:
+        _fail("--sim-loss needs --sim: it sets the simulated links' packet loss")
     from mission.errors import MissionError
 
     try:
@@ -330,6 +364,24 @@ def mission_fly(
     def emit(event: dict) -> None:
         typer.echo(json.dumps(event, default=str, allow_nan=False))
 
+    def replan(excluded: frozenset[str]) -> Plan:
+        """The same area and options, flown by the fleet without ``excluded`` vehicles."""
+        import dataclasses
+
+        from fleetctl.export import write_plan_outputs
+        from mission.plan import PlanOptions
+        from mission.plan import plan as make_plan
+
+        fleet_left = dataclasses.replace(
+            plan.fleet, vehicles=tuple(v for v in plan.fleet.vehicles if v.id not in excluded)
+        )
+        options = PlanOptions(target_coverage=target_coverage, seed=seed)  # as planned above
+        new_plan = make_plan(plan.area, fleet_left, options)
+        write_plan_outputs(new_plan, out)
+        return new_plan
+
+    from fleetctl.prompt import is_interactive
+
     console = Console(stderr=as_json, highlight=False)
     code = asyncio.run(
         fly_mission(
@@ -340,6 +392,11 @@ def mission_fly(
             target_coverage=target_coverage,
             console=console,
             emit=emit if as_json else None,
+            interactive=is_interactive(),
+            if_arm_refused=if_arm_refused.value,
+            replan=replan,
+            geofence=geofence,
+            sim_flags=("--loss", str(sim_loss)) if sim_loss else (),
         )
     )
     raise typer.Exit(code)

@@ -17,7 +17,7 @@ import json
 import math
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,14 +25,17 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from fleetctl.autopilots.base import LAND, RTL
 from fleetctl.export import vehicle_file_stem
 from fleetctl.heatmap import render_heatmap
-from fleetctl.link import LinkError, MavNetwork
+from fleetctl.link import ConnectionUrl, LinkError, MavNetwork
 from fleetctl.live_coverage import measured_coverage
 from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
-from fleetctl.runner import VehicleFlight, fly
+from fleetctl.prompt import ask
+from fleetctl.runner import ArmRefused, FlightControl, VehicleFlight, fly
 from fleetctl.sim import SimError, SimFleet
 from fleetctl.vehicle import Vehicle
+from mission.geofence import plan_geofence
 from mission.model import Plan
 
 __all__ = ["EXIT_INTERRUPTED", "EXIT_PREFLIGHT", "fly_mission"]
@@ -111,7 +114,12 @@ def _vehicle_report(flight: VehicleFlight, vp: Any) -> dict[str, Any]:
 
 
 def _write_report(
-    out: Path, plan: Plan, flights: list[VehicleFlight], target: float, status: str
+    out: Path,
+    plan: Plan,
+    flights: list[VehicleFlight],
+    target: float,
+    status: str,
+    excluded: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     measured = measured_coverage(plan, flights, target)
     report = {
@@ -124,6 +132,7 @@ def _write_report(
         else round(measured.time_to_target_s, 1),
         "predicted_mission_time_s": round(plan.predicted_mission_time_s, 1),
         "retransmissions": sum(f.retransmissions for f in flights),
+        "excluded_vehicles": dict(excluded or {}),
         "vehicles": [_vehicle_report(f, vp) for f, vp in zip(flights, plan.vehicles, strict=True)],
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -132,20 +141,132 @@ def _write_report(
     return report
 
 
-async def _attach_links(network: MavNetwork, connections: list[tuple[str, str]]) -> dict[str, int]:
-    """Open every connection and map vehicle id -> the system id heard on it."""
-    urls = {}
-    for vehicle_id, connection in connections:
-        urls[vehicle_id] = await network.open(connection)
+async def _attach_links(
+    network: MavNetwork, connections: list[tuple[str, str, int | None]]
+) -> dict[str, int]:
+    """Open every connection (once, when vehicles share one behind a router) and map vehicle
+    id -> the system id heard on it: the configured one, else the first heard there."""
+    opened: dict[str, ConnectionUrl] = {}
+    urls: dict[str, ConnectionUrl] = {}
+    wanted: dict[str, int | None] = {}
+    for vehicle_id, connection, sysid in connections:
+        if connection not in opened:
+            opened[connection] = await network.open(connection)
+        urls[vehicle_id] = opened[connection]
+        wanted[vehicle_id] = sysid
     deadline = time.monotonic() + _CONNECT_TIMEOUT_S
     sysids: dict[str, int] = {}
     while len(sysids) < len(urls) and time.monotonic() < deadline:
         for vehicle_id, url in urls.items():
+            if vehicle_id in sysids:
+                continue
+            want = wanted[vehicle_id]
             for link in network.vehicles.values():
-                if link.endpoint is not None and link.endpoint.url == url and link.heartbeat:
-                    sysids.setdefault(vehicle_id, link.sysid)
+                on_url = link.endpoint is not None and link.endpoint.url == url
+                if on_url and link.heartbeat and want in (None, link.sysid):
+                    sysids[vehicle_id] = link.sysid
+                    break
         await asyncio.sleep(0.1)
     return sysids
+
+
+class _Operator:
+    """Signals and the operator's decisions during one ``fly_mission``.
+
+    SIGTERM, SIGINT without a terminal, or a second Ctrl-C: every vehicle returns to launch
+    now. The first Ctrl-C at a terminal during the flight only asks (``prompt_wanted``)."""
+
+    def __init__(self, interactive: bool, control: FlightControl) -> None:
+        self.interactive = interactive
+        self.control = control
+        self.interrupted = False
+        self.prompting = False
+        self.prompt_wanted = asyncio.Event()
+        self.flight_task: asyncio.Task | None = None
+        self.main_task = asyncio.current_task()
+        self.decisions: list[str] = []
+
+    def _flying(self) -> bool:
+        return self.flight_task is not None and not self.flight_task.done()
+
+    def stop_all(self, action: str = RTL) -> None:
+        """Cancel the flight (the runner sends ``action`` to every vehicle) or, before
+        takeoff, the whole command (nothing is flown)."""
+        self.interrupted = True
+        self.control.abort_action = action
+        if self._flying():
+            assert self.flight_task is not None
+            self.flight_task.cancel()
+        elif self.main_task is not None:
+            self.main_task.cancel()
+
+    def on_sigint(self) -> None:
+        if self.interactive and self._flying() and not self.prompting:
+            self.prompt_wanted.set()
+        else:
+            self.stop_all(RTL)
+
+    def on_sigterm(self) -> None:
+        self.stop_all(RTL)
+
+
+_CTRL_C_CHOICES = {
+    "keep": "keep flying",
+    "return": "return all to launch",
+    "land": "land all where they are",
+}
+_ARM_CHOICES = {"abort": "fly nothing", "fly": "fly without them, re-planned"}
+
+
+async def _ask_after_ctrl_c(console: Console, operator: _Operator) -> None:
+    operator.prompting = True
+    try:
+        answer = await ask(console, "Ctrl-C: the vehicles are still flying.", _CTRL_C_CHOICES)
+    finally:
+        operator.prompting = False
+        operator.prompt_wanted.clear()
+    operator.decisions.append(f"operator after Ctrl-C: {_CTRL_C_CHOICES[answer]}")
+    if answer == "return":
+        operator.stop_all(RTL)
+    elif answer == "land":
+        operator.stop_all(LAND)
+
+
+async def _monitor(
+    flight_task: asyncio.Task,
+    plan: Plan,
+    vehicles: dict[str, Vehicle],
+    console: Console,
+    operator: _Operator,
+    emit: Callable[[dict[str, Any]], None] | None,
+) -> None:
+    """The live view until the flight task ends; asks the operator after a first Ctrl-C."""
+    started = time.monotonic()
+    live = Live(_live_table(plan, vehicles, started), console=console, refresh_per_second=2)
+    live.start()
+    try:
+        while not flight_task.done():
+            waiter = asyncio.ensure_future(operator.prompt_wanted.wait())
+            await asyncio.wait({flight_task, waiter}, timeout=0.5, return_when="FIRST_COMPLETED")
+            waiter.cancel()
+            if operator.prompt_wanted.is_set() and not flight_task.done():
+                live.stop()
+                prompt = asyncio.ensure_future(_ask_after_ctrl_c(console, operator))
+                await asyncio.wait({flight_task, prompt}, return_when="FIRST_COMPLETED")
+                if not prompt.done():  # the flight ended (or a 2nd Ctrl-C) while asking
+                    prompt.cancel()
+                    console.print()
+                live.start()
+            live.update(_live_table(plan, vehicles, started))
+            if emit:
+                emit(
+                    {
+                        "event": "state",
+                        "vehicles": {k: _state_event(v) for k, v in vehicles.items()},
+                    }
+                )
+    finally:
+        live.stop()
 
 
 async def fly_mission(
@@ -157,35 +278,43 @@ async def fly_mission(
     target_coverage: float,
     console: Console,
     emit: Callable[[dict[str, Any]], None] | None = None,
+    interactive: bool = False,
+    if_arm_refused: str = "ask",
+    replan: Callable[[frozenset[str]], Plan] | None = None,
+    geofence: bool = True,
+    sim_flags: Sequence[str] = (),
+    sim_per_vehicle: dict[str, dict[str, Any]] | None = None,
 ) -> int:
-    """Fly ``plan``; the exit code: 0 done, 3 preflight refused, 4 a vehicle failed,
-    130 interrupted (SIGINT/SIGTERM)."""
+    """Fly ``plan``; the exit code: 0 done, 3 preflight refused or arming refused and aborted,
+    4 a vehicle failed, 130 interrupted (SIGINT/SIGTERM).
+
+    ``interactive``: an operator at the terminal answers questions (Ctrl-C, arming refused).
+    ``if_arm_refused``: "ask" (the operator; "abort" without a terminal), "abort", or "fly"
+    (without the vehicles that refused, re-planned with ``replan(excluded ids)``).
+    ``geofence``: upload the plan's fence and enable it. ``sim_flags`` and ``sim_per_vehicle``
+    pass fakevehicle flags (e.g. ``--loss 0.1``) and per-vehicle config keys under ``sim``."""
     fleet = plan.fleet
     sim_fleet: SimFleet | None = None
     network = MavNetwork()
     loop = asyncio.get_running_loop()
-    flight_task: asyncio.Task | None = None
-    main_task = asyncio.current_task()
-    interrupted = False
-
-    def interrupt() -> None:
-        nonlocal interrupted
-        interrupted = True
-        if flight_task is not None:
-            if not flight_task.done():
-                flight_task.cancel()
-        elif main_task is not None:
-            main_task.cancel()  # before takeoff: stop connecting / preflight, fly nothing
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, interrupt)
+    control = FlightControl()
+    operator = _Operator(interactive, control)
+    loop.add_signal_handler(signal.SIGINT, operator.on_sigint)
+    loop.add_signal_handler(signal.SIGTERM, operator.on_sigterm)
+    excluded: dict[str, str] = {}
     try:
         if sim:
-            sim_fleet = await SimFleet.start(fleet, out / "sim", speedup=speedup)
+            sim_fleet = await SimFleet.start(
+                fleet,
+                out / "sim",
+                speedup=speedup,
+                extra_flags=sim_flags,
+                per_vehicle=sim_per_vehicle,
+            )
         if sim_fleet is not None:
-            connections = [(v.vehicle_id, v.connection) for v in sim_fleet.vehicles]
+            connections = [(v.vehicle_id, v.connection, v.sysid) for v in sim_fleet.vehicles]
         else:
-            connections = [(v.id, v.connection) for v in fleet.vehicles]
+            connections = [(v.id, v.connection, v.sysid) for v in fleet.vehicles]
         sysids = await _attach_links(network, connections)
         for vehicle_id, sysid in sysids.items():
             network.vehicles[sysid].open_tlog(
@@ -210,36 +339,68 @@ async def fly_mission(
             console.print("preflight failed: nothing was flown")
             return EXIT_PREFLIGHT
         vehicles = {vp.vehicle.id: by_sysid[sysids[vp.vehicle.id]] for vp in plan.vehicles}
-        started = time.monotonic()
         records: dict[str, VehicleFlight] = {}
-        flight_task = asyncio.create_task(fly(plan, vehicles, speedup=speedup, records=records))
         flights: list[VehicleFlight] | None = None
-        with Live(
-            _live_table(plan, vehicles, started), console=console, refresh_per_second=2
-        ) as live:
-            while not flight_task.done():
-                await asyncio.wait({flight_task}, timeout=0.5)
-                live.update(_live_table(plan, vehicles, started))
+        failure = None
+        while True:
+            fence = plan_geofence(plan) if geofence else None
+            flying = {vp.vehicle.id: vehicles[vp.vehicle.id] for vp in plan.vehicles}
+            operator.flight_task = asyncio.create_task(
+                fly(plan, flying, speedup=speedup, records=records, control=control, fence=fence)
+            )
+            await _monitor(operator.flight_task, plan, flying, console, operator, emit)
+            if operator.flight_task.cancelled():
+                break
+            try:
+                flights = operator.flight_task.result()
+            except ArmRefused as refusal:
+                for vid, reason in refusal.reasons.items():
+                    console.print(f"{vid} refused to arm: {reason}")
+                if emit:
+                    emit({"event": "arm_refused", "vehicles": refusal.reasons})
+                decision = await _arm_decision(console, operator, if_arm_refused)
+                left = [vp for vp in plan.vehicles if vp.vehicle.id not in refusal.reasons]
+                if decision == "fly" and (replan is None or not left):
+                    console.print("no vehicle is left to fly: aborting")
+                    decision = "abort"
+                if decision == "abort":
+                    console.print("aborted: every vehicle is disarmed, nothing was flown")
+                    _write_report(
+                        out, plan, _flights(plan, records), target_coverage, "aborted", excluded
+                    )
+                    return EXIT_PREFLIGHT
+                excluded.update(refusal.reasons)
+                console.print(f"re-planning without {', '.join(refusal.reasons)}")
+                assert replan is not None
+                try:
+                    plan = await asyncio.to_thread(replan, frozenset(excluded))
+                except Exception as exc:  # e.g. the rest cannot cover the area in endurance
+                    console.print(f"re-planning failed: {exc}; nothing was flown")
+                    return EXIT_PREFLIGHT
                 if emit:
                     emit(
                         {
-                            "event": "state",
-                            "vehicles": {k: _state_event(v) for k, v in vehicles.items()},
+                            "event": "replanned",
+                            "excluded": sorted(excluded),
+                            "predicted_mission_time_s": round(plan.predicted_mission_time_s, 1),
                         }
                     )
-        failure = None
-        if not flight_task.cancelled():
-            try:
-                flights = flight_task.result()
+                continue
             except Exception as exc:  # a vehicle failed: the runner sent everyone RTL
                 failure = "; ".join(_leaf_messages(exc))
                 console.print(f"error: {failure}")
+            break
         if flights is None:  # interrupted or failed: wait for the vehicles to land
-            console.print("every vehicle was sent RTL; waiting for them to land")
+            action = "land" if control.abort_action == LAND else "RTL"
+            console.print(f"every vehicle was sent {action}; waiting for them to land")
             await _wait_landed(vehicles, timeout_s=600.0 / max(speedup, 1.0) + 60.0)
-            flights = [records[vp.vehicle.id] for vp in plan.vehicles]
+            flights = _flights(plan, records)
+        for decision_text in operator.decisions:
+            for record in flights:
+                record.event(decision_text)
+        interrupted = operator.interrupted
         status = "interrupted" if interrupted else "failed" if failure else "completed"
-        report = _write_report(out, plan, flights, target_coverage, status)
+        report = _write_report(out, plan, flights, target_coverage, status, excluded)
         if emit:
             emit({"event": "report", **{k: v for k, v in report.items() if k != "vehicles"}})
         console.print(
@@ -249,7 +410,7 @@ async def fly_mission(
         )
         return EXIT_INTERRUPTED if interrupted else EXIT_FAILED if failure else 0
     except asyncio.CancelledError:
-        if not interrupted:
+        if not operator.interrupted:
             raise
         console.print("interrupted before takeoff: nothing was flown")
         return EXIT_INTERRUPTED
@@ -264,6 +425,24 @@ async def fly_mission(
         await network.close()
         if sim_fleet is not None:
             await sim_fleet.stop()
+
+
+def _flights(plan: Plan, records: dict[str, VehicleFlight]) -> list[VehicleFlight]:
+    return [records.get(vp.vehicle.id) or VehicleFlight(vp.vehicle.id, -1) for vp in plan.vehicles]
+
+
+async def _arm_decision(console: Console, operator: _Operator, policy: str) -> str:
+    """ "abort" or "fly" after vehicles refused to arm."""
+    if policy in ("abort", "fly"):
+        return policy
+    if not operator.interactive:
+        console.print("no operator at a terminal to decide (see --if-arm-refused): aborting")
+        return "abort"
+    operator.prompting = True  # Ctrl-C now stops everything (nothing is flying)
+    try:
+        return await ask(console, "Some vehicles refused to arm.", _ARM_CHOICES)
+    finally:
+        operator.prompting = False
 
 
 def _state_event(v: Vehicle) -> dict[str, Any]:

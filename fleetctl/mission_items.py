@@ -181,8 +181,8 @@ def build_mission_items(plan: Plan, vehicle_plan: VehiclePlan) -> list[MissionIt
     points = vehicle_plan.route.points_en
     if len(points) == 0:
         raise ValueError(f"vehicle {vehicle_plan.vehicle.id}: the route has no points")
-    altitude_m = float(plan.fleet.altitude_m)
     vehicle = vehicle_plan.vehicle
+    altitude_m = vehicle.altitude_or(plan.fleet.altitude_m)
     lon, lat = plan.area.frame.to_lonlat(points[:, 0], points[:, 1])
     lon = lon.reshape(-1)
     lat = lat.reshape(-1)

@@ -1,13 +1,22 @@
-"""The mission runner: upload → verify → arm → start → watch → landed, one task per vehicle.
+"""The mission runner: prepare → arm → start → watch → landed, one task per vehicle and phase.
 
 ``fly(plan, vehicles)`` flies a plan with vehicles that passed preflight (``vehicles`` maps
-the plan's vehicle ids to attached ``Vehicle`` objects). Each vehicle's task uploads its
-mission (with ArduPilot's home item at seq 0), downloads and verifies it, arms in its hold
-mode, starts the mission (which takes off, scans and ends with RTL) and waits until the last
-item is reached and the vehicle has landed and disarmed. The flown track is recorded from
-GLOBAL_POSITION_INT with the vehicle's own clock (time_boot_ms: simulated seconds under a
-fakevehicle ``--speedup``). If the flight is cancelled (Ctrl-C, SIGTERM, an error elsewhere),
-every vehicle still in the air is sent RTL before the runner returns.
+the plan's vehicle ids to attached ``Vehicle`` objects), in three phases so that no vehicle
+takes off before every vehicle is known to be able to:
+
+1. prepare, all at once: the RTL altitude set to the vehicle's own altitude layer, its mission
+   uploaded (with ArduPilot's home item at seq 0), downloaded and verified, and the plan's
+   geofence uploaded and enabled;
+2. arm, all at once, in the hold mode. If any vehicle refuses, the armed ones are disarmed
+   (nobody has left the ground) and ``ArmRefused`` names each refusal with the autopilot's
+   reason: the caller lets the operator abort or re-plan without those vehicles;
+3. start, all at once: each mission takes off, scans and ends with RTL; each task waits until
+   the last item is reached and its vehicle has landed and disarmed.
+
+The flown track is recorded from GLOBAL_POSITION_INT with the vehicle's own clock
+(time_boot_ms: simulated seconds under a fakevehicle ``--speedup``). If the flight is cancelled
+(Ctrl-C, SIGTERM, an error elsewhere), every vehicle still armed is sent the ``FlightControl``'s
+``abort_action`` (RTL unless the operator chose to land all) before the runner returns.
 """
 
 from __future__ import annotations
@@ -16,28 +25,60 @@ import asyncio
 import contextlib
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from pyproj import Geod
 
-from fleetctl.autopilots.base import HOLD
-from fleetctl.client.command import CommandError
-from fleetctl.client.mission import download, upload, verify, with_home_seq0
+from fleetctl.autopilots.base import HOLD, LAND, RTL
+from fleetctl.client.command import CommandDenied, CommandError
+from fleetctl.client.mission import (
+    FENCE,
+    MissionTransferError,
+    download,
+    fence_polygon_items,
+    upload,
+    verify,
+    with_home_seq0,
+)
+from fleetctl.client.params import ParamError
 from fleetctl.link import LinkTimeout
-from fleetctl.mission_items import build_mission_items
+from fleetctl.mission_items import MissionItem, build_mission_items
 from fleetctl.vehicle import Vehicle
+from mission.geofence import Geofence
 from mission.model import Plan, VehiclePlan
 
-__all__ = ["FlightError", "VehicleFlight", "fly"]
+__all__ = ["ArmRefused", "FlightControl", "FlightError", "VehicleFlight", "fly"]
 
 _GEOD = Geod(ellps="WGS84")
 _WALL_MARGIN_S = 60.0  # wall seconds allowed beyond the plan's prediction
+_START_ATTEMPTS = 3  # arm + start tries when a vehicle disarms itself before taking off
 
 
 class FlightError(Exception):
-    """A vehicle's mission could not be flown (upload refused, arming refused, ...)."""
+    """A vehicle's mission could not be flown (upload refused, link lost, ...)."""
+
+
+class ArmRefused(FlightError):
+    """Vehicles refused to arm; ``reasons`` maps vehicle id -> the autopilot's reason.
+    Every vehicle was disarmed again: nothing left the ground."""
+
+    def __init__(self, reasons: dict[str, str]) -> None:
+        self.reasons = dict(reasons)
+        super().__init__(
+            "; ".join(f"{vid} refused to arm: {why}" for vid, why in self.reasons.items())
+        )
+
+
+@dataclass
+class FlightControl:
+    """What the runner does when its flight is cancelled: RTL (default) or LAND every vehicle
+    still armed. The CLI sets it from the operator's answer to Ctrl-C."""
+
+    abort_action: str = RTL
 
 
 @dataclass
@@ -59,6 +100,7 @@ class VehicleFlight:
     completed: bool = False
     scan_seqs: frozenset[int] = frozenset()  # mission seqs whose incoming leg scans
     scan_width_m: float = 0.0
+    altitude_m: float = math.nan  # mission altitude above home (its layer), m
 
     def event(self, text: str) -> None:
         self.events.append(text)
@@ -95,19 +137,23 @@ def scanning_seqs(items: list, vp: VehiclePlan, first_seq: int) -> frozenset[int
     return frozenset(seqs)
 
 
-async def _fly_one(
-    plan: Plan, vp: VehiclePlan, vehicle: Vehicle, record: VehicleFlight, speedup: float
-) -> None:
+def _fence_items(fence: Geofence, plan: Plan) -> list[MissionItem]:
+    """FENCE plan items: the inclusion polygon, then each exclusion (lat/lon vertices)."""
+    frame = plan.area.frame
+    items: list[MissionItem] = []
+    for polygon, inclusion in [(fence.inclusion_en, True)] + [
+        (z, False) for z in fence.exclusions_en
+    ]:
+        east, north = np.asarray(polygon.exterior.coords)[:-1].T
+        lon, lat = frame.to_lonlat(east, north)
+        vertices = list(zip(np.ravel(lat), np.ravel(lon), strict=True))
+        items.extend(fence_polygon_items(vertices, inclusion=inclusion))
+    return items
+
+
+def _record_track(vehicle: Vehicle, record: VehicleFlight) -> Callable[[], None]:
+    """Append every GLOBAL_POSITION_INT to ``record.track``; returns the unsubscribe."""
     state = vehicle.state
-    items = build_mission_items(plan, vp)
-    if vehicle.autopilot.home_is_seq0:
-        if state.home is None:
-            raise FlightError(f"{record.vehicle_id}: home unknown, cannot build its mission")
-        items = with_home_seq0(items, *state.home)
-        record.first_item_seq = 1
-    record.items = len(items)
-    record.scan_seqs = scanning_seqs(items, vp, record.first_item_seq)
-    record.scan_width_m = vp.vehicle.scan_width_m
 
     def on_position(msg: Any) -> None:
         record.track.append(
@@ -120,8 +166,31 @@ async def _fly_one(
             )
         )
 
-    unsubscribe = vehicle.link.subscribe("GLOBAL_POSITION_INT", on_position)
+    return vehicle.link.subscribe("GLOBAL_POSITION_INT", on_position)
+
+
+async def _prepare(
+    plan: Plan,
+    vp: VehiclePlan,
+    vehicle: Vehicle,
+    record: VehicleFlight,
+    fence_items: list[MissionItem],
+) -> list[MissionItem]:
+    """Phase 1 for one vehicle: RTL altitude, mission and fence on board; its mission items."""
+    state = vehicle.state
+    items = build_mission_items(plan, vp)
+    if vehicle.autopilot.home_is_seq0:
+        if state.home is None:
+            raise FlightError(f"{record.vehicle_id}: home unknown, cannot build its mission")
+        items = with_home_seq0(items, *state.home)
+        record.first_item_seq = 1
+    record.items = len(items)
+    record.scan_seqs = scanning_seqs(items, vp, record.first_item_seq)
+    record.scan_width_m = vp.vehicle.scan_width_m
+    altitude_m = vp.vehicle.altitude_or(plan.fleet.altitude_m)
+    record.altitude_m = altitude_m
     try:
+        await vehicle.autopilot.set_return_altitude(vehicle.params, altitude_m)
         result = await upload(vehicle.link, items)
         record.retransmissions += result.retransmissions
         differences = verify(items, await download(vehicle.link), vehicle.autopilot)
@@ -129,40 +198,96 @@ async def _fly_one(
             raise FlightError(
                 f"{record.vehicle_id}: the vehicle holds a different mission: {differences[0]}"
             )
-        record.event(f"mission of {len(items)} items uploaded and verified")
+        record.event(
+            f"mission of {len(items)} items uploaded and verified; RTL at {altitude_m:g} m"
+        )
+        if fence_items:
+            result = await upload(vehicle.link, fence_items, mission_type=FENCE)
+            record.retransmissions += result.retransmissions
+            await vehicle.autopilot.enable_fence(vehicle.params)
+            record.event(f"geofence of {len(fence_items)} vertices uploaded and enabled")
+    except (MissionTransferError, ParamError, CommandError, LinkTimeout) as exc:
+        raise FlightError(f"{record.vehicle_id}: {exc}") from exc
+    return items
+
+
+async def _arm(vehicle: Vehicle, record: VehicleFlight) -> str | None:
+    """Phase 2 for one vehicle: hold mode and armed; None, or the reason it refused."""
+    try:
         await vehicle.set_mode(HOLD)
         await vehicle.arm()
         await vehicle.wait_until(lambda s: s.armed, 10.0, "armed")
-        record.armed_at_s = state.vehicle_time_s
-        record.battery_start_pct = state.battery_remaining_pct
+    except CommandDenied as exc:
+        return exc.reason or str(exc)
+    except (CommandError, LinkTimeout) as exc:
+        return str(exc)
+    record.armed_at_s = vehicle.state.vehicle_time_s
+    record.battery_start_pct = vehicle.state.battery_remaining_pct
+    record.event("armed")
+    return None
+
+
+async def _fly_armed(
+    vp: VehiclePlan, vehicle: Vehicle, record: VehicleFlight, items: list, speedup: float
+) -> None:
+    """Phase 3 for one vehicle: start the mission, wait for its end and the landing."""
+    state = vehicle.state
+    for _ in range(_START_ATTEMPTS):
+        if not state.armed:
+            # both stacks disarm a vehicle that does not take off within seconds of arming
+            # (PX4 COM_DISARM_PRFLT, ArduPilot DISARM_DELAY: 10 s of vehicle time, 0.5 s of
+            # wall time at 20x), e.g. while the others were still arming: arm it again
+            reason = await _arm(vehicle, record)
+            if reason is not None:
+                raise FlightError(f"{record.vehicle_id}: refused to arm again: {reason}")
         await vehicle.start_mission()
-        record.event("mission started")
-        last_seq = len(items) - 1
-        budget_s = (vp.scan_end_s + vp.return_s) / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
-        await vehicle.wait_until(
-            lambda s: last_seq in s.reached or (s.armed is False and bool(s.reached)),
-            budget_s,
-            "the mission's last item",
+        await vehicle.wait_until(lambda s: s.in_air or not s.armed, 30.0, "the takeoff")
+        if state.in_air:
+            break
+        record.event("disarmed itself before taking off")
+    else:
+        raise FlightError(
+            f"{record.vehicle_id}: disarmed itself {_START_ATTEMPTS} times before taking off"
         )
-        await vehicle.wait_until(lambda s: not s.armed and not s.in_air, 120.0, "landed")
-        record.landed_at_s = state.vehicle_time_s
-        record.battery_end_pct = state.battery_remaining_pct
-        record.completed = last_seq in state.reached
-        record.event("landed and disarmed" + ("" if record.completed else " before the end"))
-    finally:
-        unsubscribe()
-        record.retransmissions += vehicle.retransmissions
+    record.event("mission started")
+    last_seq = len(items) - 1
+    budget_s = (vp.scan_end_s + vp.return_s) / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
+    await vehicle.wait_until(
+        lambda s: last_seq in s.reached or (s.armed is False and bool(s.reached)),
+        budget_s,
+        "the mission's last item",
+    )
+    await vehicle.wait_until(lambda s: not s.armed and not s.in_air, 120.0, "landed")
+    record.landed_at_s = state.vehicle_time_s
+    record.battery_end_pct = state.battery_remaining_pct
+    record.completed = last_seq in state.reached
+    record.event("landed and disarmed" + ("" if record.completed else " before the end"))
 
 
-async def _return_all(vehicles: dict[str, Vehicle]) -> None:
-    """RTL to every armed vehicle at once (best effort)."""
+async def _return_all(vehicles: dict[str, Vehicle], action: str) -> None:
+    """``action`` (RTL or LAND) to every armed vehicle in the air at once, and disarm the
+    armed ones still on the ground (best effort)."""
 
-    async def rtl(v: Vehicle) -> None:
+    async def send(v: Vehicle) -> None:
         if v.state.armed:
             with contextlib.suppress(CommandError, LinkTimeout):
-                await v.return_to_launch()
+                if not v.state.in_air:
+                    await v.disarm()
+                else:
+                    await (v.land() if action == LAND else v.return_to_launch())
 
-    await asyncio.gather(*(rtl(v) for v in vehicles.values()))
+    await asyncio.gather(*(send(v) for v in vehicles.values()))
+
+
+async def _disarm_all(vehicles: dict[str, Vehicle]) -> None:
+    """Disarm every armed vehicle (all on the ground: nothing was started)."""
+
+    async def disarm(v: Vehicle) -> None:
+        if v.state.armed:
+            with contextlib.suppress(CommandError, LinkTimeout):
+                await v.disarm()
+
+    await asyncio.gather(*(disarm(v) for v in vehicles.values()))
 
 
 async def fly(
@@ -170,27 +295,57 @@ async def fly(
     vehicles: dict[str, Vehicle],
     speedup: float = 1.0,
     records: dict[str, VehicleFlight] | None = None,
+    control: FlightControl | None = None,
+    fence: Geofence | None = None,
 ) -> list[VehicleFlight]:
-    """Fly ``plan``; one ``VehicleFlight`` per planned vehicle (raises on the first failure,
-    after sending every vehicle in the air back to launch). Pass ``records`` to keep what was
-    recorded when the flight is cancelled."""
+    """Fly ``plan``; one ``VehicleFlight`` per planned vehicle. Raises ``ArmRefused`` (all
+    disarmed, nothing flown) or the first failure (after sending every vehicle in the air the
+    abort action). Pass ``records`` to keep what was recorded when the flight is cancelled,
+    ``fence`` to upload and enable a geofence on every vehicle."""
     if records is None:
         records = {}
+    control = control or FlightControl()
     for vp in plan.vehicles:
         vid = vp.vehicle.id
         records.setdefault(vid, VehicleFlight(vid, vehicles[vid].sysid))
+    fence_items = _fence_items(fence, plan) if fence is not None else []
     started = time.monotonic()
+    mine = {vp.vehicle.id: vehicles[vp.vehicle.id] for vp in plan.vehicles}
+    unsubscribers = [_record_track(mine[vid], records[vid]) for vid in mine]
+    resent_before = {vid: v.retransmissions for vid, v in mine.items()}
     try:
         async with asyncio.TaskGroup() as group:
-            for vp in plan.vehicles:
-                group.create_task(
-                    _fly_one(plan, vp, vehicles[vp.vehicle.id], records[vp.vehicle.id], speedup),
-                    name=f"fly-{vp.vehicle.id}",
+            prepared = {
+                vp.vehicle.id: group.create_task(
+                    _prepare(plan, vp, mine[vp.vehicle.id], records[vp.vehicle.id], fence_items),
+                    name=f"prepare-{vp.vehicle.id}",
                 )
+                for vp in plan.vehicles
+            }
+        reasons = await asyncio.gather(*(_arm(mine[vid], records[vid]) for vid in mine))
+        refused = {vid: r for vid, r in zip(mine, reasons, strict=True) if r is not None}
+        if refused:
+            for vid, reason in refused.items():
+                records[vid].event(f"refused to arm: {reason}")
+            await asyncio.shield(_disarm_all(mine))
+            raise ArmRefused(refused)
+        async with asyncio.TaskGroup() as group:
+            for vp in plan.vehicles:
+                vid = vp.vehicle.id
+                group.create_task(
+                    _fly_armed(vp, mine[vid], records[vid], prepared[vid].result(), speedup),
+                    name=f"fly-{vid}",
+                )
+    except ArmRefused:
+        raise
     except BaseException:
-        await asyncio.shield(_return_all(vehicles))
+        await asyncio.shield(_return_all(mine, control.abort_action))
         raise
     finally:
-        for record in records.values():
-            record.event(f"runner ended after {time.monotonic() - started:.1f} wall s")
-    return list(records.values())
+        for unsubscribe in unsubscribers:
+            unsubscribe()
+        for vid, record in records.items():
+            if vid in mine:
+                record.retransmissions += mine[vid].retransmissions - resent_before[vid]
+                record.event(f"runner ended after {time.monotonic() - started:.1f} wall s")
+    return [records[vp.vehicle.id] for vp in plan.vehicles]

@@ -18,6 +18,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -96,7 +97,7 @@ class SimFleet:
         work_dir: Path,
         speedup: float = 1.0,
         extra_flags: Sequence[str] = (),
-        per_vehicle: dict[str, dict[str, float]] | None = None,
+        per_vehicle: dict[str, dict[str, Any]] | None = None,
     ) -> SimFleet:
         """Start the fleet's simulators; ``per_vehicle`` adds fakevehicle config keys by id."""
         work_dir.mkdir(parents=True, exist_ok=True)
@@ -124,7 +125,7 @@ class SimFleet:
         work_dir: Path,
         speedup: float,
         extra_flags: Sequence[str],
-        per_vehicle: dict[str, dict[str, float]],
+        per_vehicle: dict[str, dict[str, Any]],
     ) -> None:
         # fakevehicle numbers a process's vehicles first_sysid, first_sysid+1, ...: give each
         # vehicle its own process when the sysids of a stack are not consecutive

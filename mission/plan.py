@@ -633,7 +633,7 @@ def _package(ctx: _Context, cand: _Candidate, alternatives: dict[str, float], t0
         r = cand.routes[i]
         scan_end = _scan_end(r)
         flight_end = float(r.t_end_s[-1]) if r.segment_count else float(ctx.climb_s[i])
-        land = vertical_time(ctx.fleet.altitude_m, veh)
+        land = vertical_time(veh.altitude_or(ctx.fleet.altitude_m), veh)
         total = flight_end + land
         area_i = float(unary_union(cand.strips[i]).area) if cand.strips[i] else 0.0
         vplans.append(
@@ -700,7 +700,7 @@ def _context(area: Area, fleet: Fleet, opts: PlanOptions) -> _Context:
     home = np.array([home_pt.x, home_pt.y])
     no_fly = area.no_fly_en
     vehicles = list(fleet.vehicles)
-    climb = np.array([vertical_time(fleet.altitude_m, v) for v in vehicles])
+    climb = np.array([vertical_time(v.altitude_or(fleet.altitude_m), v) for v in vehicles])
     return _Context(
         area=area,
         fleet=fleet,

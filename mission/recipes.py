@@ -37,6 +37,7 @@ __all__ = [
     "Recipe",
     "VehicleEntry",
     "VehicleSpec",
+    "layer_altitude_m",
     "parse_fleet",
 ]
 
@@ -216,6 +217,22 @@ def _scalar(lo: float, hi: float, unit: str, *, hi_open: bool = False) -> PlainV
     return PlainValidator(convert)
 
 
+def _integer(lo: int, hi: int) -> PlainValidator:
+    """Validator for a whole number within [lo, hi]."""
+
+    def convert(v: Any) -> int:
+        if not _is_number(v) or not math.isfinite(v) or float(v) != int(v):
+            raise _Problem((), v, "is not a whole number; give an integer")
+        x = int(v)
+        if not lo <= x <= hi:
+            raise _Problem(
+                (), x, f"is outside the allowed range {lo}..{hi}; set it within the range"
+            )
+        return x
+
+    return PlainValidator(convert)
+
+
 def _text(pattern: re.Pattern[str] | None = None, hint: str = "") -> PlainValidator:
     def convert(v: Any) -> str:
         if not isinstance(v, str):
@@ -356,6 +373,14 @@ class VehicleEntry(_Model):
     autopilot: Annotated[
         str, _choice(AUTOPILOTS), Field(description="autopilot: auto, px4 or ardupilot")
     ] = "auto"
+    sysid: Annotated[
+        int | None,
+        _integer(1, 250),
+        Field(
+            description="MAVLink system id expected on the connection (needed when one "
+            "connection, e.g. a mavlink-router port, carries several vehicles)"
+        ),
+    ] = None
 
 
 class FleetFile(_Model):
@@ -370,6 +395,16 @@ class FleetFile(_Model):
         _scalar(0, 0.5, "", hi_open=True),
         Field(description="fraction of scan width overlapped between lanes"),
     ] = 0.0
+    altitude_step_m: Annotated[
+        float,
+        _scalar(0, 50, "m"),
+        Field(description="vertical separation between altitude layers, metres"),
+    ] = 3.0
+    altitude_layers: Annotated[
+        int,
+        _integer(1, 50),
+        Field(description="number of altitude layers vehicles are spread over (fleet order)"),
+    ] = 5
     recipes: Annotated[
         dict[str, Recipe], Field(min_length=1, description="recipe name → kinetic parameters")
     ]
@@ -404,14 +439,37 @@ class FleetFile(_Model):
                     f"is already used by vehicles[{ids[v.id]}]; give every vehicle its own id",
                 )
             ids[v.id] = i
-            if v.connection in connections:
+            other = connections.get(v.connection)
+            if other is not None and (v.sysid is None or self.vehicles[other].sysid is None):
                 raise _Problem(
                     ("vehicles", i, "connection"),
                     v.connection,
-                    f"is already used by vehicles[{connections[v.connection]}]; give every "
-                    "vehicle its own connection (port)",
+                    f"is already used by vehicles[{other}]; give every vehicle its own "
+                    "connection (port), or a sysid to each vehicle sharing one (router)",
                 )
-            connections[v.connection] = i
+            connections.setdefault(v.connection, i)
+        sysids: dict[int, int] = {}
+        for i, v in enumerate(self.vehicles):
+            if v.sysid is None:
+                continue
+            if v.sysid in sysids:
+                raise _Problem(
+                    ("vehicles", i, "sysid"),
+                    v.sysid,
+                    f"is already used by vehicles[{sysids[v.sysid]}]; every vehicle needs its "
+                    "own MAVLink system id",
+                )
+            sysids[v.sysid] = i
+        top = self.altitude_m + self.altitude_step_m * (
+            min(self.altitude_layers, len(self.vehicles)) - 1
+        )
+        if top > 500:
+            raise _Problem(
+                ("altitude_layers",),
+                self.altitude_layers,
+                f"puts the top layer at {top:g} m above home (over 500 m); lower altitude_m, "
+                "altitude_step_m or altitude_layers",
+            )
         return self
 
 
@@ -445,6 +503,16 @@ class VehicleSpec:
     corner_tolerance_m: float
     cruise_power_w: float
     endurance_s: float
+    altitude_m: float = math.nan
+    """Mission altitude above home (m): the fleet's altitude plus this vehicle's layer offset
+    (NaN: not set, use the fleet's ``altitude_m``)."""
+    sysid: int | None = None
+    """MAVLink system id the fleet file expects on the connection (None: learn it from the
+    first HEARTBEAT heard there)."""
+
+    def altitude_or(self, fleet_altitude_m: float) -> float:
+        """This vehicle's mission altitude above home (m), or the fleet's when it has none."""
+        return self.altitude_m if math.isfinite(self.altitude_m) else float(fleet_altitude_m)
 
     def with_params(self, **changes: Any) -> VehicleSpec:
         """A copy with some fields changed (``dataclasses.replace``), e.g. a GA individual."""
@@ -471,7 +539,14 @@ class Fleet:
         return (self.home_lon_deg, self.home_lat_deg)
 
 
-def _vehicle_spec(entry: VehicleEntry, recipe: Recipe) -> VehicleSpec:
+def layer_altitude_m(base_m: float, step_m: float, layers: int, index: int) -> float:
+    """Altitude above home (m) of the ``index``-th vehicle (fleet order) when vehicles are
+    spread over ``layers`` layers ``step_m`` apart from ``base_m`` up: neighbours in the fleet
+    list never share a layer, so vehicles that take off together are vertically separated."""
+    return float(base_m) + float(step_m) * (index % max(int(layers), 1))
+
+
+def _vehicle_spec(entry: VehicleEntry, recipe: Recipe, altitude_m: float) -> VehicleSpec:
     return VehicleSpec(
         id=entry.id,
         recipe_name=entry.recipe,
@@ -487,6 +562,8 @@ def _vehicle_spec(entry: VehicleEntry, recipe: Recipe) -> VehicleSpec:
         corner_tolerance_m=recipe.corner_tolerance_m,
         cruise_power_w=recipe.cruise_power_w,
         endurance_s=recipe.endurance_s,
+        altitude_m=altitude_m,
+        sysid=entry.sysid,
     )
 
 
@@ -664,7 +741,14 @@ def parse_fleet(text: str, source: str) -> Fleet:
         model = FleetFile.model_validate(data)
     except ValidationError as exc:
         raise FleetConfigError(_message(exc, source)) from None
-    vehicles = tuple(_vehicle_spec(v, model.recipes[v.recipe]) for v in model.vehicles)
+    vehicles = tuple(
+        _vehicle_spec(
+            v,
+            model.recipes[v.recipe],
+            layer_altitude_m(model.altitude_m, model.altitude_step_m, model.altitude_layers, i),
+        )
+        for i, v in enumerate(model.vehicles)
+    )
     return Fleet(
         source=source,
         home_lat_deg=model.home.lat,

@@ -87,6 +87,7 @@ class ArduPilotProfile(Profile):
         "no_gps": "Need Position Estimate",
         "battery_low": "Battery 1 low",
         "unarmable_mode": "Mode not armable",
+        "safety_switch": "Hardware safety switch",
         "no_mission": "init failed",
         "takeoff_disarmed": "",
         "mission_enter": "Mission: {seq} WP",
@@ -160,6 +161,8 @@ class ArduPilotProfile(Profile):
         "FENCE_ENABLE": ParamDef(0, INT8),
         "FENCE_ACTION": ParamDef(1, INT8),
         "FENCE_MARGIN": ParamDef(2.0),
+        "FENCE_TYPE": ParamDef(7, INT8),  # bits: 1 max altitude, 2 circle, 4 polygon
+        "FENCE_RADIUS": ParamDef(300.0),
         "MIS_TOTAL": ParamDef(1, INT16),  # a fresh vehicle counts its home
         "MAV1_EXT_STAT": ParamDef(0, INT16),
         "MAV1_POSITION": ParamDef(0, INT16),
@@ -298,6 +301,14 @@ class ArduPilotProfile(Profile):
             int(params["FS_GCS_ENABLE"])
         )
         return None if action is None else (params["FS_GCS_TIMEOUT"], action)
+
+    def fence_polygons_enforced(self, params: dict[str, float]) -> bool:
+        return bool(int(params["FENCE_TYPE"]) & 4)
+
+    def fence_circle_m(self, params: dict[str, float]) -> float | None:
+        if int(params["FENCE_ENABLE"]) == 0 or not int(params["FENCE_TYPE"]) & 2:
+            return None
+        return float(params["FENCE_RADIUS"])
 
     def fence_action(self, params: dict[str, float]) -> str | None:
         if int(params["FENCE_ENABLE"]) == 0:

@@ -222,6 +222,14 @@ class Profile(ABC):
     def fence_action(self, params: dict[str, float]) -> str | None:
         """'rtl', 'hold', 'land' or None (warn only) on a geofence breach."""
 
+    def fence_polygons_enforced(self, params: dict[str, float]) -> bool:
+        """Whether uploaded fence polygons count (ArduPilot: FENCE_TYPE bit 4)."""
+        return True
+
+    def fence_circle_m(self, params: dict[str, float]) -> float | None:
+        """Radius (m) of a stack-side circular fence around home, or None."""
+        return None
+
     def initial_params(self, sysid: int) -> dict[str, float]:
         values = {name: d.default for name, d in self.param_defs.items()}
         values[self.sysid_param] = float(sysid)

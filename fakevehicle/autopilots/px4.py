@@ -90,6 +90,7 @@ class Px4Profile(Profile):
         "not_booted": "System not ready",
         "no_gps": "No valid global position estimate",
         "battery_low": "Battery low",
+        "safety_switch": "Press safety button first",
         "no_mission": "no mission",
         "takeoff_disarmed": "Takeoff denied: vehicle not armed",
         "upload_timeout": "Operation timeout",

@@ -63,3 +63,13 @@ class ArduPilot(Autopilot):
     async def start_mission(self, commands: CommandClient) -> None:
         await self.set_mode(commands, MISSION)
         await commands.long(mav.MAV_CMD_MISSION_START, 0, 0)
+
+    async def set_return_altitude(self, params: ParamsClient, height_m: float) -> None:
+        # RTL_ALT is in centimetres (0: return at the current altitude)
+        await params.set("RTL_ALT", float(round(height_m * 100.0)), mav.MAV_PARAM_TYPE_INT32)
+
+    async def enable_fence(self, params: ParamsClient) -> None:
+        # FENCE_TYPE: polygon only (4); Copter's default 7 adds a 300 m circle around home
+        # (FENCE_RADIUS) and a 100 m ceiling, which a large area would breach
+        await params.set("FENCE_TYPE", 4.0, mav.MAV_PARAM_TYPE_INT8)
+        await params.set("FENCE_ENABLE", 1.0, mav.MAV_PARAM_TYPE_INT8)

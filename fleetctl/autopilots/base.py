@@ -52,3 +52,11 @@ class Autopilot(ABC):
 
     @abstractmethod
     async def start_mission(self, commands: CommandClient) -> None: ...
+
+    @abstractmethod
+    async def set_return_altitude(self, params: ParamsClient, height_m: float) -> None:
+        """Make RTL fly home at ``height_m`` above home (each vehicle in its own layer)."""
+
+    @abstractmethod
+    async def enable_fence(self, params: ParamsClient) -> None:
+        """Enforce the uploaded polygon fence (the stack's breach action stays as set)."""

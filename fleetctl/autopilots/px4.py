@@ -66,3 +66,11 @@ class Px4(Autopilot):
 
     async def start_mission(self, commands: CommandClient) -> None:
         await self.set_mode(commands, MISSION)
+
+    async def set_return_altitude(self, params: ParamsClient, height_m: float) -> None:
+        # RTL climbs to RTL_RETURN_ALT (default 60 m) unless already higher, then returns
+        await params.set("RTL_RETURN_ALT", height_m, mav.MAV_PARAM_TYPE_REAL32)
+
+    async def enable_fence(self, params: ParamsClient) -> None:
+        # PX4 enforces an uploaded fence by itself; GF_ACTION (default Hold) is the breach action
+        return None

@@ -84,9 +84,12 @@ class CommandClient:
     def _on_text(self, msg: Any) -> None:
         self._texts.append((time.monotonic(), msg.severity, msg.text))
 
-    def recent_texts(self, since_wall: float) -> list[str]:
-        """STATUSTEXT lines received since ``since_wall`` (monotonic seconds)."""
-        return [text for t, _, text in self._texts if t >= since_wall]
+    def recent_texts(
+        self, since_wall: float, max_severity: int = mav.MAV_SEVERITY_DEBUG
+    ) -> list[str]:
+        """STATUSTEXT lines received since ``since_wall`` (monotonic seconds), of severity
+        ``max_severity`` or more urgent (MAV_SEVERITY: 0 emergency .. 7 debug)."""
+        return [text for t, sev, text in self._texts if t >= since_wall and sev <= max_severity]
 
     async def long(self, command: int, *params: float, policy: CommandPolicy | None = None) -> int:
         """Send COMMAND_LONG (params 1..7, missing ones 0); returns MAV_RESULT_ACCEPTED."""
@@ -149,7 +152,11 @@ class CommandClient:
                 return ack.result
             if not self.recent_texts(started + _REASON_WINDOW_S - 0.05):
                 await asyncio.sleep(_REASON_WINDOW_S)  # PX4 may send the reason after the ACK
-            reason = "; ".join(dict.fromkeys(self.recent_texts(started)))
+            # refusals are warnings or worse; "Flight plan received" (info) is not a reason
+            texts = self.recent_texts(started, mav.MAV_SEVERITY_WARNING) or self.recent_texts(
+                started
+            )
+            reason = "; ".join(dict.fromkeys(texts))
             raise CommandDenied(link.sysid, command, ack.result, reason)
         raise CommandTimeout(
             link.sysid,

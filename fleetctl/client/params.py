@@ -31,7 +31,7 @@ class ParamPolicy:
     """Per-try timeout (wall s) and retries."""
 
     timeout_s: float = 1.0
-    retries: int = 3
+    retries: int = 5  # 6 tries: at 10 % loss each way one try fails 19 % of the time
 
 
 def _name(raw: Any) -> str:

@@ -280,6 +280,14 @@ def _fence_en(plan: Plan, ring: list[list[float]]) -> Polygon:
 # ------------------------------------------------------------------------------ mission items
 
 
+def test_vehicles_fly_staggered_altitude_layers(plan: Plan) -> None:
+    # default: 3 m between layers, 5 layers, in fleet order
+    for i, vp in enumerate(plan.vehicles):
+        assert vp.vehicle.altitude_m == ALTITUDE_M + 3.0 * (i % 5)
+        alts = {it.alt_m for it in build_mission_items(plan, vp) if it.has_position}
+        assert alts == {vp.vehicle.altitude_m}
+
+
 def test_mission_items_follow_the_route(plan: Plan) -> None:
     vp = plan.vehicles[0]
     items = build_mission_items(plan, vp)
@@ -309,7 +317,7 @@ def test_mission_items_follow_the_route(plan: Plan) -> None:
     lon, lat = plan.area.frame.to_lonlat(pts[:, 0], pts[:, 1])
     takeoff = items[0]
     assert takeoff.frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
-    assert takeoff.alt_m == ALTITUDE_M
+    assert takeoff.alt_m == ALTITUDE_M  # the first vehicle flies the lowest layer
     assert abs(takeoff.lat_deg - lat[0]) < 1e-9 and abs(takeoff.lon_deg - lon[0]) < 1e-9
     assert math.isnan(takeoff.param4)
 
@@ -364,7 +372,7 @@ def test_plan_file_structure_is_what_qgc_and_mavsdk_load(
             alt_keys = {"AltitudeMode", "Altitude", "AMSLAltAboveTerrain"} & it.keys()
             if it["frame"] == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT:
                 assert len(alt_keys) == 3
-                assert it["AltitudeMode"] == 1 and it["Altitude"] == ALTITUDE_M
+                assert it["AltitudeMode"] == 1 and it["Altitude"] == vp.vehicle.altitude_m
                 assert it["AMSLAltAboveTerrain"] is None
             else:
                 assert not alt_keys

@@ -13,9 +13,14 @@ from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
+from shapely import LineString, unary_union
+
+from mission.area import build_area, parse_geojson_polygons
+from mission.recipes import parse_fleet
 
 ROOT = Path(__file__).resolve().parents[2]
 FLEET = ROOT / "configs" / "fleet_heterogeneous5.yaml"
+PENTAGON = ROOT / "configs" / "pentagon.geojson"
 HOME = (50.4501, 30.5234)
 
 
@@ -29,7 +34,11 @@ def _small_area(path: Path) -> Path:
     return path
 
 
-def _fly(tmp_path: Path, *extra: str) -> subprocess.Popen:
+def _fly(
+    tmp_path: Path, *extra: str, area: Path | None = None, fleet: Path = FLEET
+) -> subprocess.Popen:
+    if area is None:
+        area = _small_area(tmp_path / "area.geojson")
     return subprocess.Popen(
         [
             sys.executable,
@@ -41,9 +50,9 @@ def _fly(tmp_path: Path, *extra: str) -> subprocess.Popen:
             "--speedup",
             "20",
             "--area",
-            str(_small_area(tmp_path / "area.geojson")),
+            str(area),
             "--fleet",
-            str(FLEET),
+            str(fleet),
             "--out",
             str(tmp_path / "out"),
             *extra,
@@ -54,49 +63,102 @@ def _fly(tmp_path: Path, *extra: str) -> subprocess.Popen:
     )
 
 
-def _last_truth(out: Path) -> dict[int, dict[str, str]]:
-    last: dict[int, dict[str, str]] = {}
+def _truth_rows(out: Path) -> dict[int, list[dict[str, str]]]:
+    rows: dict[int, list[dict[str, str]]] = {}
     for path in (out / "sim").glob("truth_*.csv"):
         for row in csv.DictReader(path.open()):
-            last[int(row["sysid"])] = row
-    return last
+            rows.setdefault(int(row["sysid"]), []).append(row)
+    return rows
 
 
-def _metres(lat: float, lon: float) -> float:
-    north = (lat - HOME[0]) * 111_132
-    east = (lon - HOME[1]) * 111_132 * math.cos(math.radians(HOME[0]))
-    return math.hypot(north, east)
+def _truth_coverage(out: Path, area_path: Path, fleet_path: Path) -> float:
+    """Share of the area under some camera footprint in fakevehicle's ground truth: each
+    vehicle's true track while at its mission altitude (the camera looks straight down),
+    swept by its scan width. Computed in the planner's local frame (metres)."""
+    fleet = parse_fleet(fleet_path.read_text(), "fleet")
+    area = build_area(
+        parse_geojson_polygons(area_path.read_text(), "area"), reference_lonlat=fleet.home_lonlat
+    )
+    swept = []
+    for sysid, rows in _truth_rows(out).items():
+        spec = fleet.vehicles[sysid - 1]  # --sim numbers the fleet 1..N in order
+        alt = spec.altitude_or(fleet.altitude_m)
+        run: list[tuple[float, float]] = []
+        for row in [*rows, None]:
+            at_altitude = row is not None and abs(float(row["alt"]) - fleet.home_alt_m - alt) < 3
+            if at_altitude:
+                e, n = area.frame.to_en(float(row["lon"]), float(row["lat"]))
+                run.append((float(e), float(n)))
+            elif len(run) > 1:
+                swept.append(LineString(run).buffer(spec.scan_width_m / 2, cap_style="flat"))
+                run = []
+            else:
+                run = []
+    return unary_union(swept).intersection(area.scan_en).area / area.scan_en.area
+
+
+def _check_acceptance(
+    tmp_path: Path, proc: subprocess.Popen, area: Path, fleet: Path
+) -> tuple[dict, list[dict]]:
+    """The issue's acceptance criteria for a completed ``mission fly --sim --json``; the
+    report and the JSON events."""
+    stdout, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-2000:]
+    out = tmp_path / "out"
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "completed"
+    assert [v["completed"] for v in report["vehicles"]] == [True] * 5
+    assert report["coverage"] >= 0.95  # measured from telemetry
+    assert _truth_coverage(out, area, fleet) >= 0.95  # and from the simulators' ground truth
+    predicted = report["predicted_mission_time_s"]
+    assert abs(report["mission_time_s"] - predicted) <= 0.15 * predicted, report
+    # every vehicle ends landed and disarmed at home (where it took off: a few metres apart)
+    for sysid, rows in _truth_rows(out).items():
+        first, last = rows[0], rows[-1]
+        assert last["armed"] == "0" and float(last["alt"]) < 0.5, sysid
+        dist = _metres(float(last["lat"]), float(last["lon"])) - _metres(
+            float(first["lat"]), float(first["lon"])
+        )
+        assert abs(dist) < 10, (sysid, dist)
+    events = [json.loads(line) for line in stdout.splitlines() if line.startswith("{")]
+    assert events[0]["event"] == "preflight" and events[-1]["event"] == "report"
+    assert any(e["event"] == "state" for e in events)
+    return report, events
 
 
 @pytest.mark.slow
-def test_fly_sim_completes_and_reports(tmp_path: Path) -> None:
-    proc = _fly(tmp_path, "--json")
-    out, err = proc.communicate(timeout=240)
-    assert proc.returncode == 0, err[-2000:]
-    events = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
-    assert events[0]["event"] == "preflight" and events[-1]["event"] == "report"
-    assert any(e["event"] == "state" for e in events)
-
-    report = json.loads((tmp_path / "out" / "report.json").read_text())
-    assert report["status"] == "completed"
-    assert report["coverage"] >= 0.95
-    assert abs(report["mission_time_s"] - report["predicted_mission_time_s"]) <= (
-        0.15 * report["predicted_mission_time_s"]
-    )
-    assert [v["completed"] for v in report["vehicles"]] == [True] * 5
+def test_acceptance_px4_pentagon_five_heterogeneous(tmp_path: Path) -> None:
+    proc = _fly(tmp_path, "--json", area=PENTAGON)
+    _check_acceptance(tmp_path, proc, PENTAGON, FLEET)
     assert (tmp_path / "out" / "heatmap.png").stat().st_size > 1000
-
-    # every vehicle ends landed and disarmed at home (fakevehicle's ground truth)
-    for sysid, row in _last_truth(tmp_path / "out").items():
-        assert row["armed"] == "0", sysid
-        assert float(row["alt"]) < 0.5 and _metres(float(row["lat"]), float(row["lon"])) < 60
-
     # the tlogs are standard: pymavlink reads them back
     tlog = mavutil.mavlink_connection(str(tmp_path / "out" / "tlogs" / "uav1.tlog"))
     kinds = set()
     while (msg := tlog.recv_match()) is not None:
         kinds.add(msg.get_type())
     assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "MISSION_ITEM_INT", "COMMAND_ACK"} <= kinds
+
+
+@pytest.mark.slow
+def test_acceptance_ardupilot_pentagon_with_ten_percent_loss(tmp_path: Path) -> None:
+    """ArduPilot profile (streams off until asked, home at seq 0, MISSION_START), 10 % of the
+    packets lost both ways on every link: it completes, and the retransmissions are counted."""
+    fleet = tmp_path / "fleet_ardupilot.yaml"
+    fleet.write_text(
+        FLEET.read_text().replace("connection:", "autopilot: ardupilot, connection:"),
+        encoding="utf-8",
+    )
+    proc = _fly(tmp_path, "--json", "--sim-loss", "0.1", area=PENTAGON, fleet=fleet)
+    report, events = _check_acceptance(tmp_path, proc, PENTAGON, fleet)
+    assert report["retransmissions"] > 0
+    assert sum(v["retransmissions"] for v in report["vehicles"]) == report["retransmissions"]
+    assert [r["autopilot"] for r in events[0]["rows"]] == ["ardupilot"] * 5
+
+
+def _metres(lat: float, lon: float) -> float:
+    north = (lat - HOME[0]) * 111_132
+    east = (lon - HOME[1]) * 111_132 * math.cos(math.radians(HOME[0]))
+    return math.hypot(north, east)
 
 
 @pytest.mark.slow
@@ -114,7 +176,8 @@ def test_sigint_mid_flight_returns_everyone_and_exits_130(tmp_path: Path) -> Non
     report = json.loads((out / "report.json").read_text())
     assert report["status"] == "interrupted"
     assert not all(v["completed"] for v in report["vehicles"])
-    for sysid, row in _last_truth(out).items():
+    for sysid, rows in _truth_rows(out).items():
+        row = rows[-1]
         assert row["armed"] == "0", sysid
         assert _metres(float(row["lat"]), float(row["lon"])) < 60, sysid
 

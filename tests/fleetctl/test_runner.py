@@ -8,8 +8,10 @@ import json
 from pathlib import Path
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
 from pyproj import Geod
 
+from fleetctl.client.mission import FENCE, download
 from fleetctl.link import MavNetwork
 from fleetctl.live_coverage import measured_coverage
 from fleetctl.preflight import FleetMember, run_preflight
@@ -17,6 +19,7 @@ from fleetctl.runner import fly
 from fleetctl.sim import SimFleet
 from fleetctl.vehicle import Vehicle
 from mission.area import build_area, parse_geojson_polygons
+from mission.geofence import plan_geofence
 from mission.plan import plan
 from mission.recipes import parse_fleet
 
@@ -65,7 +68,26 @@ def test_three_vehicles_fly_a_plan_end_to_end(autopilot: str, tmp_path: Path) ->
             rows = await run_preflight(network, members, by_sysid, timeout_s=15)
             assert all(r.ok for r in rows), [r.problems for r in rows]
             vehicles = {v.vehicle_id: by_sysid[v.sysid] for v in sim.vehicles}
-            return await asyncio.wait_for(fly(the_plan, vehicles, speedup=SPEEDUP), 240)
+            fence = plan_geofence(the_plan)
+            flights = await asyncio.wait_for(
+                fly(the_plan, vehicles, speedup=SPEEDUP, fence=fence), 240
+            )
+            # what each vehicle holds: the fence (enabled) and RTL at its own layer
+            vertices = len(fence.inclusion_en.exterior.coords) - 1
+            for vp in the_plan.vehicles:
+                v = vehicles[vp.vehicle.id]
+                held = await download(v.link, FENCE)
+                assert len(held) == vertices + sum(
+                    len(z.exterior.coords) - 1 for z in fence.exclusions_en
+                )
+                assert held[0].command == mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+                if autopilot == "ardupilot":
+                    assert await v.params.get("FENCE_ENABLE") == 1
+                    assert await v.params.get("FENCE_TYPE") == 4  # polygon, no 300 m circle
+                    assert await v.params.get("RTL_ALT") == vp.vehicle.altitude_m * 100
+                else:
+                    assert await v.params.get("RTL_RETURN_ALT") == vp.vehicle.altitude_m
+            return flights
         finally:
             await network.close()
             await sim.stop()
@@ -83,6 +105,9 @@ def test_three_vehicles_fly_a_plan_end_to_end(autopilot: str, tmp_path: Path) ->
         )
         assert dist < 60, f"{f.vehicle_id} ended {dist:.0f} m from home"
         assert abs(f.track[-1][3]) < 0.5
+        # each vehicle flew its own layer (3 m apart) and returned in it: no RTL climb above
+        assert f.altitude_m == vp.vehicle.altitude_m == 40.0 + 3.0 * the_plan.vehicles.index(vp)
+        assert max(p[3] for p in f.track) < f.altitude_m + 1.0
         # the vehicle's own clock: the flight took about what the plan predicted (scan + return;
         # the stacks' RTL climbs and slow final descents make it longer)
         predicted = vp.scan_end_s + vp.return_s

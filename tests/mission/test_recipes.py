@@ -341,3 +341,39 @@ def test_any_value_anywhere_parses_or_gives_one_line_fleet_error(
         parse_fleet(yaml.safe_dump(d), "f.yaml")
     except FleetConfigError as exc:
         assert "\n" not in str(exc) and str(exc).startswith("f.yaml: ")
+
+
+def test_vehicles_behind_a_router_share_a_connection_with_distinct_sysids() -> None:
+    d = data()
+    d["vehicles"] = [
+        dict(d["vehicles"][0], id="a", connection="udpin://0.0.0.0:14550", sysid=1),
+        dict(d["vehicles"][0], id="b", connection="udpin://0.0.0.0:14550", sysid=2),
+    ]
+    fleet = parse_fleet(dump(d), "f.yaml")
+    assert [v.sysid for v in fleet.vehicles] == [1, 2]
+    d["vehicles"][1]["sysid"] = 1
+    msg = error_of(dump(d))
+    assert "vehicles[1].sysid = 1 is already used by vehicles[0]" in msg
+    del d["vehicles"][1]["sysid"]
+    assert "or a sysid to each vehicle sharing one" in error_of(dump(d))
+    d["vehicles"][1]["sysid"] = 2.5
+    assert "vehicles[1].sysid = 2.5 is not a whole number" in error_of(dump(d))
+    d["vehicles"][1]["sysid"] = 251
+    assert "outside the allowed range 1..250" in error_of(dump(d))
+
+
+def test_altitude_layers_stagger_vehicles_in_fleet_order() -> None:
+    d = data()
+    d["vehicles"] = [
+        dict(d["vehicles"][0], id=f"v{i}", connection=f"udpin://0.0.0.0:{14541 + i}")
+        for i in range(7)
+    ]
+    d["altitude_step_m"] = 4
+    d["altitude_layers"] = 3
+    fleet = parse_fleet(dump(d), "f.yaml")
+    base = d["altitude_m"]
+    assert [v.altitude_m for v in fleet.vehicles] == [base + 4 * (i % 3) for i in range(7)]
+    d["altitude_layers"] = 0
+    assert "altitude_layers = 0 is outside the allowed range 1..50" in error_of(dump(d))
+    d["altitude_layers"], d["altitude_step_m"], d["altitude_m"] = 50, 50, 400
+    assert "top layer" in error_of(dump(d))
