@@ -13,7 +13,16 @@ several vehicles naming the same connection string share it. Each datagram is de
 own (a truncated or garbled frame never spoils the next). The network sends a GCS HEARTBEAT at
 1 Hz to every vehicle it knows (ArduPilot's GCS failsafe needs it) and tracks per vehicle: last
 HEARTBEAT, autopilot and vehicle type, packets received and lost (from MAVLink sequence
-numbers), and when it last heard anything. Nothing here blocks the event loop.
+numbers), when it last heard anything, and the round-trip time. Nothing here blocks the event
+loop.
+
+Round trip: every ``TIMESYNC_INTERVAL_S`` (every heartbeat tick while a vehicle has no sample
+yet) the network sends one TIMESYNC request (``tc1=0``, ``ts1`` = its monotonic clock in ns) per
+destination, like the heartbeat: vehicles behind one router all answer the same request. A
+reply (``tc1`` = the vehicle's clock, ``ts1`` echoed) whose ``ts1`` is one of our recent
+requests gives ``now - ts1``; ``VehicleLink.rtt_s`` is an exponentially weighted average of
+those samples. Replies to other ground stations (unknown ``ts1``), duplicated replies and
+vehicle-initiated requests (ArduPilot's, ``tc1=0``) are ignored.
 
 Wall times are ``time.monotonic()`` seconds.
 """
@@ -38,6 +47,7 @@ __all__ = [
     "GCS_COMPID",
     "GCS_SYSID",
     "HEARTBEAT_TIMEOUT_S",
+    "TIMESYNC_INTERVAL_S",
     "ConnectionUrl",
     "LinkError",
     "LinkTimeout",
@@ -49,6 +59,9 @@ GCS_SYSID = 255
 GCS_COMPID = mav.MAV_COMP_ID_MISSIONPLANNER  # 190
 HEARTBEAT_INTERVAL_S = 1.0
 HEARTBEAT_TIMEOUT_S = 5.0  # a vehicle silent (any message) this long counts as lost
+TIMESYNC_INTERVAL_S = 5.0  # one round-trip probe per destination this often (MAVSDK: 5 s)
+TIMESYNC_REPLY_TIMEOUT_S = 5.0  # a TIMESYNC reply later than this is not counted
+RTT_SMOOTHING = 0.25  # weight of a new round-trip sample in the moving average
 _ANY = "*"
 _RECEIVE_BUFFER_BYTES = 4 << 20
 
@@ -169,7 +182,10 @@ class VehicleLink:
         self.last_handler_error = ""
         self.tlog: BinaryIO | None = None
         self.latest: dict[str, Any] = {}
+        self.rtt_s: float | None = None  # smoothed TIMESYNC round trip (wall s), None: unmeasured
+        self.rtt_samples = 0
         self._last_seq: dict[int, int] = {}
+        self._timesync_ts1 = 0  # ts1 (ns) of the newest reply counted
         self._handlers: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
 
     # ------------------------------------------------------------------------------ state
@@ -266,6 +282,18 @@ class VehicleLink:
             for unsubscribe in unsubscribers:
                 unsubscribe()
 
+    def _timesync_reply(self, ts1: int) -> None:
+        """Count a TIMESYNC reply echoing ``ts1`` (ns, our monotonic clock) if we sent it."""
+        if ts1 <= self._timesync_ts1 or ts1 not in self.network._timesync_sent:
+            return  # a duplicate, an older reply overtaken, or another station's request
+        self._timesync_ts1 = ts1
+        sample = max(time.monotonic_ns() - ts1, 0) / 1e9
+        if self.rtt_s is None:
+            self.rtt_s = sample
+        else:
+            self.rtt_s += RTT_SMOOTHING * (sample - self.rtt_s)
+        self.rtt_samples += 1
+
     def _receive(self, msg: Any, endpoint: _Endpoint, addr: tuple[str, int]) -> None:
         now = time.monotonic()
         self.endpoint = endpoint
@@ -287,6 +315,8 @@ class VehicleLink:
         if msg_type == "HEARTBEAT" and comp == self.compid:
             self.heartbeat = msg
             self.last_heartbeat_wall = now
+        elif msg_type == "TIMESYNC" and msg.tc1 != 0:
+            self._timesync_reply(msg.ts1)
         self.latest[msg_type] = msg
         self._log(msg)
         for handler in (*self._handlers.get(msg_type, ()), *self._handlers.get(_ANY, ())):
@@ -307,6 +337,9 @@ class MavNetwork:
         self.vehicles: dict[int, VehicleLink] = {}
         self.on_new_vehicle: Callable[[VehicleLink], None] | None = None
         self._heartbeat_task: asyncio.Task | None = None
+        self._timesync_sent: dict[int, float] = {}  # ts1 (ns) of each recent request -> sent (s)
+        self._timesync_last: dict[tuple[ConnectionUrl, tuple[str, int] | None], float] = {}
+        self._last_ts1 = 0
 
     async def open(self, connection: str | ConnectionUrl) -> ConnectionUrl:
         """Open (or reuse) the endpoint for a connection string."""
@@ -356,12 +389,18 @@ class MavNetwork:
             self.on_new_vehicle(link)
 
     async def _heartbeats(self) -> None:
-        """1 Hz GCS HEARTBEAT, once per destination (vehicles behind one router share one)."""
+        """1 Hz GCS HEARTBEAT, once per destination (vehicles behind one router share one),
+        and the TIMESYNC round-trip probes."""
         while True:
             destinations: set[tuple[ConnectionUrl, tuple[str, int] | None]] = set()
+            unmeasured: set[tuple[ConnectionUrl, tuple[str, int] | None]] = set()
             for link in self.vehicles.values():
                 if link.endpoint is not None:
-                    destinations.add((link.endpoint.url, link.addr))
+                    destination = (link.endpoint.url, link.addr)
+                    destinations.add(destination)
+                    if link.rtt_s is None:
+                        unmeasured.add(destination)
+            vehicle_destinations = set(destinations)
             for url, endpoint in self.endpoints.items():
                 if endpoint.fixed_peer is not None:  # udpout: a listening vehicle learns us
                     destinations.add((url, None))
@@ -374,7 +413,34 @@ class MavNetwork:
                         ),
                         addr,
                     )
+            self._probe_round_trips(vehicle_destinations, unmeasured)
             await asyncio.sleep(HEARTBEAT_INTERVAL_S)
+
+    def _probe_round_trips(
+        self,
+        destinations: set[tuple[ConnectionUrl, tuple[str, int] | None]],
+        unmeasured: set[tuple[ConnectionUrl, tuple[str, int] | None]],
+    ) -> None:
+        """One TIMESYNC request to each destination that is due: every
+        ``TIMESYNC_INTERVAL_S``, or now if a vehicle behind it has no round trip yet."""
+        now = time.monotonic()
+        for ts1, sent in list(self._timesync_sent.items()):
+            if now - sent > TIMESYNC_REPLY_TIMEOUT_S:
+                del self._timesync_sent[ts1]
+        for destination in list(self._timesync_last):
+            if destination not in destinations:
+                del self._timesync_last[destination]
+        for destination in destinations:
+            last = self._timesync_last.get(destination)
+            due = last is None or now - last >= TIMESYNC_INTERVAL_S
+            url, addr = destination
+            endpoint = self.endpoints.get(url)
+            if endpoint is None or not (due or destination in unmeasured):
+                continue
+            ts1 = self._last_ts1 = max(time.monotonic_ns(), self._last_ts1 + 1)  # unique
+            if endpoint.send(endpoint.codec.timesync_encode(0, ts1), addr):
+                self._timesync_sent[ts1] = ts1 / 1e9
+                self._timesync_last[destination] = now
 
     async def wait_for_vehicles(self, sysids: Iterable[int], timeout_s: float) -> set[int]:
         """Wait until every sysid sent a HEARTBEAT; returns those still missing after timeout."""

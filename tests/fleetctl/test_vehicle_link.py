@@ -163,3 +163,36 @@ def test_bad_connection_strings_are_one_line_errors(text: str) -> None:
     with pytest.raises(LinkError) as err:
         asyncio.run(run())
     assert "\n" not in str(err.value) and "connection" in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "latency_ms", "low_s", "high_s"),
+    [
+        ("px4", 0.0, 0.0, 0.05),
+        # fakevehicle delays both directions (fakevehicle/impair.py): 100 ms each way
+        ("ardupilot", 100.0, 0.18, 0.30),
+    ],
+)
+def test_round_trip_from_timesync(
+    autopilot: str, latency_ms: float, low_s: float, high_s: float
+) -> None:
+    # two vehicles behind one port: one TIMESYNC request per destination, both answer it
+    proc, port = _fake("--autopilot", autopilot, "--latency-ms", str(latency_ms), count=2)
+
+    async def run() -> dict[int, float | None]:
+        network, _ = await _connect(port, {1, 2})
+        try:
+            links = [network.vehicles[1], network.vehicles[2]]
+            async with asyncio.timeout(5.0):
+                while any(link.rtt_s is None for link in links):
+                    await asyncio.sleep(0.05)
+            return {link.sysid: link.rtt_s for link in links}
+        finally:
+            await network.close()
+
+    try:
+        rtts = asyncio.run(run())
+    finally:
+        proc.stop()
+    for sysid, rtt in rtts.items():
+        assert rtt is not None and low_s < rtt < high_s, (sysid, rtt)
