@@ -25,6 +25,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from fleetctl.connect import attach_links
 from fleetctl.export import vehicle_file_stem
 from fleetctl.heatmap import render_heatmap
 from fleetctl.link import LinkError, MavNetwork
@@ -40,7 +41,6 @@ __all__ = ["EXIT_INTERRUPTED", "EXIT_PREFLIGHT", "fly_mission"]
 EXIT_PREFLIGHT = 3
 EXIT_FAILED = 4
 EXIT_INTERRUPTED = 130
-_CONNECT_TIMEOUT_S = 20.0
 
 
 def _preflight_table(rows: list[PreflightRow]) -> Table:
@@ -132,22 +132,6 @@ def _write_report(
     return report
 
 
-async def _attach_links(network: MavNetwork, connections: list[tuple[str, str]]) -> dict[str, int]:
-    """Open every connection and map vehicle id -> the system id heard on it."""
-    urls = {}
-    for vehicle_id, connection in connections:
-        urls[vehicle_id] = await network.open(connection)
-    deadline = time.monotonic() + _CONNECT_TIMEOUT_S
-    sysids: dict[str, int] = {}
-    while len(sysids) < len(urls) and time.monotonic() < deadline:
-        for vehicle_id, url in urls.items():
-            for link in network.vehicles.values():
-                if link.endpoint is not None and link.endpoint.url == url and link.heartbeat:
-                    sysids.setdefault(vehicle_id, link.sysid)
-        await asyncio.sleep(0.1)
-    return sysids
-
-
 async def fly_mission(
     plan: Plan,
     out: Path,
@@ -186,7 +170,7 @@ async def fly_mission(
             connections = [(v.vehicle_id, v.connection) for v in sim_fleet.vehicles]
         else:
             connections = [(v.id, v.connection) for v in fleet.vehicles]
-        sysids = await _attach_links(network, connections)
+        sysids = await attach_links(network, connections)
         for vehicle_id, sysid in sysids.items():
             network.vehicles[sysid].open_tlog(
                 out / "tlogs" / f"{vehicle_file_stem(vehicle_id)}.tlog"

@@ -6,6 +6,8 @@ set; the autopilot's own pre-arm checks pass (SYS_STATUS PREARM_CHECK); battery 
 planned flight plus a reserve. ``run_preflight`` waits up to ``timeout_s`` (wall seconds) for the
 fleet to become ready and returns one ``PreflightRow`` per vehicle; the mission flies only if
 every row is ``ok``. Problems are the operator's words: what is missing, on which vehicle.
+``vehicle_problems`` is the per-vehicle check, shared with ``fleet status`` (which has no
+planned flight, so only a battery below the reserve counts there).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from fleetctl.link import MavNetwork
 from fleetctl.vehicle import Vehicle
 
-__all__ = ["BATTERY_RESERVE", "FleetMember", "PreflightRow", "run_preflight"]
+__all__ = ["BATTERY_RESERVE", "FleetMember", "PreflightRow", "run_preflight", "vehicle_problems"]
 
 BATTERY_RESERVE = 0.20  # fraction of a full battery kept on landing
 
@@ -60,12 +62,21 @@ def _needed_pct(member: FleetMember) -> float:
     return 100.0 * (member.flight_time_s / member.endurance_s + BATTERY_RESERVE)
 
 
-def _problems(member: FleetMember, vehicle: Vehicle | None, sources: int) -> list[str]:
+def vehicle_problems(
+    sysid: int, vehicle: Vehicle | None, sources: int, battery_needed_pct: float | None
+) -> list[str]:
+    """What keeps one vehicle from flying, in the operator's words (empty: ready).
+
+    ``sources``: addresses that sent its system id recently (more than one: a duplicate id).
+    ``battery_needed_pct``: battery (percent of full) its planned flight needs including the
+    reserve; None when there is no planned flight (``fleet status``): then only a battery
+    below ``BATTERY_RESERVE`` counts.
+    """
     if vehicle is None:
         return ["no heartbeat (not connected)"]
     problems = []
     if sources > 1:
-        problems.append(f"system id {member.sysid} answers from {sources} addresses (duplicate id)")
+        problems.append(f"system id {sysid} answers from {sources} addresses (duplicate id)")
     s = vehicle.state
     if s.gps_fix_type < mav.GPS_FIX_TYPE_3D_FIX or not s.global_position_ok:
         problems.append(f"no GPS fix (fix type {s.gps_fix_type}, {s.satellites} satellites)")
@@ -74,15 +85,24 @@ def _problems(member: FleetMember, vehicle: Vehicle | None, sources: int) -> lis
     if not s.prearm_ok:
         reason = next(reversed(s.warnings), "") if s.warnings else ""
         problems.append("pre-arm checks failing" + (f": {reason}" if reason else ""))
-    needed = _needed_pct(member)
     if math.isnan(s.battery_remaining_pct):
         problems.append("battery level unknown")
-    elif s.battery_remaining_pct < needed:
+    elif battery_needed_pct is None:
+        if s.battery_remaining_pct < 100.0 * BATTERY_RESERVE:
+            problems.append(
+                f"battery {s.battery_remaining_pct:.0f} % is below the {BATTERY_RESERVE:.0%} "
+                "reserve"
+            )
+    elif s.battery_remaining_pct < battery_needed_pct:
         problems.append(
-            f"battery {s.battery_remaining_pct:.0f} % < {needed:.0f} % needed for the route "
-            f"plus {BATTERY_RESERVE:.0%} reserve"
+            f"battery {s.battery_remaining_pct:.0f} % < {battery_needed_pct:.0f} % needed for "
+            f"the route plus {BATTERY_RESERVE:.0%} reserve"
         )
     return problems
+
+
+def _problems(member: FleetMember, vehicle: Vehicle | None, sources: int) -> list[str]:
+    return vehicle_problems(member.sysid, vehicle, sources, _needed_pct(member))
 
 
 async def run_preflight(
