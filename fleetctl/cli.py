@@ -1,8 +1,8 @@
 """The operator's command line: ``fleetctl <group> <command>``.
 
-Command groups are typer apps mounted on ``app``: ``mission`` (``plan`` now; ``fly``,
-``optimize``, ``watch`` and ``cmd`` later) and, later, ``fleet`` (``status``, ``keys``) — a new
-group is one more ``typer.Typer()`` added with ``app.add_typer``.
+Command groups are typer apps mounted on ``app``: ``mission`` (``plan`` and ``fly`` now;
+``optimize``, ``watch`` and ``cmd`` later) and ``fleet`` (``status`` now, ``keys`` later) — a
+new group is one more ``typer.Typer()`` added with ``app.add_typer``.
 
 Errors the operator can fix (a ``mission.errors.MissionError``, or an ``OSError`` on an input
 or output path) are printed as ONE line ``error: ...`` on stderr with exit status 2, never a
@@ -27,7 +27,7 @@ import typer
 if TYPE_CHECKING:
     from mission.model import Plan
 
-__all__ = ["EXIT_ERROR", "Split", "Strategy", "app", "main", "mission_app"]
+__all__ = ["EXIT_ERROR", "Split", "Strategy", "app", "fleet_app", "main", "mission_app"]
 
 EXIT_ERROR = 2
 """Exit status of every operator-fixable error (the same as typer's usage errors)."""
@@ -62,6 +62,12 @@ mission_app = typer.Typer(
     no_args_is_help=True,
 )
 app.add_typer(mission_app, name="mission")
+
+fleet_app = typer.Typer(
+    help="Look at the fleet's vehicles.",
+    no_args_is_help=True,
+)
+app.add_typer(fleet_app, name="fleet")
 
 
 # ------------------------------------------------------------------------------------ helpers
@@ -343,6 +349,79 @@ def mission_fly(
         )
     )
     raise typer.Exit(code)
+
+
+# ------------------------------------------------------------------------------ fleet status
+
+
+@fleet_app.command("status")
+def fleet_status(
+    fleet: Annotated[
+        Path, typer.Option("--fleet", help="Fleet YAML: home, altitude, recipes, vehicles.")
+    ],
+    sim: Annotated[
+        bool,
+        typer.Option(
+            "--sim/--no-sim",
+            help="Start the bundled fakevehicle simulators instead of the fleet's connections.",
+        ),
+    ] = False,
+    timeout: Annotated[
+        float,
+        typer.Option(
+            "--timeout",
+            metavar="S",
+            help="Wall seconds to wait for heartbeats and telemetry (after --sim starts).",
+        ),
+    ] = 10.0,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object instead of the table.")
+    ] = False,
+) -> None:
+    """Connect to every vehicle of the fleet and show its state and whether it is ready.
+
+    Exit status 0 if every vehicle answered and is ready, 3 if some are not, 2 on bad input.
+    """
+    if not (math.isfinite(timeout) and 0.0 < timeout <= 600.0):
+        _fail(f"--timeout {timeout}: must be in (0, 600] seconds")
+    from mission.errors import MissionError
+    from mission.recipes import parse_fleet
+
+    try:
+        parsed = parse_fleet(_read_text(fleet, "fleet"), str(fleet))
+    except (MissionError, _Failure) as exc:
+        _fail(str(exc))
+
+    import asyncio
+
+    from fleetctl.link import LinkError
+    from fleetctl.sim import SimError
+    from fleetctl.status import (
+        EXIT_NOT_READY,
+        StatusInterrupted,
+        collect_status,
+        status_json,
+        status_table,
+    )
+
+    try:
+        rows = asyncio.run(collect_status(parsed, sim=sim, timeout_s=timeout))
+    except (LinkError, SimError) as exc:
+        _fail(str(exc))
+    except StatusInterrupted as exc:
+        typer.echo(str(exc), err=True)
+        raise typer.Exit(130) from None
+    if as_json:
+        typer.echo(json.dumps(status_json(rows, str(fleet), sim), allow_nan=False))
+    else:
+        from rich.console import Console
+
+        title = f"fleet status: {fleet}" + (" (simulated)" if sim else "")
+        console = Console(highlight=False)
+        if not console.is_terminal:  # piped or logged: no terminal width to fit into
+            console.width = max(console.width, 200)
+        console.print(status_table(rows, title))
+    raise typer.Exit(0 if all(r.ready for r in rows) else EXIT_NOT_READY)
 
 
 def _plan_and_write(
