@@ -26,9 +26,10 @@ from rich.live import Live
 from rich.table import Table
 
 from fleetctl.autopilots.base import LAND, RTL
+from fleetctl.connect import attach_links
 from fleetctl.export import vehicle_file_stem
 from fleetctl.heatmap import render_heatmap
-from fleetctl.link import ConnectionUrl, LinkError, MavNetwork
+from fleetctl.link import LinkError, MavNetwork
 from fleetctl.live_coverage import measured_coverage
 from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
 from fleetctl.prompt import ask
@@ -43,7 +44,6 @@ __all__ = ["EXIT_INTERRUPTED", "EXIT_PREFLIGHT", "fly_mission"]
 EXIT_PREFLIGHT = 3
 EXIT_FAILED = 4
 EXIT_INTERRUPTED = 130
-_CONNECT_TIMEOUT_S = 20.0
 
 
 def _preflight_table(rows: list[PreflightRow]) -> Table:
@@ -139,35 +139,6 @@ def _write_report(
     (out / "report.json").write_text(json.dumps(report, indent=2), encoding="utf-8")
     render_heatmap(dataclasses.replace(plan, coverage=measured), out / "heatmap.png")
     return report
-
-
-async def _attach_links(
-    network: MavNetwork, connections: list[tuple[str, str, int | None]]
-) -> dict[str, int]:
-    """Open every connection (once, when vehicles share one behind a router) and map vehicle
-    id -> the system id heard on it: the configured one, else the first heard there."""
-    opened: dict[str, ConnectionUrl] = {}
-    urls: dict[str, ConnectionUrl] = {}
-    wanted: dict[str, int | None] = {}
-    for vehicle_id, connection, sysid in connections:
-        if connection not in opened:
-            opened[connection] = await network.open(connection)
-        urls[vehicle_id] = opened[connection]
-        wanted[vehicle_id] = sysid
-    deadline = time.monotonic() + _CONNECT_TIMEOUT_S
-    sysids: dict[str, int] = {}
-    while len(sysids) < len(urls) and time.monotonic() < deadline:
-        for vehicle_id, url in urls.items():
-            if vehicle_id in sysids:
-                continue
-            want = wanted[vehicle_id]
-            for link in network.vehicles.values():
-                on_url = link.endpoint is not None and link.endpoint.url == url
-                if on_url and link.heartbeat and want in (None, link.sysid):
-                    sysids[vehicle_id] = link.sysid
-                    break
-        await asyncio.sleep(0.1)
-    return sysids
 
 
 class _Operator:
@@ -315,7 +286,7 @@ async def fly_mission(
             connections = [(v.vehicle_id, v.connection, v.sysid) for v in sim_fleet.vehicles]
         else:
             connections = [(v.id, v.connection, v.sysid) for v in fleet.vehicles]
-        sysids = await _attach_links(network, connections)
+        sysids = await attach_links(network, connections)
         for vehicle_id, sysid in sysids.items():
             network.vehicles[sysid].open_tlog(
                 out / "tlogs" / f"{vehicle_file_stem(vehicle_id)}.tlog"
