@@ -20,7 +20,7 @@ does not go through fleetctl's telemetry, runner or ``live_coverage`` at all:
 
 - truth track = each vehicle's rows from its first to its last armed row, projected into the
   plan's local frame; a segment between two consecutive rows "scans" when both rows are at
-  mission altitude (|alt − home alt − altitude_m| ≤ 2 m);
+  mission altitude, its own altitude layer (|alt − home alt − layer altitude| ≤ 2 m);
 - truth coverage (at alt) = the planner's raster evaluator (``mission.coverage.
   evaluate_coverage``, the plan's cell size) over those segments with each vehicle's scan width:
   the camera counts whenever the vehicle is at mission altitude, transits included;
@@ -53,7 +53,7 @@ GPS, home, pre-arm and battery. Two windows follow, each after a 2 s settle:
   upload, verify, arm and start happen before the window, which opens once every vehicle is in
   the air (2 s later; at 1× they are climbing to 40 m and starting the transit to the area
   during it); the runner records tracks and polls its waits, and the bench redraws the
-  CLI's live table (``fleetctl.fly._live_table``, rendered to /dev/null) and builds the
+  CLI's live table (``fleetctl.fly._live_view``, rendered to /dev/null) and builds the
   ``--json`` state event (``fleetctl.fly._state_event``) twice a second, as ``mission fly``
   does; "view" is the CPU of that part alone. Afterwards the flight is cancelled (the runner
   sends everyone RTL) and the simulators are stopped.
@@ -122,7 +122,7 @@ from rich.table import Table
 
 from fakevehicle.autopilots.px4 import Px4Profile
 from fleetctl.connect import attach_links
-from fleetctl.fly import _live_table, _state_event
+from fleetctl.fly import _live_view, _state_event
 from fleetctl.link import LinkError, MavNetwork
 from fleetctl.preflight import FleetMember, run_preflight
 from fleetctl.runner import fly
@@ -318,7 +318,8 @@ def truth_routes(plan_: Plan, truth: dict[int, np.ndarray], scan_legs_only: bool
         t = rows[:, 0]
         east, north = plan_.area.frame.to_en(rows[:, 2], rows[:, 1])
         points = np.column_stack([np.ravel(east), np.ravel(north)])
-        at_alt = np.abs(rows[:, 3] - fleet.home_alt_m - fleet.altitude_m) <= ALT_TOLERANCE_M
+        altitude_m = spec.altitude_or(fleet.altitude_m)  # the vehicle's own layer
+        at_alt = np.abs(rows[:, 3] - fleet.home_alt_m - altitude_m) <= ALT_TOLERANCE_M
         scanning = at_alt[:-1] & at_alt[1:]
         if scan_legs_only:
             vp = by_id[spec.id]
@@ -574,7 +575,7 @@ async def cpu_case(
         async def view() -> None:  # what ``mission fly --json`` does twice a second
             while True:
                 c0 = self_cpu_s()
-                view_console.print(_live_table(plan_n, vehicles, started))
+                view_console.print(_live_view(plan_n, vehicles, {}, started, 1.0, None, 0.95))
                 json.dumps(
                     {"event": "state", "vehicles": {k: _state_event(v) for k, v in
                                                     vehicles.items()}},

@@ -21,8 +21,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from rich.console import Console
+from rich.console import Console, Group
 from rich.live import Live
+from rich.progress_bar import ProgressBar
 from rich.table import Table
 
 from fleetctl.autopilots.base import LAND, RTL
@@ -33,7 +34,7 @@ from fleetctl.link import LinkError, MavNetwork
 from fleetctl.live_coverage import measured_coverage
 from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
 from fleetctl.prompt import ask
-from fleetctl.runner import ArmRefused, FlightControl, VehicleFlight, fly
+from fleetctl.runner import ArmRefused, FlightControl, VehicleFlight, fly, remaining_scan_s
 from fleetctl.sim import SimError, SimFleet
 from fleetctl.vehicle import Vehicle
 from mission.geofence import plan_geofence
@@ -44,6 +45,7 @@ __all__ = ["EXIT_INTERRUPTED", "EXIT_PREFLIGHT", "fly_mission"]
 EXIT_PREFLIGHT = 3
 EXIT_FAILED = 4
 EXIT_INTERRUPTED = 130
+_COVERAGE_EVERY_S = 3.0  # wall seconds between live coverage measurements
 
 
 def _preflight_table(rows: list[PreflightRow]) -> Table:
@@ -63,33 +65,73 @@ def _preflight_table(rows: list[PreflightRow]) -> Table:
     return table
 
 
-def _live_table(plan: Plan, vehicles: dict[str, Vehicle], started: float) -> Table:
-    table = Table(title=f"mission fly · {time.monotonic() - started:.0f} s")
+def _fmt_eta(seconds: float) -> str:
+    minutes, secs = divmod(max(round(seconds), 0), 60)
+    return f"{minutes} min {secs:02d} s" if minutes else f"{secs} s"
+
+
+def _live_view(
+    plan: Plan,
+    vehicles: dict[str, Vehicle],
+    records: dict[str, VehicleFlight],
+    started: float,
+    speedup: float,
+    coverage: float | None,
+    target: float,
+) -> Group:
+    """The live view: measured coverage against the target with the ETA of the scan (from
+    each vehicle's progress along its planned route), then one row per vehicle."""
+    remaining = {
+        vp.vehicle.id: (
+            remaining_scan_s(vp, records[vp.vehicle.id], vehicles[vp.vehicle.id].state.mission_seq)
+            if vp.vehicle.id in records
+            else vp.scan_end_s
+        )
+        for vp in plan.vehicles
+    }
+    eta_s = max(remaining.values(), default=0.0)
+    eta = f"scan done in {_fmt_eta(eta_s)} (vehicle time)"
+    if speedup != 1.0:
+        eta += f", {_fmt_eta(eta_s / speedup)} wall"
+    cov = 0.0 if coverage is None else coverage
+    header = Table.grid(padding=(0, 1))
+    header.add_row(
+        f"mission fly · {time.monotonic() - started:.0f} s · coverage",
+        ProgressBar(total=1.0, completed=min(cov / max(target, 1e-9), 1.0), width=30),
+        f"{cov:.1%} of {target:.0%}" + ("" if coverage is not None else " (measuring)"),
+        f"· {eta}",
+    )
+    table = Table()
     for col in (
         "vehicle",
         "mode",
         "armed",
         "battery",
         "progress",
+        "scan left",
         "alt m",
         "link loss",
+        "rtt ms",
         "last warning",
     ):
         table.add_column(col)
     for vp in plan.vehicles:
         v = vehicles[vp.vehicle.id]
         s = v.state
+        rtt = v.link.rtt_s
         table.add_row(
             vp.vehicle.id,
             s.mode,
             "yes" if s.armed else "no",
             "-" if math.isnan(s.battery_remaining_pct) else f"{s.battery_remaining_pct:.0f} %",
             f"{len(s.reached)}/{max(s.mission_total, 0)}",
+            _fmt_eta(remaining[vp.vehicle.id]),
             "-" if math.isnan(s.rel_alt_m) else f"{s.rel_alt_m:.0f}",
             f"{v.link.loss_fraction():.0%}",
+            "-" if rtt is None else f"{rtt * 1000:.0f}",
             s.warnings[-1] if s.warnings else "",
         )
-    return table
+    return Group(header, table)
 
 
 def _vehicle_report(flight: VehicleFlight, vp: Any) -> dict[str, Any]:
@@ -101,6 +143,7 @@ def _vehicle_report(flight: VehicleFlight, vp: Any) -> dict[str, Any]:
         "sysid": flight.sysid,
         "completed": flight.completed,
         "items": flight.items,
+        "items_reached": flight.reached,
         "distance_m": round(flight.distance_m, 1),
         "flight_time_s": None
         if math.isnan(flight.flight_time_s)
@@ -137,7 +180,11 @@ def _write_report(
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=2), encoding="utf-8")
-    render_heatmap(dataclasses.replace(plan, coverage=measured), out / "heatmap.png")
+    render_heatmap(
+        dataclasses.replace(plan, coverage=measured),
+        out / "heatmap.png",
+        measured_time_s=measured.time_to_target_s,
+    )
     return report
 
 
@@ -207,13 +254,31 @@ async def _monitor(
     flight_task: asyncio.Task,
     plan: Plan,
     vehicles: dict[str, Vehicle],
+    records: dict[str, VehicleFlight],
+    speedup: float,
+    target: float,
     console: Console,
     operator: _Operator,
     emit: Callable[[dict[str, Any]], None] | None,
 ) -> None:
-    """The live view until the flight task ends; asks the operator after a first Ctrl-C."""
+    """The live view until the flight task ends; asks the operator after a first Ctrl-C.
+    Coverage is measured from the tracks so far every few seconds, in a worker thread."""
     started = time.monotonic()
-    live = Live(_live_table(plan, vehicles, started), console=console, refresh_per_second=2)
+    coverage: float | None = None
+
+    async def measure() -> None:
+        nonlocal coverage
+        while True:
+            flights = [records[vp.vehicle.id] for vp in plan.vehicles if vp.vehicle.id in records]
+            report = await asyncio.to_thread(measured_coverage, plan, flights, target)
+            coverage = report.coverage
+            await asyncio.sleep(_COVERAGE_EVERY_S)
+
+    def view() -> Group:
+        return _live_view(plan, vehicles, records, started, speedup, coverage, target)
+
+    measuring = asyncio.create_task(measure())
+    live = Live(view(), console=console, refresh_per_second=2)
     live.start()
     try:
         while not flight_task.done():
@@ -228,15 +293,17 @@ async def _monitor(
                     prompt.cancel()
                     console.print()
                 live.start()
-            live.update(_live_table(plan, vehicles, started))
+            live.update(view())
             if emit:
                 emit(
                     {
                         "event": "state",
+                        "coverage": None if coverage is None else round(coverage, 4),
                         "vehicles": {k: _state_event(v) for k, v in vehicles.items()},
                     }
                 )
     finally:
+        measuring.cancel()
         live.stop()
 
 
@@ -319,7 +386,17 @@ async def fly_mission(
             operator.flight_task = asyncio.create_task(
                 fly(plan, flying, speedup=speedup, records=records, control=control, fence=fence)
             )
-            await _monitor(operator.flight_task, plan, flying, console, operator, emit)
+            await _monitor(
+                operator.flight_task,
+                plan,
+                flying,
+                records,
+                speedup,
+                target_coverage,
+                console,
+                operator,
+                emit,
+            )
             if operator.flight_task.cancelled():
                 break
             try:

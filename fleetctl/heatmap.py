@@ -103,9 +103,10 @@ def _fmt_duration(seconds: float) -> str:
     return f"{seconds:.0f} s ({m}:{s:02d})"
 
 
-def render_heatmap(plan: Plan, path: Path) -> None:
+def render_heatmap(plan: Plan, path: Path, measured_time_s: float | None = None) -> None:
     """Draw the plan's pass-count heatmap with subregions, no-fly zones, routes and home into
-    a PNG at ``path``."""
+    a PNG at ``path``. With ``measured_time_s`` (after a flight, ``plan.coverage`` holding the
+    measured pass counts) the title gives the measured time next to the predicted one."""
     cov = plan.coverage
     counts = np.asarray(cov.pass_count).astype(np.int64, copy=False)
     inside = np.asarray(cov.inside, dtype=bool)
@@ -239,11 +240,18 @@ def render_heatmap(plan: Plan, path: Path) -> None:
     ax.autoscale_view()
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    ax.set_title(
-        f"strategy {plan.strategy} · coverage {100.0 * cov.coverage:.2f} % · "
-        f"predicted mission time {_fmt_duration(plan.predicted_mission_time_s)}",
-        fontsize=11,
-    )
+    predicted = _fmt_duration(plan.predicted_mission_time_s)
+    if measured_time_s is None:
+        title = (
+            f"strategy {plan.strategy} · coverage {100.0 * cov.coverage:.2f} % · "
+            f"predicted mission time {predicted}"
+        )
+    else:
+        title = (
+            f"flown · measured coverage {100.0 * cov.coverage:.2f} % · mission time "
+            f"{_fmt_duration(measured_time_s)} (predicted {predicted})"
+        )
+    ax.set_title(title, fontsize=11)
     ax.grid(True, linewidth=0.3, alpha=0.5, zorder=0)
 
     # Below the axes: never hides the map, and "best" placement is slow with long routes.

@@ -45,13 +45,23 @@ from fleetctl.client.mission import (
     with_home_seq0,
 )
 from fleetctl.client.params import ParamError
+from fleetctl.client.telemetry import VehicleState
 from fleetctl.link import LinkTimeout
 from fleetctl.mission_items import MissionItem, build_mission_items
 from fleetctl.vehicle import Vehicle
 from mission.geofence import Geofence
 from mission.model import Plan, VehiclePlan
 
-__all__ = ["ArmRefused", "FlightControl", "FlightError", "VehicleFlight", "fly"]
+__all__ = [
+    "ArmRefused",
+    "FlightControl",
+    "FlightError",
+    "VehicleFlight",
+    "fly",
+    "remaining_scan_s",
+    "scanning_seqs",
+    "waypoint_points",
+]
 
 _GEOD = Geod(ellps="WGS84")
 _WALL_MARGIN_S = 60.0  # wall seconds allowed beyond the plan's prediction
@@ -101,6 +111,8 @@ class VehicleFlight:
     scan_seqs: frozenset[int] = frozenset()  # mission seqs whose incoming leg scans
     scan_width_m: float = 0.0
     altitude_m: float = math.nan  # mission altitude above home (its layer), m
+    seq_points: dict[int, int] = field(default_factory=dict)  # waypoint seq -> route point
+    reached: int = 0  # mission items the vehicle reported reached
 
     def event(self, text: str) -> None:
         self.events.append(text)
@@ -120,21 +132,40 @@ class VehicleFlight:
         return self.landed_at_s - self.armed_at_s
 
 
-def scanning_seqs(items: list, vp: VehiclePlan, first_seq: int) -> frozenset[int]:
-    """Mission seqs of the waypoints whose incoming leg is a scanning leg of the route.
-
-    ``build_mission_items`` emits one NAV_WAYPOINT per route point after the first, in order,
-    so the k-th waypoint (k = 1, 2, ...) ends route segment k - 1.
-    """
-    seqs = []
+def waypoint_points(items: list, first_seq: int) -> dict[int, int]:
+    """Mission seq -> route point index for each NAV_WAYPOINT: ``build_mission_items`` emits
+    one per route point after the first, in order, so the k-th waypoint (k = 1, 2, ...) is
+    route point k and ends route segment k - 1."""
+    points = {}
     k = 0
     for seq, item in enumerate(items):
         if seq < first_seq or item.command != mav.MAV_CMD_NAV_WAYPOINT:
             continue
         k += 1
-        if k - 1 < len(vp.route.scanning) and vp.route.scanning[k - 1]:
-            seqs.append(seq)
-    return frozenset(seqs)
+        points[seq] = k
+    return points
+
+
+def scanning_seqs(items: list, vp: VehiclePlan, first_seq: int) -> frozenset[int]:
+    """Mission seqs of the waypoints whose incoming leg is a scanning leg of the route."""
+    scanning = vp.route.scanning
+    return frozenset(
+        seq
+        for seq, k in waypoint_points(items, first_seq).items()
+        if k - 1 < len(scanning) and scanning[k - 1]
+    )
+
+
+def remaining_scan_s(vp: VehiclePlan, record: VehicleFlight, mission_seq: int) -> float:
+    """Planned vehicle seconds from the waypoint the vehicle is flying to (``mission_seq``)
+    until its last scanning leg ends (0 once past it; the whole scan before the first)."""
+    k = record.seq_points.get(mission_seq)
+    if k is None:
+        if record.seq_points and mission_seq > max(record.seq_points):
+            return 0.0  # past the last waypoint: returning
+        return vp.scan_end_s
+    t_at = float(vp.route.t_end_s[k - 1]) if k - 1 < vp.route.segment_count else vp.scan_end_s
+    return max(vp.scan_end_s - t_at, 0.0)
 
 
 def _fence_items(fence: Geofence, plan: Plan) -> list[MissionItem]:
@@ -186,6 +217,7 @@ async def _prepare(
         record.first_item_seq = 1
     record.items = len(items)
     record.scan_seqs = scanning_seqs(items, vp, record.first_item_seq)
+    record.seq_points = waypoint_points(items, record.first_item_seq)
     record.scan_width_m = vp.vehicle.scan_width_m
     altitude_m = vp.vehicle.altitude_or(plan.fleet.altitude_m)
     record.altitude_m = altitude_m
@@ -253,15 +285,28 @@ async def _fly_armed(
     last_seq = len(items) - 1
     budget_s = (vp.scan_end_s + vp.return_s) / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
     await vehicle.wait_until(
-        lambda s: last_seq in s.reached or (s.armed is False and bool(s.reached)),
+        lambda s: _at_last_item(s, last_seq) or (not s.armed and _items_done(s, record) > 0),
         budget_s,
         "the mission's last item",
     )
     await vehicle.wait_until(lambda s: not s.armed and not s.in_air, 120.0, "landed")
     record.landed_at_s = state.vehicle_time_s
     record.battery_end_pct = state.battery_remaining_pct
-    record.completed = last_seq in state.reached
+    record.reached = _items_done(state, record)
+    record.completed = _at_last_item(state, last_seq)
     record.event("landed and disarmed" + ("" if record.completed else " before the end"))
+
+
+def _at_last_item(state: VehicleState, last_seq: int) -> bool:
+    """The vehicle reached, or is flying, the mission's last item (RTL)."""
+    return last_seq in state.reached or state.max_mission_seq >= last_seq
+
+
+def _items_done(state: VehicleState, record: VehicleFlight) -> int:
+    """Mission items done: reported reached, or passed (the current item moved beyond them;
+    MISSION_ITEM_REACHED is sent once and a lossy link can drop it)."""
+    passed = range(record.first_item_seq, state.max_mission_seq)
+    return len(set(state.reached) | set(passed))
 
 
 async def _return_all(vehicles: dict[str, Vehicle], action: str) -> None:
@@ -346,6 +391,7 @@ async def fly(
             unsubscribe()
         for vid, record in records.items():
             if vid in mine:
+                record.reached = max(record.reached, _items_done(mine[vid].state, record))
                 record.retransmissions += mine[vid].retransmissions - resent_before[vid]
                 record.event(f"runner ended after {time.monotonic() - started:.1f} wall s")
     return [records[vp.vehicle.id] for vp in plan.vehicles]

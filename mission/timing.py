@@ -111,14 +111,15 @@ def lower_bound_time(
     (b) the time for the fastest vehicle to reach the farthest point of the area. wᵢ is the scan
     width, vᵢ,max the fastest scan speed the recipe allows (``max_scan_speed_mps``); flights
     that scan nothing (a and b's travel) count at the vehicle's top speed (``max_speed_mps``),
-    as the planner flies transits.
+    as the planner flies transits. The climb is to each vehicle's own altitude layer
+    (``altitude_m`` for a vehicle without one).
     """
     from shapely.geometry import Point
 
     home = Point(home_en)
     capacity = sum(v.scan_width_m * v.max_scan_speed_mps for v in vehicles)
     vmax = max(max(v.max_speed_mps, v.max_scan_speed_mps) for v in vehicles)
-    climb = min(altitude_m / v.climb_rate_mps for v in vehicles)
+    climb = min(v.altitude_or(altitude_m) / v.climb_rate_mps for v in vehicles)  # own layer
     near = scan_en.distance(home)
     coords = np.vstack(
         [np.asarray(g.exterior.coords) for g in getattr(scan_en, "geoms", [scan_en])]

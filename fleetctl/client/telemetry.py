@@ -18,7 +18,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from fleetctl.autopilots.base import Autopilot
+from fleetctl.autopilots.base import MISSION, Autopilot
 from fleetctl.client.command import CommandClient, CommandError
 from fleetctl.link import VehicleLink
 
@@ -52,6 +52,7 @@ class VehicleState:
     mission_total: int = 0
     mission_state: int = 0
     reached: list[int] = field(default_factory=list)  # MISSION_ITEM_REACHED seqs, first time each
+    max_mission_seq: int = -1  # highest MISSION_CURRENT seq while armed in the mission mode
     time_boot_ms: int = 0
     warnings: deque[str] = field(default_factory=lambda: deque(maxlen=20))
 
@@ -152,6 +153,10 @@ class TelemetryClient:
     def _mission_current(self, msg: Any) -> None:
         s = self.state
         s.mission_seq = msg.seq
+        if s.armed and s.mode_role == MISSION:
+            # every item before the current one is done: counts items whose
+            # MISSION_ITEM_REACHED was lost on a lossy link
+            s.max_mission_seq = max(s.max_mission_seq, msg.seq)
         s.mission_total = msg.total
         s.mission_state = msg.mission_state
 

@@ -122,7 +122,14 @@ def _check_acceptance(
         assert abs(dist) < 10, (sysid, dist)
     events = [json.loads(line) for line in stdout.splitlines() if line.startswith("{")]
     assert events[0]["event"] == "preflight" and events[-1]["event"] == "report"
-    assert any(e["event"] == "state" for e in events)
+    # the live view's coverage, measured from telemetry during the flight, grows to the target
+    live = [e["coverage"] for e in events if e["event"] == "state" and e["coverage"] is not None]
+    assert live and live == sorted(live) and max(live) >= 0.9, live[-5:]
+    home_item = 1 if "ardupilot" in fleet.name else 0  # ArduPilot's seq 0 is home
+    for vehicle in report["vehicles"]:
+        # reached or passed; on a lossy link the last item's one MISSION_ITEM_REACHED may be lost
+        assert vehicle["items"] - home_item - 1 <= vehicle["items_reached"]
+        assert vehicle["items_reached"] <= vehicle["items"] - home_item
     return report, events
 
 
