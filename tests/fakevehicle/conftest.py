@@ -156,6 +156,17 @@ class Gcs:
                 out.append(msg)
         return out
 
+    def catch_up(self, max_s: float = 20.0) -> None:
+        """Discard what is queued until the socket is momentarily empty (we read live traffic).
+
+        After a long stretch without reading (a fuzz storm), the kernel queue can hold minutes of
+        simulated telemetry, more than a fixed-length ``drain`` empties on a loaded machine.
+        """
+        self.backlog = []
+        deadline = time.monotonic() + max_s
+        while self.link.recv_match(blocking=False) is not None:
+            assert time.monotonic() < deadline, "the socket never emptied"
+
     def command_long(
         self, target: int, command: int, *params: float, confirmation: int = 0
     ) -> None:

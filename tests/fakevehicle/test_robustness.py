@@ -645,9 +645,9 @@ def ping_barrier(sim: Sim, k: int, sender: mav.MAVLink) -> None:
     """PING the vehicle through the fuzzed socket; its answer proves it handled what came before."""
     stamp = PING_MAGIC + k
     data = frame(sender.ping_encode(stamp, k & 0xFFFFFFFF, 0, 0), sender)
-    for _attempt in range(6):
+    for _attempt in range(20):  # a loaded machine (CI) can leave the vehicle seconds behind
         sim.send_raw(data)
-        deadline = time.monotonic() + 0.5
+        deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline:
             msg = sim.gcs.link.recv_match(type="PING", blocking=True, timeout=0.1)
             if msg is not None and msg.time_usec == stamp:
@@ -693,7 +693,7 @@ def recover(sim: Sim) -> None:
 
 def check_heartbeat_rate(sim: Sim) -> None:
     """Heartbeats continue at 1 Hz simulated (``speedup`` per wall second)."""
-    sim.gcs.drain(0.1)
+    sim.gcs.catch_up()
     t0 = time.monotonic()
     beats = 0
     while time.monotonic() - t0 < 1.0:

@@ -55,6 +55,12 @@ async def _preflight(
             FleetMember(v.vehicle_id, v.sysid, 600.0, spec.endurance_s, v.autopilot)
             for v, spec in zip(sim.vehicles, fleet.vehicles, strict=True)
         ]
+        if intruder is not None:  # a loaded machine can take seconds to start the process
+            deadline = asyncio.get_running_loop().time() + 60.0
+            while network.vehicles.get(2) is None or network.vehicles[2].recent_sources() < 2:
+                assert intruder.poll() is None, "the intruder fakevehicle exited"
+                assert asyncio.get_running_loop().time() < deadline, "intruder never heard"
+                await asyncio.sleep(0.2)
         vehicles: dict[int, Vehicle] = {}
         return await run_preflight(network, members, vehicles, timeout_s=timeout_s)
     finally:
