@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import random
 import signal
 import socket
 import sys
@@ -59,14 +60,31 @@ def physics_of(spec: VehicleSpec) -> dict[str, float]:
     }
 
 
+_PORT_FLOOR = 10_000  # lowest port a simulated fleet uses
+
+
+def _ephemeral_floor() -> int:
+    """The lowest port the OS hands out for port-0 binds (Linux: ip_local_port_range)."""
+    try:
+        text = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text()
+        return int(text.split()[0])
+    except (OSError, ValueError, IndexError):
+        return 49_152  # the IANA dynamic range: macOS and Windows defaults
+
+
 def _free_port_block(count: int) -> int:
-    """A base port such that base..base+count-1 are free on 127.0.0.1 (UDP)."""
-    for _ in range(100):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            base = probe.getsockname()[1]
-        if base + count > 65535:
-            continue
+    """A base port such that base..base+count-1 are free on 127.0.0.1 (UDP).
+
+    The block lies below the OS's ephemeral range: fakevehicle's own sockets (and every other
+    port-0 bind on the machine) come from that range, and one landing inside the block between
+    this probe and the orchestrator's bind would take a vehicle's port.
+    """
+    top = _ephemeral_floor() - count
+    if top <= _PORT_FLOOR:
+        raise SimError(f"no room below the ephemeral port range for {count} simulated vehicles")
+    pick = random.Random()  # which free ports we use does not change any result
+    for _ in range(200):
+        base = pick.randrange(_PORT_FLOOR, top)
         held = []
         try:
             for k in range(count):
