@@ -10,6 +10,7 @@ the cells of its bounding box; no per-cell Python loops.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -18,7 +19,7 @@ from shapely.geometry.base import BaseGeometry
 
 from mission.model import CoverageReport, Route
 
-__all__ = ["evaluate_coverage", "grid_for"]
+__all__ = ["evaluate_coverage", "grid_for", "unseen_area_along"]
 
 MAX_CELLS = 6_000_000
 """Upper bound on grid cells (memory/time guard); the cell grows if the area needs more."""
@@ -144,3 +145,33 @@ def evaluate_coverage(
         time_to_target_s=t_target,
         time_to_full_s=t_full,
     )
+
+
+def unseen_area_along(report: CoverageReport, path_en: np.ndarray, width_m: float) -> float:
+    """Area (m²) of P's cells that ``report`` leaves unseen and a scanning pass along the
+    polyline ``path_en`` (ENU metres) with footprint ``width_m`` would sweep."""
+    path = np.asarray(path_en, dtype=float)
+    cell, x0, y0 = report.cell_m, report.x0_m, report.y0_m
+    rows, cols = report.inside.shape
+    half = width_m / 2.0
+    lo = path.min(axis=0) - half
+    hi = path.max(axis=0) + half
+    c0, c1 = max(int((lo[0] - x0) / cell), 0), min(int((hi[0] - x0) / cell) + 1, cols)
+    r0, r1 = max(int((lo[1] - y0) / cell), 0), min(int((hi[1] - y0) / cell) + 1, rows)
+    if c0 >= c1 or r0 >= r1:
+        return 0.0
+    cx = x0 + (np.arange(c0, c1) + 0.5) * cell
+    cy = y0 + (np.arange(r0, r1) + 0.5) * cell
+    hit = np.zeros((r1 - r0, c1 - c0), dtype=bool)
+    for a, b in itertools.pairwise(path):
+        seg = b - a
+        length = float(np.linalg.norm(seg))
+        if length < 1e-9:
+            continue
+        u = seg / length
+        dx, dy = cx[None, :] - a[0], cy[:, None] - a[1]
+        along = dy * u[1] + dx * u[0]
+        perp = dy * u[0] - dx * u[1]
+        hit |= (along >= 0) & (along <= length) & (np.abs(perp) <= half)
+    unseen = report.inside[r0:r1, c0:c1] & (report.pass_count[r0:r1, c0:c1] == 0)
+    return float((hit & unseen).sum()) * cell * cell

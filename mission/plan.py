@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -28,9 +29,17 @@ from shapely.ops import unary_union
 from mission.allocate import FillStyle, LanePiece, VehicleStart, balanced_fill, split_fixed
 from mission.area import Area, check_home_clear
 from mission.cells import Cell, SweepFrame, decompose
-from mission.coverage import evaluate_coverage
+from mission.coverage import evaluate_coverage, unseen_area_along
 from mission.errors import PlanError
-from mission.model import LegKind, Plan, Route, Subregion, TourReport, VehiclePlan
+from mission.model import (
+    CoverageReport,
+    LegKind,
+    Plan,
+    Route,
+    Subregion,
+    TourReport,
+    VehiclePlan,
+)
 from mission.order import plan_tour
 from mission.partition import exact_partition, kmeans_subregions
 from mission.recipes import Fleet, VehicleSpec
@@ -38,8 +47,10 @@ from mission.sweep import (
     WEDGE_SPUR_FRACTION,
     RouteDraft,
     build_route,
+    fly_spur,
     orient_pieces,
     pieces_footprint,
+    transit_length,
 )
 from mission.timing import lower_bound_time, segment_times, vertical_time
 from mission.transit import FreeSpace
@@ -106,6 +117,9 @@ class _Candidate:
     tour: TourReport | None
     notes: list[str]
     subregion_finish: list[dict[int, float]]
+    respur: Callable[[float, tuple[CoverageReport, float] | None], list[Route]] | None = None
+    """The same routes with lane-end wedge spurs of a given size (× scan width) flown after
+    each vehicle's lanes (None: the strategy re-plans with inline spurs instead)."""
 
 
 def _candidate_angles(geom: BaseGeometry, opts: PlanOptions, full_turn: bool) -> list[float]:
@@ -258,21 +272,133 @@ def _exact_routes(
     cells: list[Cell],
     pieces: list[list[LanePiece]],
     reversible: bool = True,
+    *,
+    deferred_spur_fraction: float | None = None,
+    spur_budget: tuple[CoverageReport, float] | None = None,
 ) -> list[Route]:
-    routes = []
+    """Exact routes of the allocated pieces. ``deferred_spur_fraction``: wedge spurs of that
+    size (× scan width) are swept after the lanes (``_dispatch_spurs``) instead of the
+    context's inline ones. ``spur_budget`` = (coverage of the lanes alone, area wanted m²):
+    only the spurs sweeping the most unseen area, until their sum reaches the area wanted."""
+    defer = deferred_spur_fraction is not None
+    fraction = deferred_spur_fraction if defer else ctx.spur_fraction
     home_sw = frame.to_sweep(ctx.home_en[None])[0]
-    for i, veh in enumerate(ctx.vehicles):
+    drafts = []
+    spurs: list[list[tuple[np.ndarray, int]]] = []
+    for i in range(len(ctx.vehicles)):
         if reversible:
             pieces[i] = orient_pieces(pieces[i], home_sw)
+        own: list[tuple[np.ndarray, int]] = []
+        end = None if defer else ctx.home_en
         draft = build_route(
-            pieces[i], cells, frame, ctx.home_en, ctx.home_en, ctx.inside, ctx.outside,
-            inset_m=ctx.opts.inset_m, wedge_spur_fraction=ctx.spur_fraction,
+            pieces[i], cells, frame, ctx.home_en, end, ctx.inside, ctx.outside,
+            inset_m=ctx.opts.inset_m, wedge_spur_fraction=fraction,
+            defer_spurs=own if defer else None,
         )  # fmt: skip
-        routes.append(_finish_route(draft, veh, ctx.climb_s[i]))
-    return routes
+        drafts.append(draft)
+        spurs.append(own)
+    if defer and spur_budget is not None:
+        spurs = _most_valuable(ctx, spurs, *spur_budget)
+    if defer:
+        _dispatch_spurs(ctx, drafts, spurs)
+        for d in drafts:
+            d.add(ctx.outside.path(d.points[-1], ctx.home_en), LegKind.TRANSIT, False, -1)
+    return [
+        _finish_route(d, veh, ctx.climb_s[i])
+        for i, (d, veh) in enumerate(zip(drafts, ctx.vehicles, strict=True))
+    ]
+
+
+def _most_valuable(
+    ctx: _Context,
+    spurs: list[list[tuple[np.ndarray, int]]],
+    lanes_cov: CoverageReport,
+    wanted_m2: float,
+) -> list[list[tuple[np.ndarray, int]]]:
+    """The spurs that sweep the most area the lanes leave unseen, best first, until they add
+    up to ``wanted_m2`` (spurs that sweep nothing unseen are never kept)."""
+    scored = []
+    for i, own in enumerate(spurs):
+        w = ctx.vehicles[i].scan_width_m
+        for k, (sp, _) in enumerate(own):
+            value = unseen_area_along(lanes_cov, sp, w)
+            if value > 0:
+                scored.append((value, i, k))
+    scored.sort(reverse=True)
+    keep: list[set[int]] = [set() for _ in spurs]
+    total = 0.0
+    for value, i, k in scored:
+        if total >= wanted_m2:
+            break
+        keep[i].add(k)
+        total += value
+    return [[s for k, s in enumerate(own) if k in keep[i]] for i, own in enumerate(spurs)]
+
+
+_SPUR_WIDTH_SHARE = 0.0
+"""A spur laid along a vehicle's lanes may go to vehicles at least this share as wide."""
+
+
+def _dispatch_spurs(
+    ctx: _Context, drafts: list[RouteDraft], spurs: list[list[tuple[np.ndarray, int]]]
+) -> None:
+    """Sweep the lane-end wedge spurs after the lanes, list-scheduled over the vehicles: each
+    step gives the spur (either way round) to the vehicle that would finish it earliest, so
+    the wedge work evens out the finishing times instead of adding to the busiest vehicle.
+    A spur found along one vehicle's lanes goes only to vehicles at least as wide (it was
+    laid for that footprint). Times are estimated: straight transit at top speed and the spur
+    at scan speed, each with one acceleration and one braking."""
+    n = len(ctx.vehicles)
+    pool = [(sp, tag, i) for i in range(n) for sp, tag in spurs[i]]
+    if not pool:
+        return
+    busy = [i for i in range(n) if drafts[i].points and np.any(drafts[i].scanning)]
+    width = np.array([v.scan_width_m for v in ctx.vehicles])
+    v_scan = np.array([v.speed_mps for v in ctx.vehicles])
+    v_fast = np.array([max(v.max_speed_mps, v.speed_mps) for v in ctx.vehicles])
+    acc = np.array([v.accel_mps2 for v in ctx.vehicles])
+    t_free = np.array(_draft_times(ctx, drafts))
+    pos = np.array([d.points[-1] if d.points else ctx.home_en for d in drafts])
+    ends = np.array([[sp[0], sp[-1]] for sp, _, _ in pool])  # (P, 2 ends, 2)
+    length = np.array([np.linalg.norm(np.diff(sp, axis=0), axis=1).sum() for sp, _, _ in pool])
+    owner_w = np.array([width[o] for _, _, o in pool])
+    left = np.ones(len(pool), dtype=bool)
+    vb = np.array(busy)
+    ok = width[vb][:, None] >= _SPUR_WIDTH_SHARE * owner_w[None, :] - 1e-9  # (B, P)
+    # Straight-line gaps are lower bounds of the transits (which go around holes): take the
+    # best estimate, replace its gap by the real transit, until the best one is exact.
+    extra = np.zeros((len(vb), len(pool), 2))
+    exact = np.zeros((len(vb), len(pool), 2), dtype=bool)
+    while left.any():
+        gap = np.linalg.norm(ends[None, :, :, :] - pos[vb][:, None, None, :], axis=3)  # (B,P,2)
+        while True:
+            t = (
+                t_free[vb][:, None, None]
+                + (gap + extra) / v_fast[vb][:, None, None]
+                + length[None, :, None] / v_scan[vb][:, None, None]
+                + 2 * (v_fast[vb] + v_scan[vb])[:, None, None] / acc[vb][:, None, None]
+            )
+            t = np.where((ok & left[None, :])[:, :, None], t, np.inf)
+            b, k, e = np.unravel_index(int(np.argmin(t)), t.shape)
+            if exact[b, k, e]:
+                break
+            real = transit_length(ctx.inside, ctx.outside, pos[vb[b]], ends[k, e])
+            extra[b, k, e] = max(real - gap[b, k, e], 0.0)
+            exact[b, k, e] = True
+        i = int(vb[b])
+        sp, tag, _ = pool[k]
+        path = sp[::-1] if e == 1 else sp
+        fly_spur(drafts[i], path, tag, ctx.inside, ctx.outside)
+        t_free[i] = _draft_times(ctx, drafts[i : i + 1], first=i)[0]
+        pos[i] = path[-1]
+        extra[b] = 0.0
+        exact[b] = False
+        left[k] = False
 
 
 _FINALISTS = 3
+_RESPUR_ITERATIONS = 4
+"""Balancing passes with the wedge work fed back (each a fill and exact routes)."""
 """Best plans (by the quick estimate) whose time to the target coverage is rastered exactly."""
 
 
@@ -372,8 +498,8 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     for style in _FILL_STYLES:
         picked += [c for c in screened if c[3] == style][: max(opts.refine_candidates - 1, 1)]
     screened = sorted(picked, key=lambda s: s[0])
-    best: tuple[tuple[bool, float], list[Route], list[list[LanePiece]], float] | None = None
-    finalists: list[tuple[tuple[bool, float], list[Route], list[list[LanePiece]], float]] = []
+    best: tuple | None = None
+    finalists: list[tuple] = []
     for _, angle, vorder, style in screened:
         frame, cells, order, home_sw = cache[angle]
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
@@ -397,9 +523,11 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 _spread(ends) > 2 * _BALANCED_SPREAD,
                 _expected_target_time(routes, widths, opts.target_coverage),
             )
-            finalists.append((score, routes, [list(p) for p in pieces], angle))
+            # What a re-balance needs: how the pieces were filled (None for fixed splits).
+            fill_state = (vorder, style, offsets.copy(), approx)
+            finalists.append((score, routes, [list(p) for p in pieces], angle, fill_state))
             if best is None or score < best[0]:
-                best = (score, routes, pieces, angle)
+                best = (score, routes, pieces, angle, fill_state)
             if approx is None:
                 break
             if it + 1 >= opts.balance_iterations and _spread(ends) <= _BALANCED_SPREAD:
@@ -408,8 +536,10 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 if pieces[i]:
                     offsets[i] += _damping(it) * (_scan_end(routes[i]) - approx[i])
     assert best is not None
-    score, routes, pieces, angle = _best_by_coverage(ctx, finalists) if n <= 10 else best
-    frame, cells, _, _ = cache[angle]
+    score, routes, pieces, angle, fill_state = (
+        _best_by_coverage(ctx, finalists) if n <= 10 else best
+    )
+    frame, cells, order, home_sw = cache[angle]
     claims = [
         unary_union(pieces_footprint(pieces[i], cells, frame, opts.inset_m)) for i in range(n)
     ]
@@ -417,7 +547,49 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     strips = [[g for g in getattr(r, "geoms", [r]) if not g.is_empty] for r in regions]
     finish = [{i: _scan_end(routes[i])} if pieces[i] else {} for i in range(n)]
     notes = [f"regions: lanes at {math.degrees(angle) % 180:.0f}° from east"]
-    return _Candidate("regions", routes, strips, regions, None, notes, finish)
+    kept = [list(p) for p in pieces]
+
+    def respur(fraction: float, budget: tuple[CoverageReport, float] | None) -> list[Route]:
+        """Routes with the wedges swept after the lanes; the lanes re-balanced (exact times
+        with the wedge work fed back into the fill) until the vehicles finish together."""
+        vorder, style, offsets, approx = fill_state
+        starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
+        offsets = offsets.copy()
+        work = [list(p) for p in kept]
+        chosen: tuple[tuple[bool, bool, float], list[Route]] | None = None
+        target = opts.target_coverage
+        for it in range(_RESPUR_ITERATIONS if approx is not None else 1):
+            rts = _exact_routes(
+                ctx, frame, cells, work, it > 0 and style.reversible,
+                deferred_spur_fraction=fraction, spur_budget=budget,
+            )  # fmt: skip
+            spread = _spread(np.array([_scan_end(r) for r, p in zip(rts, work, strict=True) if p]))
+            # Balanced enough (as the lane search asks), covering enough, then the earliest
+            # time to the target coverage (rastered: the wedges' share is what matters).
+            cov = evaluate_coverage(
+                scan, list(zip(rts, widths, strict=True)), target_coverage=target,
+                cell_m=opts.cell_m,
+            )  # fmt: skip
+            score = (
+                spread > 2 * _BALANCED_SPREAD,
+                cov.coverage < opts.min_plan_coverage,
+                cov.time_to_target_s,
+            )
+            if chosen is None or score < chosen[0]:
+                chosen = (score, rts)
+            if spread <= _BALANCED_SPREAD or approx is None:
+                break
+            for i in range(n):
+                if work[i]:
+                    offsets[i] += _damping(it) * (_scan_end(rts[i]) - approx[i])
+            work, approx, _ = balanced_fill(
+                cells, order, ctx.vehicles, vorder, starts,
+                sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, style=style,
+            )  # fmt: skip
+        assert chosen is not None
+        return chosen[1]
+
+    return _Candidate("regions", routes, strips, regions, None, notes, finish, respur)
 
 
 # -------------------------------------------------------------------------- swarm strategy
@@ -447,10 +619,11 @@ def _append_pieces(
     return out
 
 
-def _draft_times(ctx: _Context, drafts: list[RouteDraft]) -> list[float]:
-    """Exact time (s from launch) at the end of each draft (vehicle stopping there)."""
+def _draft_times(ctx: _Context, drafts: list[RouteDraft], first: int = 0) -> list[float]:
+    """Exact time (s from launch) at the end of each draft (vehicle stopping there);
+    ``drafts[k]`` belongs to vehicle ``first + k``."""
     out = []
-    for i, d in enumerate(drafts):
+    for i, d in enumerate(drafts, start=first):
         pts = np.array(d.points) if d.points else np.zeros((0, 2))
         speeds = _speeds(d.kinds, ctx.vehicles[i])
         out.append(float(ctx.climb_s[i] + segment_times(pts, ctx.vehicles[i], speeds).sum()))
@@ -714,6 +887,48 @@ def _context(area: Area, fleet: Fleet, opts: PlanOptions) -> _Context:
     )
 
 
+def _inline_spurs(
+    ctx: _Context, make: Callable[[_Context], _Candidate], best: Plan, plans: list[Plan], t0: float
+) -> Plan:
+    """Plan the strategy again with boundary spurs flown where the wedges are, larger
+    wedges first, while the coverage is short of ``min_plan_coverage``."""
+    for fraction in (WEDGE_SPUR_FRACTION, WEDGE_SPUR_FRACTION / 3):
+        if best.coverage.coverage >= ctx.opts.min_plan_coverage:
+            break
+        if any(p.predicted_mission_time_s <= best.predicted_mission_time_s for p in plans):
+            # Spurs only add flight time: this strategy cannot win any more.
+            best = replace(best, notes=(*best.notes, "not refined with coverage spurs"))
+            break
+        ctx.spur_fraction = fraction
+        spurred = _package(ctx, make(ctx), {}, t0)
+        if spurred.coverage.coverage > best.coverage.coverage:
+            note = f"boundary spurs cover lane-end wedges over {fraction:.2g} scan widths"
+            best = replace(spurred, notes=(*spurred.notes, note))
+    ctx.spur_fraction = math.inf
+    return best
+
+
+def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> Plan:
+    """The same lanes with the wedges swept after them (``_Candidate.respur``): the bulk of
+    the area is covered before any wedge work, the wedges complete the coverage. Only the
+    most valuable wedges first: enough for 1.5 times the missing coverage, then 4 times,
+    then every wedge over a third of a scan width."""
+    assert cand.respur is not None
+    lanes = best.coverage
+    inside_m2 = float(lanes.inside.sum()) * lanes.cell_m**2
+    missing = max(ctx.opts.min_plan_coverage - lanes.coverage, 0.0) * inside_m2
+    fraction = WEDGE_SPUR_FRACTION / 3
+    for share in (1.5, 4.0, math.inf):
+        if best.coverage.coverage >= ctx.opts.min_plan_coverage:
+            break
+        budget = (lanes, share * missing) if math.isfinite(share) else None
+        spurred = _package(ctx, replace(cand, routes=cand.respur(fraction, budget)), {}, t0)
+        if spurred.coverage.coverage > best.coverage.coverage:
+            note = "lane-end wedges swept after the lanes"
+            best = replace(spurred, notes=(*spurred.notes, note))
+    return best
+
+
 def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
     """Plan the coverage mission of ``area`` by ``fleet`` (pure: no I/O)."""
     t0 = time.perf_counter()
@@ -731,19 +946,12 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
             if quick.predicted_mission_time_s > _QUICK_MARGIN * plans[0].predicted_mission_time_s:
                 plans.append(replace(quick, notes=(*quick.notes, "estimated by a quick plan")))
                 continue
-        best = _package(ctx, make(ctx), {}, t0)
-        for fraction in (WEDGE_SPUR_FRACTION, WEDGE_SPUR_FRACTION / 3):
-            if best.coverage.coverage >= opts.min_plan_coverage:
-                break
-            if any(p.predicted_mission_time_s <= best.predicted_mission_time_s for p in plans):
-                # Spurs only add flight time: this strategy cannot win any more.
-                best = replace(best, notes=(*best.notes, "not refined with coverage spurs"))
-                break
-            ctx.spur_fraction = fraction
-            spurred = _package(ctx, make(ctx), {}, t0)
-            if spurred.coverage.coverage > best.coverage.coverage:
-                note = f"boundary spurs cover lane-end wedges over {fraction:.2g} scan widths"
-                best = replace(spurred, notes=(*spurred.notes, note))
+        cand = make(ctx)
+        best = _package(ctx, cand, {}, t0)
+        if cand.respur is not None and best.coverage.coverage < opts.min_plan_coverage:
+            best = _deferred_spurs(ctx, cand, best, t0)
+        if best.coverage.coverage < opts.min_plan_coverage:
+            best = _inline_spurs(ctx, make, best, plans, t0)
         plans.append(best)
     times = {p.strategy: p.predicted_mission_time_s for p in plans}
     chosen = min(plans, key=lambda p: (p.predicted_mission_time_s, p.scan_complete_s))

@@ -24,7 +24,15 @@ from mission.errors import PlanError
 from mission.model import LegKind
 from mission.transit import FreeSpace
 
-__all__ = ["WEDGE_SPUR_FRACTION", "RouteDraft", "build_route", "orient_pieces", "pieces_footprint"]
+__all__ = [
+    "WEDGE_SPUR_FRACTION",
+    "RouteDraft",
+    "build_route",
+    "fly_spur",
+    "orient_pieces",
+    "pieces_footprint",
+    "transit_length",
+]
 
 _SPUR_TOLERANCE_M = 0.5
 """A lane-end wedge narrower than this is not worth scanning the connector for."""
@@ -214,6 +222,7 @@ def build_route(
     draft: RouteDraft | None = None,
     piece_offset: int = 0,
     wedge_spur_fraction: float = WEDGE_SPUR_FRACTION,
+    defer_spurs: list[tuple[np.ndarray, int]] | None = None,
 ) -> RouteDraft:
     """Append to ``draft`` (or a new one) the flight from ``start_en`` through ``pieces``.
 
@@ -222,7 +231,9 @@ def build_route(
     Where a lane end leaves a wedge no connector sweeps, a spur follows the boundary: one way
     when the route arrives or leaves there by transit (the transit uses the spur's tip), out
     and back otherwise; ``wedge_spur_fraction`` (× scan width) is the smallest wedge worth it
-    (``math.inf``: no spurs).
+    (``math.inf``: no spurs). ``defer_spurs``: a list that receives the spurs (ENU boundary
+    paths with their piece index) instead of flying them, for the caller to fly after the
+    lanes (``fly_spur``), so that the bulk of the coverage is not delayed by them.
     """
     draft = draft or RouteDraft([], [], [], [])
     pos = np.asarray(start_en, float)
@@ -239,6 +250,9 @@ def build_route(
         covered = float(np.sign(pieces[k - 1].y - pc.y)) if links[k] is not None else 0.0
         spurs = [p for p in (_fits(sp, frame, inside) for sp in _spurs_at(cell, pc, True, covered,
                  inset_m, wedge_spur_fraction)) if p is not None]  # fmt: skip
+        if defer_spurs is not None:
+            defer_spurs.extend((sp, tag) for sp in spurs)
+            spurs = []
         if links[k] is None:
             lead = max(spurs, key=len) if spurs else None
             target = lead[-1] if lead is not None else frame.to_en(pc.start[None])[0]
@@ -258,6 +272,9 @@ def build_route(
         covered = float(np.sign(pieces[k + 1].y - pc.y)) if nxt is not None else 0.0
         spurs = [p for p in (_fits(sp, frame, inside) for sp in _spurs_at(cell, pc, False,
                  covered, inset_m, wedge_spur_fraction)) if p is not None]  # fmt: skip
+        if defer_spurs is not None:
+            defer_spurs.extend((sp, tag) for sp in spurs)
+            spurs = []
         trail = max(spurs, key=len) if spurs and nxt is None else None
         for sp in spurs:
             if sp is trail:
@@ -271,6 +288,20 @@ def build_route(
     if end_en is not None:
         draft.add(outside.path(draft.points[-1], end_en), LegKind.TRANSIT, False, -1)
     return draft
+
+
+def transit_length(inside: FreeSpace, outside: FreeSpace, a: np.ndarray, b: np.ndarray) -> float:
+    """Length (m) of the transit ``fly_spur`` would fly from ``a`` to ``b``."""
+    return float(np.linalg.norm(np.diff(_transit(inside, outside, a, b), axis=0), axis=1).sum())
+
+
+def fly_spur(
+    draft: RouteDraft, spur: np.ndarray, tag: int, inside: FreeSpace, outside: FreeSpace
+) -> None:
+    """Append a transit (inside the area where it can) to the start of ``spur`` (an ENU
+    boundary path, either way round) and the spur itself, scanning."""
+    draft.add(_transit(inside, outside, draft.points[-1], spur[0]), LegKind.TRANSIT, False, -1)
+    draft.add(spur, LegKind.CONNECTOR, True, tag)
 
 
 def orient_pieces(pieces: list[LanePiece], start_sw: np.ndarray) -> list[LanePiece]:
