@@ -918,7 +918,7 @@ def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> P
     inside_m2 = float(lanes.inside.sum()) * lanes.cell_m**2
     missing = max(ctx.opts.min_plan_coverage - lanes.coverage, 0.0) * inside_m2
     fraction = WEDGE_SPUR_FRACTION / 3
-    for share in (1.5, 4.0, math.inf):
+    for share in (1.1, 1.5, 4.0, math.inf):
         if best.coverage.coverage >= ctx.opts.min_plan_coverage:
             break
         budget = (lanes, share * missing) if math.isfinite(share) else None
