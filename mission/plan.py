@@ -397,7 +397,7 @@ def _dispatch_spurs(
 
 
 _FINALISTS = 3
-_RESPUR_ITERATIONS = 4
+_RESPUR_ITERATIONS = 6
 """Balancing passes with the wedge work fed back (each a fill and exact routes)."""
 """Best plans (by the quick estimate) whose time to the target coverage is rastered exactly."""
 
@@ -556,7 +556,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
         offsets = offsets.copy()
         work = [list(p) for p in kept]
-        chosen: tuple[tuple[bool, bool, float], list[Route]] | None = None
+        chosen: tuple[tuple[bool, float, bool, float], list[Route]] | None = None
         target = opts.target_coverage
         for it in range(_RESPUR_ITERATIONS if approx is not None else 1):
             rts = _exact_routes(
@@ -570,8 +570,10 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 scan, list(zip(rts, widths, strict=True)), target_coverage=target,
                 cell_m=opts.cell_m,
             )  # fmt: skip
+            unbalanced = spread > 2 * _BALANCED_SPREAD
             score = (
-                spread > 2 * _BALANCED_SPREAD,
+                unbalanced,
+                spread if unbalanced else 0.0,
                 cov.coverage < opts.min_plan_coverage,
                 cov.time_to_target_s,
             )
@@ -887,6 +889,14 @@ def _context(area: Area, fleet: Fleet, opts: PlanOptions) -> _Context:
     )
 
 
+def _unbalanced(p: Plan) -> bool:
+    """Regions plans: do the vehicles with work finish scanning more than 4 % apart?"""
+    if p.strategy != "regions":
+        return False
+    ends = np.array([v.scan_end_s for v in p.vehicles if np.any(v.route.scanning)])
+    return _spread(ends) > 2 * _BALANCED_SPREAD
+
+
 def _inline_spurs(
     ctx: _Context, make: Callable[[_Context], _Candidate], best: Plan, plans: list[Plan], t0: float
 ) -> Plan:
@@ -948,10 +958,19 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
                 continue
         cand = make(ctx)
         best = _package(ctx, cand, {}, t0)
+        plain = best
         if cand.respur is not None and best.coverage.coverage < opts.min_plan_coverage:
             best = _deferred_spurs(ctx, cand, best, t0)
-        if best.coverage.coverage < opts.min_plan_coverage:
-            best = _inline_spurs(ctx, make, best, plans, t0)
+        if best.coverage.coverage < opts.min_plan_coverage or _unbalanced(best):
+            inline = _inline_spurs(ctx, make, plain, plans, t0)
+            best = min(
+                (best, inline),
+                key=lambda p: (
+                    _unbalanced(p),
+                    p.coverage.coverage < opts.min_plan_coverage,
+                    p.predicted_mission_time_s,
+                ),
+            )
         plans.append(best)
     times = {p.strategy: p.predicted_mission_time_s for p in plans}
     chosen = min(plans, key=lambda p: (p.predicted_mission_time_s, p.scan_complete_s))
