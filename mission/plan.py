@@ -302,7 +302,8 @@ def _exact_routes(
     if defer:
         _dispatch_spurs(ctx, drafts, spurs)
         for d in drafts:
-            d.add(ctx.outside.path(d.points[-1], ctx.home_en), LegKind.TRANSIT, False, -1)
+            last = d.points[-1] if d.points else ctx.home_en  # no work: stays at home
+            d.add(ctx.outside.path(last, ctx.home_en), LegKind.TRANSIT, False, -1)
     return [
         _finish_route(d, veh, ctx.climb_s[i])
         for i, (d, veh) in enumerate(zip(drafts, ctx.vehicles, strict=True))
