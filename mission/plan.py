@@ -929,15 +929,23 @@ def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> P
     inside_m2 = float(lanes.inside.sum()) * lanes.cell_m**2
     missing = max(ctx.opts.min_plan_coverage - lanes.coverage, 0.0) * inside_m2
     fraction = WEDGE_SPUR_FRACTION / 3
+    short = ctx.opts.min_plan_coverage
+
+    def key(p: Plan) -> tuple[bool, bool, float]:
+        return (p.coverage.coverage < short, _unbalanced(p), p.predicted_mission_time_s)
+
+    kept = None
     for share in (1.1, 1.5, 4.0, math.inf):
-        if best.coverage.coverage >= ctx.opts.min_plan_coverage:
-            break
         budget = (lanes, share * missing) if math.isfinite(share) else None
         spurred = _package(ctx, replace(cand, routes=cand.respur(fraction, budget)), {}, t0)
-        if spurred.coverage.coverage > best.coverage.coverage:
-            note = "lane-end wedges swept after the lanes"
-            best = replace(spurred, notes=(*spurred.notes, note))
-    return best
+        if kept is None or key(spurred) < key(kept):
+            kept = spurred
+        if not any(key(kept)[:2]):
+            break  # covers enough with the vehicles finishing together
+    assert kept is not None
+    if kept.coverage.coverage <= best.coverage.coverage:
+        return best
+    return replace(kept, notes=(*kept.notes, "lane-end wedges swept after the lanes"))
 
 
 def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
