@@ -509,6 +509,18 @@ class VehicleSpec:
     sysid: int | None = None
     """MAVLink system id the fleet file expects on the connection (None: learn it from the
     first HEARTBEAT heard there)."""
+    perception_radius_m: float = 150.0
+    """KP1 default R (m): swarm chemistry's perception radius."""
+    cohesion: float = 0.0
+    """KP5 default c1 (1/s² in ``mission.chemistry``'s units)."""
+    alignment: float = 0.0
+    """KP6 default c2 (1/s)."""
+    separation: float = 0.0
+    """KP7 default c3 (m²/s²)."""
+    random_steering: float = 0.0
+    """KP8 default c4 (probability per second)."""
+    self_propulsion: float = 0.0
+    """KP9 default c5 (fraction per second)."""
 
     def altitude_or(self, fleet_altitude_m: float) -> float:
         """This vehicle's mission altitude above home (m), or the fleet's when it has none."""
@@ -564,6 +576,12 @@ def _vehicle_spec(entry: VehicleEntry, recipe: Recipe, altitude_m: float) -> Veh
         endurance_s=recipe.endurance_s,
         altitude_m=altitude_m,
         sysid=entry.sysid,
+        perception_radius_m=recipe.perception_radius_m.default,
+        cohesion=recipe.cohesion.default,
+        alignment=recipe.alignment.default,
+        separation=recipe.separation.default,
+        random_steering=recipe.random_steering.default,
+        self_propulsion=recipe.self_propulsion.default,
     )
 
 
