@@ -186,31 +186,32 @@ class Kinetics:
 
 
 def _dense_terms(
-    pos: np.ndarray, vel: np.ndarray, kin: Kinetics
+    pos: np.ndarray, vel: np.ndarray, kin: Kinetics, active: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(cohesion Δ, alignment Δ, separation sum, neighbour count, nearest distance) by dense
     pairwise arrays over the last-but-one axis; any leading batch axes."""
     n = pos.shape[-2]
-    d = pos[..., None, :, :] - pos[..., :, None, :]  # d[..., i, j] = x_j − x_i
-    d2 = np.einsum("...k,...k->...", d, d)
-    eye = np.eye(n, dtype=bool)
-    radius = np.broadcast_to(kin.perception_radius_m, pos.shape[:-1])
-    w = (d2 < (radius * radius)[..., :, None]) & ~eye
+    x, y = pos[..., 0], pos[..., 1]
+    dx = x[..., None, :] - x[..., :, None]  # x_j − x_i
+    dy = y[..., None, :] - y[..., :, None]
+    d2 = dx * dx + dy * dy
+    others = ~np.eye(n, dtype=bool)
+    if active is not None:
+        others = others & active[..., None, :]
+    radius = kin.perception_radius_m
+    w = (d2 < (radius * radius)[..., :, None]) & others
     count = w.sum(axis=-1)
-    safe = np.maximum(count, 1)[..., None]
-    wf = w.astype(float)
-    cohesion = np.einsum("...ij,...ijk->...ik", wf, d) / safe  # x̄ − x_i
-    alignment = np.einsum("...ij,...jk->...ik", wf, vel) / safe - vel  # v̄ − v_i
-    inv = wf / np.where(d2 == 0.0, _ZERO_D2, d2)
-    separation = -np.einsum("...ij,...ijk->...ik", inv, d)  # Σ (x_i − x_j)/d²
-    nearest = np.sqrt(np.min(np.where(eye, np.inf, d2), axis=-1)) if n > 1 else None
-    if nearest is None:
-        nearest = np.full(pos.shape[:-1], np.inf)
+    wf = w / np.maximum(count, 1)[..., None]
+    cohesion = wf @ pos - pos  # x̄ − x_i (rows without neighbours are not used)
+    alignment = wf @ vel - vel  # v̄ − v_i
+    inv = w / np.where(d2 == 0.0, _ZERO_D2, d2)
+    separation = pos * inv.sum(axis=-1)[..., None] - inv @ pos  # Σ (x_i − x_j)/d²
+    nearest = np.sqrt(np.min(np.where(others, d2, np.inf), axis=-1))
     return cohesion, alignment, separation, count, nearest
 
 
 def _tree_terms(
-    pos: np.ndarray, vel: np.ndarray, kin: Kinetics
+    pos: np.ndarray, vel: np.ndarray, kin: Kinetics, active: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The same terms as ``_dense_terms`` for one unbatched swarm (N, 2), via a KD-tree."""
     n = pos.shape[0]
@@ -220,6 +221,8 @@ def _tree_terms(
     i, j = pairs["i"], pairs["j"]
     d2 = pairs["v"] ** 2
     keep = (i != j) & (d2 < radius[i] ** 2)
+    if active is not None:
+        keep &= active[j]
     i, j, d2 = i[keep], j[keep], d2[keep]
     count = np.bincount(i, minlength=n)
     safe = np.maximum(count, 1)[:, None]
@@ -234,54 +237,69 @@ def _tree_terms(
     cohesion = rowsum(diff) / safe
     alignment = rowsum(vel[j]) / safe - vel
     separation = -rowsum(diff / np.where(d2 == 0.0, _ZERO_D2, d2)[:, None])
-    if n > 1:
-        dist, _ = tree.query(pos, k=2)
-        nearest = dist[:, 1]
-    else:
-        nearest = np.full(n, np.inf)
+    nearest = nearest_distance(pos, active)
     return cohesion, alignment, separation, count, nearest
 
 
 def _terms(
-    pos: np.ndarray, vel: np.ndarray, kin: Kinetics
+    pos: np.ndarray, vel: np.ndarray, kin: Kinetics, active: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     if pos.ndim == 2 and pos.shape[0] > KDTREE_MIN_AGENTS:
-        return _tree_terms(pos, vel, kin)
-    return _dense_terms(pos, vel, kin)
+        return _tree_terms(pos, vel, kin, active)
+    return _dense_terms(pos, vel, kin, active)
 
 
-def nearest_distance(pos: np.ndarray) -> np.ndarray:
-    """Distance (m) from each agent to its nearest other agent, shape pos.shape[:-1]
-    (inf for a lone agent)."""
+def nearest_distance(pos: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+    """Distance (m) from each agent to its nearest other active agent, shape pos.shape[:-1]
+    (inf for a lone agent). ``active`` (pos.shape[:-1] bool, default all) leaves agents out
+    as others (e.g. vehicles on the ground)."""
     pos = np.asarray(pos, dtype=float)
     n = pos.shape[-2]
     if n < 2:
         return np.full(pos.shape[:-1], np.inf)
     if pos.ndim == 2 and n > KDTREE_MIN_AGENTS:
-        dist, _ = cKDTree(pos).query(pos, k=2)
-        return dist[:, 1]
+        idx = np.arange(n) if active is None else np.flatnonzero(active)
+        out = np.full(n, np.inf)
+        if len(idx) >= 2:
+            dist, nn = cKDTree(pos[idx]).query(pos, k=2)
+            self_hit = idx[nn[:, 0]] == np.arange(n)
+            out = np.where(self_hit, dist[:, 1], dist[:, 0])
+        elif len(idx) == 1:
+            out = np.linalg.norm(pos - pos[idx[0]], axis=1)
+            out[idx[0]] = np.inf
+        return out
     d = pos[..., None, :, :] - pos[..., :, None, :]
     d2 = np.einsum("...k,...k->...", d, d)
-    return np.sqrt(np.min(np.where(np.eye(n, dtype=bool), np.inf, d2), axis=-1))
+    others = ~np.eye(n, dtype=bool)
+    if active is not None:
+        others = others & active[..., None, :]
+    return np.sqrt(np.min(np.where(others, d2, np.inf), axis=-1))
 
 
 # ------------------------------------------------------------------------------ the rule
 
 
 def _acceleration(
-    pos: np.ndarray, vel: np.ndarray, kin: Kinetics, rng: np.random.Generator, dt_s: float
+    pos: np.ndarray,
+    vel: np.ndarray,
+    kin: Kinetics,
+    rng: np.random.Generator,
+    dt_s: float,
+    active: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    cohesion, alignment, separation, count, nearest = _terms(pos, vel, kin)
+    cohesion, alignment, separation, count, nearest = _terms(pos, vel, kin, active)
     shape = pos.shape[:-1]
     # Always draw the same numbers in the same order, whichever branch applies (determinism).
     u_stray = rng.random((*shape, 2))
     u_fire = rng.random(shape)
     u_kick = rng.random((*shape, 2))
-    c1 = kin.cohesion[..., None]
-    c2 = kin.alignment[..., None]
-    c3 = kin.separation[..., None]
-    a = c1 * cohesion + c2 * alignment + c3 * separation
-    p_kick = 1.0 - (1.0 - np.broadcast_to(kin.random_steering, shape)) ** dt_s
+    a = (
+        kin.cohesion[..., None] * cohesion
+        + kin.alignment[..., None] * alignment
+        + kin.separation[..., None] * separation
+    )
+    c4 = kin.random_steering
+    p_kick = c4 if dt_s == 1.0 else 1.0 - (1.0 - c4) ** dt_s
     kick = (u_fire < p_kick)[..., None] * (2.0 * _KICK_HALF * u_kick - _KICK_HALF) / dt_s
     stray = 2.0 * _STRAY_HALF * u_stray - _STRAY_HALF
     alone = (count == 0)[..., None]
@@ -294,6 +312,7 @@ def swarm_acceleration(
     kin: Kinetics,
     rng: np.random.Generator,
     dt_s: float = 1.0,
+    active: np.ndarray | None = None,
 ) -> np.ndarray:
     """Sayama's chemistry acceleration of every agent, m/s², shape pos.shape.
 
@@ -301,16 +320,21 @@ def swarm_acceleration(
     change per second of Sayama's step (1 pixel = 1 m, 1 step = 1 s); the random-steering kick
     (probability 1 − (1 − c4)^dt_s per call) is returned as its Δv / dt_s, so that
     ``vel + a·dt_s`` applies it at once. Speed clamps, pace-keeping and stabilisation are
-    ``step``'s job.
+    ``step``'s job. ``active`` (pos.shape[:-1] bool, default all) leaves agents out as
+    neighbours (their own rows are still computed).
     """
     pos = np.asarray(pos, dtype=float)
     vel = np.asarray(vel, dtype=float)
-    a, _ = _acceleration(pos, vel, kin, rng, float(dt_s))
+    a, _ = _acceleration(pos, vel, kin, rng, float(dt_s), active)
     return a
 
 
+def _speed(v: np.ndarray) -> np.ndarray:
+    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
+
+
 def _clamp_max(v: np.ndarray, vmax: np.ndarray) -> np.ndarray:
-    s = np.sqrt(np.einsum("...k,...k->...", v, v))
+    s = _speed(v)
     scale = np.where(s > vmax, vmax / np.maximum(s, 1e-300), 1.0)
     return v * scale[..., None]
 
@@ -325,42 +349,54 @@ def step(
     extra_accel: np.ndarray | None = None,
     chemistry_weight: float | np.ndarray = 1.0,
     cruise_mps: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+    active: np.ndarray | None = None,
+    return_nearest: bool = False,
+) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Advance every agent by ``dt_s`` seconds → (new positions m, new velocities m/s).
 
-    Δv = (chemistry_weight · swarm_acceleration + stabilisation + extra_accel) · dt_s, then
+    Δv = (chemistry_weight · (swarm_acceleration + stabilisation) + extra_accel) · dt_s, then
     clamped to Vmax, pace-kept towards the normal speed (``cruise_mps`` when given, else Vn) by
     1 − (1 − c5)^dt_s, clamped to Vmax again, and floored at Vmin; positions advance by the new
     velocity × dt_s. ``extra_accel`` (m/s², broadcastable to pos.shape) lets a caller add its
     own steering, e.g. tracking a planned route; ``chemistry_weight`` (scalar or (..., N))
     scales the chemistry part. A zero velocity cannot be floored (it has no direction) and
     stays zero. Geofencing is the caller's: this moves agents freely in the plane.
+    ``active`` (pos.shape[:-1] bool, default all) leaves agents out as neighbours and as
+    stabilisation anchors (e.g. vehicles on the ground); every agent is still advanced.
+    With ``return_nearest`` the result has a third array: each agent's distance (m) to its
+    nearest active agent before the step.
     """
     pos = np.asarray(pos, dtype=float)
     vel = np.asarray(vel, dtype=float)
     dt_s = float(dt_s)
     if not dt_s > 0:
         raise ValueError(f"dt_s = {dt_s}; the time step must be positive")
-    a, nearest = _acceleration(pos, vel, kin, rng, dt_s)
-    a = a * np.asarray(chemistry_weight, dtype=float)[..., None]
-    comm = np.broadcast_to(kin.comm_range_m, nearest.shape)
-    beyond = np.isfinite(nearest) & (nearest > comm)
+    a, nearest = _acceleration(pos, vel, kin, rng, dt_s, active)
+    comm = kin.comm_range_m
+    beyond = (nearest > comm) & (nearest < np.inf)
     if np.any(beyond):
-        a = a + _stabilisation(pos, nearest, comm, kin.stabilisation_gain, beyond)
+        a = a + _stabilisation(pos, nearest, comm, kin.stabilisation_gain, beyond, active)
+    if np.ndim(chemistry_weight) == 0:
+        if chemistry_weight != 1.0:
+            a = a * float(chemistry_weight)
+    else:
+        a = a * np.asarray(chemistry_weight, dtype=float)[..., None]
     if extra_accel is not None:
         a = a + extra_accel
-    shape = pos.shape[:-1]
-    vmax = np.broadcast_to(kin.max_speed_mps, shape)
+    vmax = kin.max_speed_mps
     v = _clamp_max(vel + a * dt_s, vmax)
-    s = np.sqrt(np.einsum("...k,...k->...", v, v))
+    s = _speed(v)
     s_safe = np.where(s == 0.0, _ZERO_SPEED, s)
-    vn = np.broadcast_to(kin.speed_mps if cruise_mps is None else cruise_mps, shape)
-    k5 = 1.0 - (1.0 - np.broadcast_to(kin.self_propulsion, shape)) ** dt_s
+    vn = kin.speed_mps if cruise_mps is None else cruise_mps
+    c5 = kin.self_propulsion
+    k5 = c5 if dt_s == 1.0 else 1.0 - (1.0 - c5) ** dt_s
     v = _clamp_max(v + (k5 * (vn - s) / s_safe)[..., None] * v, vmax)
-    s = np.sqrt(np.einsum("...k,...k->...", v, v))
-    vmin = np.broadcast_to(kin.min_speed_mps, shape)
+    s = _speed(v)
+    vmin = kin.min_speed_mps
     floor = (s < vmin) & (s > 0.0)
     v = v * np.where(floor, vmin / np.where(s > 0.0, s, 1.0), 1.0)[..., None]
+    if return_nearest:
+        return pos + v * dt_s, v, nearest
     return pos + v * dt_s, v
 
 
@@ -370,16 +406,24 @@ def _stabilisation(
     comm: np.ndarray,
     gain: np.ndarray,
     beyond: np.ndarray,
+    active: np.ndarray | None,
 ) -> np.ndarray:
     """Pull (m/s²) of each agent beyond communication range towards its nearest agent."""
     n = pos.shape[-2]
     if pos.ndim == 2 and n > KDTREE_MIN_AGENTS:
-        _, idx = cKDTree(pos).query(pos, k=2)
-        other = pos[idx[:, 1]]
+        idx = np.arange(n) if active is None else np.flatnonzero(active)
+        if len(idx) < 2:
+            return np.zeros_like(pos)
+        _, nn = cKDTree(pos[idx]).query(pos, k=2)
+        self_hit = idx[nn[:, 0]] == np.arange(n)
+        other = pos[idx[np.where(self_hit, nn[:, 1], nn[:, 0])]]
     else:
         d = pos[..., None, :, :] - pos[..., :, None, :]
         d2 = np.einsum("...k,...k->...", d, d)
-        d2 = np.where(np.eye(n, dtype=bool), np.inf, d2)
+        others = ~np.eye(n, dtype=bool)
+        if active is not None:
+            others = others & active[..., None, :]
+        d2 = np.where(others, d2, np.inf)
         j = np.argmin(d2, axis=-1)
         other = np.take_along_axis(pos, j[..., None].repeat(2, axis=-1), axis=-2)
     direction = (other - pos) / np.maximum(nearest, 1e-9)[..., None]
