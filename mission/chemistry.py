@@ -426,6 +426,7 @@ def _stabilisation(
         d2 = np.where(others, d2, np.inf)
         j = np.argmin(d2, axis=-1)
         other = np.take_along_axis(pos, j[..., None].repeat(2, axis=-1), axis=-2)
-    direction = (other - pos) / np.maximum(nearest, 1e-9)[..., None]
-    pull = np.broadcast_to(gain, nearest.shape) * np.maximum(nearest - comm, 0.0)
-    return np.where(beyond[..., None], direction * pull[..., None], 0.0)
+    dist = np.where(beyond, nearest, 1.0)
+    direction = np.where(beyond[..., None], other - pos, 0.0) / np.maximum(dist, 1e-9)[..., None]
+    pull = gain * np.where(beyond, nearest - comm, 0.0)
+    return direction * pull[..., None]

@@ -98,7 +98,7 @@ class SimOptions:
     """Flock: velocity gain towards the goal, 1/s."""
     retarget_s: float = 5.0
     max_time_s: float = 7200.0
-    """Flock: give up after this long (the result then has time_to_target_s = inf)."""
+    """Give up after this long, seconds from launch (then time_to_target_s may be inf)."""
     stop_at_target: bool = False
     """Planned routes: stop when every individual reached the target (faster; the final
     coverage and overlap are then those at that moment)."""
@@ -361,7 +361,7 @@ def simulate_routes(
     t_end = max(
         (float(r.t_end_s[-1]) for row in routes for r in row if r.segment_count), default=0.0
     )
-    steps = max(int(math.ceil(t_end / dt)) + 1, 2)
+    steps = max(math.ceil(min(t_end, opts.max_time_s) / dt) + 1, 2)
     times = np.arange(steps + 1) * dt
     gpos = np.zeros((steps + 1, b, n, 2))
     scan = np.zeros((steps + 1, b, n), bool)
