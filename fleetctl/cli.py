@@ -408,6 +408,63 @@ def mission_fly(
     raise typer.Exit(code)
 
 
+class Optimizer(StrEnum):
+    """Mirror of ``mission.optimize.OPTIMIZERS``."""
+
+    ga = "ga"
+    cmaes = "cmaes"
+
+
+@mission_app.command("optimize")
+def mission_optimize(
+    area: Annotated[
+        Path, typer.Option("--area", help="Scan area: GeoJSON polygon(s), WGS84 lon/lat.")
+    ],
+    fleet: Annotated[
+        Path, typer.Option("--fleet", help="Fleet YAML: home, altitude, recipes, vehicles.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output directory (created if needed).")],
+    no_fly: Annotated[
+        Path | None,
+        typer.Option("--no-fly", help="No-fly zones: GeoJSON polygon(s), WGS84 lon/lat."),
+    ] = None,
+    generations: Annotated[int, typer.Option("--generations", help="Generations.")] = 48,
+    population: Annotated[int, typer.Option("--population", help="Individuals.")] = 30,
+    optimizer: Annotated[
+        Optimizer, typer.Option("--optimizer", help="ga (the paper's) or cmaes.")
+    ] = Optimizer.ga,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed.")] = 0,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Worker processes (default: up to 2).")
+    ] = None,
+    patience: Annotated[
+        int | None,
+        typer.Option("--patience", help="Stop when the best is stable for this many generations."),
+    ] = None,
+) -> None:
+    """Tune the fleet's recipe defaults (speed, scan width, chemistry) for an area by
+    simulation; write the optimised fleet YAML, ga_progress.png and optimize.json to --out."""
+    from fleetctl.optimize_cmd import print_summary, run_optimize
+    from mission.errors import MissionError
+
+    try:
+        summary = run_optimize(
+            area_path=area,
+            fleet_path=fleet,
+            no_fly_path=no_fly,
+            out_dir=out,
+            generations=generations,
+            population=population,
+            optimizer=str(optimizer.value),
+            seed=seed,
+            workers=workers,
+            patience=patience,
+        )
+    except (MissionError, _Failure) as exc:
+        _fail(str(exc))
+    print_summary(summary)
+
+
 # ------------------------------------------------------------------------------ fleet status
 
 

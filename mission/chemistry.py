@@ -330,13 +330,14 @@ def swarm_acceleration(
 
 
 def _speed(v: np.ndarray) -> np.ndarray:
-    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
+    return np.hypot(v[..., 0], v[..., 1])
 
 
-def _clamp_max(v: np.ndarray, vmax: np.ndarray) -> np.ndarray:
+def _clamp_max(v: np.ndarray, vmax: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(v limited to vmax, its speed)."""
     s = _speed(v)
-    scale = np.where(s > vmax, vmax / np.maximum(s, 1e-300), 1.0)
-    return v * scale[..., None]
+    scale = np.minimum(vmax / np.maximum(s, 1e-300), 1.0)
+    return v * scale[..., None], s * scale
 
 
 def step(
@@ -384,14 +385,12 @@ def step(
     if extra_accel is not None:
         a = a + extra_accel
     vmax = kin.max_speed_mps
-    v = _clamp_max(vel + a * dt_s, vmax)
-    s = _speed(v)
+    v, s = _clamp_max(vel + a * dt_s, vmax)
     s_safe = np.where(s == 0.0, _ZERO_SPEED, s)
     vn = kin.speed_mps if cruise_mps is None else cruise_mps
     c5 = kin.self_propulsion
     k5 = c5 if dt_s == 1.0 else 1.0 - (1.0 - c5) ** dt_s
-    v = _clamp_max(v + (k5 * (vn - s) / s_safe)[..., None] * v, vmax)
-    s = _speed(v)
+    v, s = _clamp_max(v + (k5 * (vn - s) / s_safe)[..., None] * v, vmax)
     vmin = kin.min_speed_mps
     floor = (s < vmin) & (s > 0.0)
     v = v * np.where(floor, vmin / np.where(s > 0.0, s, 1.0), 1.0)[..., None]

@@ -62,7 +62,9 @@ __all__ = [
     "OptimizeOptions",
     "OptimizeResult",
     "apply_genome",
+    "cmaes_search",
     "fleet_genes",
+    "ga_search",
     "lane_angle_of",
     "optimise",
     "optimised_fleet_yaml",
@@ -155,7 +157,9 @@ def optimised_fleet_yaml(fleet_text: str, genes: Sequence[Gene], genome: Sequenc
         entry = data["recipes"][g.recipe][g.param]
         value = min(g.hi, max(g.lo, _fmt_value(g.decode(u))))
         entry["default"] = value
-    header = "# Optimised by fleetctl mission optimize: recipe defaults tuned within their ranges.\n"
+    header = (
+        "# Optimised by fleetctl mission optimize: recipe defaults tuned within their ranges.\n"
+    )
     return header + yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
 
 
@@ -196,7 +200,10 @@ class _Profile:
         ys = np.arange(miny + step_m / 2, maxy, step_m)
         lines = shapely.linestrings(
             np.stack(
-                [np.stack([np.full_like(ys, minx - 10), ys], 1), np.stack([np.full_like(ys, maxx + 10), ys], 1)],
+                [
+                    np.stack([np.full_like(ys, minx - 10), ys], 1),
+                    np.stack([np.full_like(ys, maxx + 10), ys], 1),
+                ],
                 axis=1,
             )
         )
@@ -213,7 +220,10 @@ class _Profile:
 
     def edges(self, shares: np.ndarray) -> np.ndarray:
         """Band boundaries (y) with zone areas ∝ ``shares``."""
-        lo, hi = self.ys[0] - (self.ys[1] - self.ys[0]) / 2, self.ys[-1] + (self.ys[1] - self.ys[0]) / 2
+        lo, hi = (
+            self.ys[0] - (self.ys[1] - self.ys[0]) / 2,
+            self.ys[-1] + (self.ys[1] - self.ys[0]) / 2,
+        )
         grid = np.concatenate([[lo], (self.ys[:-1] + self.ys[1:]) / 2, [hi]])
         goal = np.cumsum(shares / shares.sum())[:-1] * self.cum_area[-1]
         return np.concatenate([[lo], np.interp(goal, self.cum_area, grid), [hi]])
@@ -354,9 +364,7 @@ class MissionFitness:
         )
         return [
             {
-                "time_s": r.time_to_target_s
-                if math.isfinite(r.time_to_target_s)
-                else math.nan,
+                "time_s": r.time_to_target_s if math.isfinite(r.time_to_target_s) else math.nan,
                 "end_s": r.end_s,
                 "coverage": r.coverage,
                 "energy_j": r.energy_j,
@@ -397,7 +405,9 @@ class OptimizeOptions:
     seed: int = 0
     weights: FitnessWeights = field(default_factory=FitnessWeights)
     sim: SimOptions = field(
-        default_factory=lambda: SimOptions(stop_at_target=True, keep_rasters=False, cell_m=8.0)
+        default_factory=lambda: SimOptions(
+            stop_at_target=True, keep_rasters=False, cell_m=8.0, count_passes=False
+        )
     )
     """The fitness simulation: stops at the target, a coarser raster (8 m) than the report's."""
     max_evaluations: int | None = None
@@ -450,7 +460,9 @@ class _Evaluator:
         if self.executor is None:
             out = [self.fitness(p, s) for p, s in zip(parts, seeds, strict=True)]
         else:
-            futures = [self.executor.submit(self.fitness, p, s) for p, s in zip(parts, seeds, strict=True)]
+            futures = [
+                self.executor.submit(self.fitness, p, s) for p, s in zip(parts, seeds, strict=True)
+            ]
             out = [f.result() for f in futures]
         self.evaluations += len(genomes)
         return [m for part in out for m in part]
@@ -516,10 +528,13 @@ def optimise(
     # scored as never reaching it (bounds the batch's simulated length).
     cap = dataclasses.replace(opts.sim, max_time_s=min(opts.sim.max_time_s, 1.25 * ref["time_s"]))
     evaluate.fitness = dataclasses.replace(fitness, sim=cap)
-    run = _run_ga if opts.optimizer == "ga" else _run_cmaes
-    genome, best_m, history, stopped = run(
-        len(genes), default, evaluate, ref, opts, progress, t0
-    )
+
+    def scored(genomes: np.ndarray) -> tuple[np.ndarray, list[dict[str, float]]]:
+        ms = evaluate(genomes)
+        return np.array([_score(m, ref, opts.weights) for m in ms]), ms
+
+    run = ga_search if opts.optimizer == "ga" else cmaes_search
+    genome, best_m, history, stopped = run(len(genes), default, scored, opts, progress, t0)
     best_fleet = apply_genome(fleet, genes, genome)
     return OptimizeResult(
         optimizer=opts.optimizer,
@@ -549,24 +564,43 @@ def _stats(gen, best_f, fs, best_m, ms, evals, t0) -> GenerationStats:
     )
 
 
-def _run_ga(n_genes, default, evaluate, ref, opts, progress, t0):
+def ga_search(
+    n_genes: int,
+    default: np.ndarray | None,
+    scored: Callable[[np.ndarray], tuple[np.ndarray, list[dict[str, float]]]],
+    opts: OptimizeOptions,
+    progress: Callable[[GenerationStats], None] | None = None,
+    t0: float | None = None,
+) -> tuple[np.ndarray, dict[str, float], list[GenerationStats], str]:
+    """The paper's GA on normalised genomes in [0, 1]^n_genes (see the module doc).
+
+    ``scored(genomes (B, n))`` → (fitness (B,), metrics dicts with at least ``time_s``);
+    lower fitness is better. ``default`` (or None) is put into the first population. Returns
+    (best genome, its metrics, per-generation stats, why it stopped).
+    """
+    t0 = time.perf_counter() if t0 is None else t0
+    evaluations = 0
+
+    def evaluate(genomes: np.ndarray) -> tuple[np.ndarray, list[dict[str, float]]]:
+        nonlocal evaluations
+        evaluations += len(genomes)
+        return scored(genomes)
+
     rng = np.random.default_rng(opts.seed)
     pop_n = opts.population
     elite = min(max(opts.elite, 0), pop_n - 1)
     p_mut = opts.mutation_rate if opts.mutation_rate is not None else 1.0 / n_genes
     pop = rng.random((pop_n, n_genes))
-    pop[0] = default  # the fleet's own recipes take part
-    metrics = evaluate(pop)
-    fit = np.array([_score(m, ref, opts.weights) for m in metrics])
+    if default is not None:
+        pop[0] = default  # the fleet's own recipes take part
+    fit, metrics = evaluate(pop)
     history = []
     best_hist: list[float] = []
     stopped = "generations"
     for gen in range(opts.generations):
         order = np.argsort(fit, kind="stable")
         best = order[0]
-        history.append(
-            _stats(gen, fit[best], fit, metrics[best], metrics, evaluate.evaluations, t0)
-        )
+        history.append(_stats(gen, fit[best], fit, metrics[best], metrics, evaluations, t0))
         if progress is not None:
             progress(history[-1])
         best_hist.append(float(fit[best]))
@@ -590,8 +624,7 @@ def _run_ga(n_genes, default, evaluate, ref, opts, progress, t0):
                 child[mask] = rng.random(int(mask.sum()))
                 children.append(child)
         children = np.array(children[: pop_n - elite])
-        child_m = evaluate(children)
-        child_f = np.array([_score(m, ref, opts.weights) for m in child_m])
+        child_f, child_m = evaluate(children)
         keep = order[:elite]
         pop = np.vstack([pop[keep], children])
         metrics = [metrics[i] for i in keep] + child_m
@@ -605,7 +638,18 @@ def _tournament(rng: np.random.Generator, fit: np.ndarray, k: int) -> int:
     return int(picks[np.argmin(fit[picks])])
 
 
-def _run_cmaes(n_genes, default, evaluate, ref, opts, progress, t0):
+def cmaes_search(
+    n_genes: int,
+    default: np.ndarray,
+    scored: Callable[[np.ndarray], tuple[np.ndarray, list[dict[str, float]]]],
+    opts: OptimizeOptions,
+    progress: Callable[[GenerationStats], None] | None = None,
+    t0: float | None = None,
+) -> tuple[np.ndarray, dict[str, float], list[GenerationStats], str]:
+    """CMA-ES (pycma) with the same interface as ``ga_search``: bounds [0, 1], population
+    ``opts.population``, at most ``opts.max_evaluations`` (default: the GA's count)
+    evaluations, starting at ``default`` with σ 0.3; best-so-far kept."""
+    t0 = time.perf_counter() if t0 is None else t0
     import cma
 
     budget = opts.max_evaluations or (
@@ -625,17 +669,18 @@ def _run_cmaes(n_genes, default, evaluate, ref, opts, progress, t0):
     best_x, best_f, best_m = default.copy(), math.inf, None
     history = []
     gen = 0
+    evaluations = 0
     stopped = "evaluation budget"
-    while evaluate.evaluations < budget:
+    while evaluations < budget:
         xs = np.clip(np.array(es.ask()), 0.0, 1.0)
-        left = budget - evaluate.evaluations
+        left = budget - evaluations
         xs_eval = xs[:left]
-        ms = evaluate(xs_eval)
-        fs = np.array([_score(m, ref, opts.weights) for m in ms])
+        fs, ms = scored(xs_eval)
+        evaluations += len(xs_eval)
         i = int(np.argmin(fs))
         if fs[i] < best_f:
             best_x, best_f, best_m = xs_eval[i].copy(), float(fs[i]), ms[i]
-        history.append(_stats(gen, best_f, fs, best_m, ms, evaluate.evaluations, t0))
+        history.append(_stats(gen, best_f, fs, best_m, ms, evaluations, t0))
         if progress is not None:
             progress(history[-1])
         if len(xs_eval) < len(xs):

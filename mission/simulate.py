@@ -73,7 +73,7 @@ FLOCK_DEFINITION = (
     "{target:.0%} of the zone is seen"
 )
 
-_OUTSIDE, _ZONE, _NOFLY = 0, 1, 2
+_OUTSIDE, _ZONE, _NOFLY, _EDGE = 0, 1, 2, 3
 HOME_CLEAR_M = 50.0
 """Vehicles within this distance (m) of home (taking off and landing in their altitude layers)
 do not count for the minimum separation."""
@@ -104,6 +104,8 @@ class SimOptions:
     coverage and overlap are then those at that moment)."""
     comm_range_m: float = 1000.0
     keep_rasters: bool = True
+    count_passes: bool = True
+    """False: only first-seen times (coverage, time to target); overlap is then NaN."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,8 +146,10 @@ class _Grid:
     y0: float
     rows: int
     cols: int
-    cls: np.ndarray  # (rows*cols,) _OUTSIDE / _ZONE / _NOFLY
-    inside: np.ndarray  # (rows, cols) bool
+    cls: np.ndarray  # (rows*cols,) _OUTSIDE / _ZONE / _NOFLY / _EDGE (decided exactly)
+    inside: np.ndarray  # (rows, cols) bool: centre in the scan zone
+    zone: BaseGeometry
+    no_fly: BaseGeometry | None
 
     def index(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(flat cell index, on-grid mask) of points (..., 2)."""
@@ -155,8 +159,19 @@ class _Grid:
         return np.where(ok, r * self.cols + c, 0), ok
 
     def classify(self, xy: np.ndarray) -> np.ndarray:
+        """_ZONE / _NOFLY / _OUTSIDE of points (..., 2): by the raster, exactly (shapely)
+        for points in cells the zone's or a no-fly zone's boundary crosses."""
         idx, ok = self.index(xy)
-        return np.where(ok, self.cls[idx], _OUTSIDE)
+        cls = np.where(ok, self.cls[idx], _OUTSIDE)
+        edge = cls == _EDGE
+        if edge.any():
+            px, py = xy[..., 0][edge], xy[..., 1][edge]
+            exact = np.where(shapely.contains_xy(self.zone, px, py), _ZONE, _OUTSIDE)
+            if self.no_fly is not None:
+                exact = np.where(shapely.intersects_xy(self.no_fly, px, py), _NOFLY, exact)
+            cls = cls.copy()
+            cls[edge] = exact
+        return cls
 
 
 def _grid(area: Area, extra_points: np.ndarray, cell: float, margin: float) -> _Grid:
@@ -175,18 +190,38 @@ def _grid(area: Area, extra_points: np.ndarray, cell: float, margin: float) -> _
     shapely.prepare(zone)
     inside = shapely.contains_xy(zone, gx, gy)
     cls = np.where(inside, _ZONE, _OUTSIDE).astype(np.int8)
+    nofly = None
     if not area.no_fly_en.is_empty:
         nofly = area.no_fly_en
         shapely.prepare(nofly)
         cls = np.where(shapely.intersects_xy(nofly, gx, gy), _NOFLY, cls).astype(np.int8)
-    return _Grid(float(cell), float(lo[0]), float(lo[1]), rows, cols, cls.ravel(), inside)
+    # cells next to a cell of another class (a boundary passes near) are decided exactly;
+    # boundary features narrower than a cell between two centres can be missed
+    pad = np.pad(cls, 1, mode="edge")
+    edge = np.zeros(cls.shape, bool)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            edge |= pad[1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols] != cls
+    cls = np.where(edge, _EDGE, cls).astype(np.int8)
+    return _Grid(
+        float(cell), float(lo[0]), float(lo[1]), rows, cols, cls.ravel(), inside, zone, nofly
+    )
 
 
 class _Coverage:
     """Pass-count raster of B individuals with N vehicles each."""
 
-    def __init__(self, grid: _Grid, b: int, n: int, widths: np.ndarray, reach_m: float) -> None:
+    def __init__(
+        self,
+        grid: _Grid,
+        b: int,
+        n: int,
+        widths: np.ndarray,
+        reach_m: float,
+        count_passes: bool = True,
+    ) -> None:
         self.g = grid
+        self.count_passes = count_passes
         self.b, self.n = b, n
         cells = grid.rows * grid.cols
         self.cells = cells
@@ -199,7 +234,7 @@ class _Coverage:
         self.k_span = 1 << 24  # step numbers stay below this
         self.count = np.zeros(b * cells, dtype=np.int32)
         self.seen_at = np.full(b * cells, np.inf)
-        self.last = np.full(b * cells * n, -2, dtype=np.int32)
+        self.last = np.full(b * cells * n if count_passes else 1, -2, dtype=np.int32)
         self.inside_flat = np.tile(grid.inside.ravel(), b)
         self.n_in = int(grid.inside.sum())
 
@@ -240,6 +275,9 @@ class _Coverage:
         ok &= (perp <= half[:, None]) & (along >= 0.0) & (along < length[:, None] + 1e-9)
         row, col = np.nonzero(ok)
         flat = bi[row] * self.cells + r[row, col] * g.cols + c[row, col]
+        if not self.count_passes:
+            np.minimum.at(self.seen_at, flat, times[si[row]])
+            return
         slot = flat * self.n + ni[row]
         ks = k0 + si[row]
         span = np.int64(self.k_span)
@@ -273,9 +311,9 @@ class _Coverage:
     def metrics(self, i: int) -> tuple[float, float, np.ndarray]:
         sl = slice(i * self.cells, (i + 1) * self.cells)
         count = np.where(self.g.inside.ravel(), self.count[sl], 0)
-        seen = int((count > 0).sum())
-        over = int((count >= 2).sum())
-        return seen / max(self.n_in, 1), over / max(self.n_in, 1), count.reshape(self.g.rows, -1)
+        seen = int(((self.seen_at[sl] < np.inf) & self.g.inside.ravel()).sum())
+        over = int((count >= 2).sum()) / max(self.n_in, 1) if self.count_passes else math.nan
+        return seen / max(self.n_in, 1), over, count.reshape(self.g.rows, -1)
 
     def unseen_nearest(self, centre: np.ndarray) -> np.ndarray:
         """Per individual, the centre (B, 2) of the unseen zone cell nearest ``centre``."""
@@ -377,7 +415,7 @@ def simulate_routes(
     all_pts = np.vstack([home[None], gpos.reshape(-1, 2)])
     grid = _grid(area, all_pts, cell, margin=float(widths.max()))
     vmax = float(np.max(kin.max_speed_mps))
-    cov = _Coverage(grid, b, n, widths, reach_m=vmax * dt)
+    cov = _Coverage(grid, b, n, widths, reach_m=vmax * dt, count_passes=opts.count_passes)
     guide_in = grid.classify(gpos) == _ZONE  # (K, B, N)
     rng = np.random.default_rng(seed)
     track = np.empty((steps + 1, b, n, 2))
@@ -394,7 +432,7 @@ def simulate_routes(
     for k in range(steps):
         up = air[k]
         gv = gvel[k]
-        accel = kp * (gpos[k] - pos) + kd * (gv - vel)
+        accel = kp * (gpos[k] - pos) + kd * (gv - vel)  # explicit: keep kd·dt ≤ 2
         new_pos, new_vel = step(
             pos,
             vel,
@@ -540,12 +578,11 @@ def simulate_flock(
     pos = np.broadcast_to(home, (b, n, 2)).copy()
     vel = np.zeros((b, n, 2))
     entered = np.zeros((b, n), bool)
-    t_target = np.full(b, np.inf)
     min_sep = np.full(b, np.inf)
     clips = np.zeros(b, dtype=np.int64)
     tracks = [pos[0].copy()] if opts.keep_rasters else None
-    k0 = int(math.ceil(launch / dt))
-    steps = int(math.ceil(opts.max_time_s / dt))
+    k0 = math.ceil(launch / dt)
+    steps = math.ceil(opts.max_time_s / dt)
     goal = cov.unseen_nearest(pos.mean(axis=1))
     next_retarget = 0.0
     vn = kin.speed_mps
@@ -577,18 +614,19 @@ def simulate_flock(
         scanning = (over | (grid.classify(pos) == _ZONE)) & live
         cov.stamp(k, np.array([t1]), np.stack([pos, new_pos]), scanning[None])
         if n > 1:
-            near = nearest_distance(new_pos).min(axis=1)
+            away = np.sqrt(((new_pos - home) ** 2).sum(axis=-1)) > HOME_CLEAR_M
+            near = np.where(away, nearest_distance(new_pos, away), np.inf).min(axis=1)
             min_sep = np.where(done, min_sep, np.minimum(min_sep, near))
         pos = np.where(done[:, None, None], pos, new_pos)
         vel = np.where(done[:, None, None], vel, new_vel)
         if tracks is not None:
             tracks.append(pos[0].copy())
-        reached = np.isinf(t_target) & (cov.fraction() >= opts.target_coverage - 1e-12)
-        t_target[reached] = t1
-        done |= reached
-        if np.all(done):
-            k_end = k + 1
-            break
+        if (k - k0) % 5 == 4:  # exact times come from the raster afterwards
+            done |= cov.fraction() >= opts.target_coverage - 1e-12
+            if np.all(done):
+                k_end = k + 1
+                break
+    t_target = cov.time_to(opts.target_coverage)
     end = np.where(np.isfinite(t_target), t_target, k_end * dt)
     airtime = (end - launch)[:, None] * np.ones((1, n))
     energy = (_power(rows) * (airtime + 2 * climb)).sum(axis=1)
