@@ -195,9 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     sim_mission_s = min(walls)
     sim_mission_cpu_s = min(cpus)
 
-    console.print(
-        f"[bold]unoptimised[/bold]: {FLOCK_DEFINITION.format(retarget=sim.retarget_s, target=sim.target_coverage)}"
-    )
+    definition = FLOCK_DEFINITION.format(retarget=sim.retarget_s, target=sim.target_coverage)
+    console.print(f"[bold]unoptimised[/bold]: {definition}")
     t = time.perf_counter()
     flock = simulate_flock(
         area,
@@ -307,19 +306,22 @@ def main(argv: list[str] | None = None) -> int:
         row(f"plan + {name.upper()} recipes", opt_stats[name])
     console.print(table)
     console.print(
-        f"ratio of means {ratio:.2f} (paper: 175 / 82.77 = 2.11); spread {unopt['spread_s']:.1f} s → "
-        f"{opt['spread_s']:.1f} s; lower bound {lb:.1f} s, efficiency {efficiency:.3f}"
+        f"ratio of means {ratio:.2f} (paper: 175 / 82.77 = 2.11); spread "
+        f"{unopt['spread_s']:.1f} s → {opt['spread_s']:.1f} s; lower bound {lb:.1f} s, "
+        f"efficiency {efficiency:.3f}"
     )
     for name, c in compare.items():
         console.print(
-            f"{name}: {c['evaluations']} evaluations in {c['wall_s']:.1f} s, surrogate best {c['surrogate_best_s']:.1f} s, "
-            f"plan predicted {c['plan_predicted_s']:.1f} s, simulated mean {c['simulated_mean_s']:.1f} s"
+            f"{name}: {c['evaluations']} evaluations in {c['wall_s']:.1f} s, surrogate best "
+            f"{c['surrogate_best_s']:.1f} s, plan predicted {c['plan_predicted_s']:.1f} s, "
+            f"simulated mean {c['simulated_mean_s']:.1f} s"
         )
     winner = None
     if len(compare) == 2:
         winner = min(compare, key=lambda k: compare[k]["simulated_mean_s"] or math.inf)
         console.print(
-            f"at equal evaluation budgets the winner (simulated mean of the planned recipes) is {winner}"
+            "at equal evaluation budgets the winner (simulated mean of the planned recipes) "
+            f"is {winner}"
         )
     load1 = os.getloadavg()[0]
     checks = [
@@ -334,9 +336,7 @@ def main(argv: list[str] | None = None) -> int:
         f"load average (1 min) at start {load0:.2f}, at end {load1:.2f} on {os.cpu_count()} cores"
     )
     line = {
-        "unoptimised_definition": FLOCK_DEFINITION.format(
-            retarget=sim.retarget_s, target=sim.target_coverage
-        ),
+        "unoptimised_definition": definition,
         "unoptimised_mean_s": unopt["mean_s"],
         "unoptimised_min_s": unopt["min_s"],
         "unoptimised_max_s": unopt["max_s"],

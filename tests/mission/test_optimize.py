@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,7 @@ def test_ga_stays_in_range_keeps_the_elite_and_improves() -> None:
     assert seen.min() >= 0.0 and seen.max() <= 1.0
     assert len(history) == 30 and stopped == "generations"
     bests = [h.best_fitness for h in history]
-    assert all(b1 <= b0 for b0, b1 in zip(bests, bests[1:], strict=False))  # elitism
+    assert all(b1 <= b0 for b0, b1 in itertools.pairwise(bests))  # elitism
     assert bests[-1] < 0.5 * bests[0]
     all_f = ((seen - fn.target) ** 2).sum(axis=1)
     assert metrics["time_s"] == pytest.approx(all_f.min())  # the best ever seen is kept
@@ -66,7 +67,7 @@ def test_cmaes_same_interface_and_budget() -> None:
     n = 12
     fn = Sphere(n)
     opts = OptimizeOptions(population=10, generations=8, elite=2, seed=0)
-    best, metrics, history, _ = cmaes_search(n, np.full(n, 0.5), fn, opts)
+    _, metrics, history, _ = cmaes_search(n, np.full(n, 0.5), fn, opts)
     seen = np.vstack(fn.seen)
     assert len(seen) <= 10 + 7 * 8
     assert seen.min() >= 0.0 and seen.max() <= 1.0

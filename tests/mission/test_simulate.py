@@ -42,7 +42,7 @@ def _fleet():
 
 def _zigzag(area, home, vehicle, x_lo, x_hi, altitude):
     """A lane route over the columns x_lo..x_hi of the area at the vehicle's spacing."""
-    minx, miny, maxx, maxy = area.scan_en.bounds
+    _, miny, _, maxy = area.scan_en.bounds
     m = int(np.ceil((x_hi - x_lo) / (vehicle.scan_width_m * 0.95)))
     xs = x_lo + (np.arange(m) + 0.5) * (x_hi - x_lo) / m
     pts, kinds = [home], []
