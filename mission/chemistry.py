@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -185,6 +186,13 @@ class Kinetics:
 # ------------------------------------------------------------------------------ neighbours
 
 
+@lru_cache(maxsize=64)
+def _not_eye(n: int) -> np.ndarray:
+    out = ~np.eye(n, dtype=bool)
+    out.flags.writeable = False
+    return out
+
+
 def _dense_terms(
     pos: np.ndarray, vel: np.ndarray, kin: Kinetics, active: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -195,7 +203,7 @@ def _dense_terms(
     dx = x[..., None, :] - x[..., :, None]  # x_j − x_i
     dy = y[..., None, :] - y[..., :, None]
     d2 = dx * dx + dy * dy
-    others = ~np.eye(n, dtype=bool)
+    others = _not_eye(n)
     if active is not None:
         others = others & active[..., None, :]
     radius = kin.perception_radius_m
@@ -290,9 +298,8 @@ def _acceleration(
     cohesion, alignment, separation, count, nearest = _terms(pos, vel, kin, active)
     shape = pos.shape[:-1]
     # Always draw the same numbers in the same order, whichever branch applies (determinism).
-    u_stray = rng.random((*shape, 2))
-    u_fire = rng.random(shape)
-    u_kick = rng.random((*shape, 2))
+    u = rng.random((*shape, 5))
+    u_stray, u_fire, u_kick = u[..., 0:2], u[..., 2], u[..., 3:5]
     a = (
         kin.cohesion[..., None] * cohesion
         + kin.alignment[..., None] * alignment
@@ -377,7 +384,7 @@ def step(
     beyond = (nearest > comm) & (nearest < np.inf)
     if np.any(beyond):
         a = a + _stabilisation(pos, nearest, comm, kin.stabilisation_gain, beyond, active)
-    if np.ndim(chemistry_weight) == 0:
+    if isinstance(chemistry_weight, int | float):
         if chemistry_weight != 1.0:
             a = a * float(chemistry_weight)
     else:

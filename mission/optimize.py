@@ -406,10 +406,11 @@ class OptimizeOptions:
     weights: FitnessWeights = field(default_factory=FitnessWeights)
     sim: SimOptions = field(
         default_factory=lambda: SimOptions(
-            stop_at_target=True, keep_rasters=False, cell_m=8.0, count_passes=False
+            stop_at_target=True, keep_rasters=False, cell_m=8.0, count_passes=False, dt_s=1.5
         )
     )
-    """The fitness simulation: stops at the target, a coarser raster (8 m) than the report's."""
+    """The fitness simulation: stops at the target; coarser raster (8 m) and step (1.5 s)
+    than the reports (5 m or the smallest width / 4, 1 s)."""
     max_evaluations: int | None = None
     """CMA-ES budget; None = the GA's: population + (generations − 1)·(population − elite)."""
 
