@@ -29,8 +29,9 @@ Coverage: a raster of square cells (``cell_m``, default the smallest scan width 
 ``mission.coverage``); a cell is in the scan zone when its centre is. Each step every scanning
 vehicle sweeps the capsule of its scan width around the segment it flew; a cell gets a new pass
 when a vehicle sweeps it and did not sweep it on the step before (a pass is one uninterrupted
-sweep by one vehicle). Time to target = the first step end at which the target fraction of the
-zone's cells is seen. Energy = Σ cruise power × (time airborne + climb + descent), joules.
+sweep by one vehicle). Time to target = the moment the target fraction of the
+zone's cells is seen, a cell being seen when a vehicle passes its centre (interpolated within
+the step). Energy = Σ cruise power × (time airborne + climb + descent), joules.
 Minimum separation = the smallest horizontal distance between two airborne vehicles (altitude
 layers are ignored), metres.
 
@@ -219,8 +220,10 @@ class _Coverage:
         widths: np.ndarray,
         reach_m: float,
         count_passes: bool = True,
+        dt: float = 1.0,
     ) -> None:
         self.g = grid
+        self.dt = float(dt)
         self.count_passes = count_passes
         self.b, self.n = b, n
         cells = grid.rows * grid.cols
@@ -275,8 +278,10 @@ class _Coverage:
         ok &= (perp <= half[:, None]) & (along >= 0.0) & (along < length[:, None] + 1e-9)
         row, col = np.nonzero(ok)
         flat = bi[row] * self.cells + r[row, col] * g.cols + c[row, col]
+        # seen when the vehicle passes the cell's centre within the step (sub-step time)
+        frac = np.clip(along[row, col] / np.maximum(length[row], 1e-9), 0.0, 1.0)
+        np.minimum.at(self.seen_at, flat, times[si[row]] - self.dt * (1.0 - frac))
         if not self.count_passes:
-            np.minimum.at(self.seen_at, flat, times[si[row]])
             return
         slot = flat * self.n + ni[row]
         ks = k0 + si[row]
@@ -294,7 +299,6 @@ class _Coverage:
         last_of[:-1] = slot[1:] != slot[:-1]
         self.last[slot[last_of]] = ks[last_of]
         np.add.at(self.count, flat[new_pass], 1)
-        np.minimum.at(self.seen_at, flat, times[ks - k0])
 
     def fraction(self) -> np.ndarray:
         seen = (self.seen_at < np.inf) & self.inside_flat
@@ -415,7 +419,7 @@ def simulate_routes(
     all_pts = np.vstack([home[None], gpos.reshape(-1, 2)])
     grid = _grid(area, all_pts, cell, margin=float(widths.max()))
     vmax = float(np.max(kin.max_speed_mps))
-    cov = _Coverage(grid, b, n, widths, reach_m=vmax * dt, count_passes=opts.count_passes)
+    cov = _Coverage(grid, b, n, widths, reach_m=vmax * dt, count_passes=opts.count_passes, dt=dt)
     guide_in = grid.classify(gpos) == _ZONE  # (K, B, N)
     rng = np.random.default_rng(seed)
     track = np.empty((steps + 1, b, n, 2))
@@ -571,7 +575,7 @@ def simulate_flock(
     cell = opts.cell_m or float(widths.min()) / 4.0
     home = np.asarray(home_en, dtype=float)
     grid = _grid(area, home[None], cell, margin=float(widths.max()))
-    cov = _Coverage(grid, b, n, widths, reach_m=float(np.max(kin.max_speed_mps)) * dt)
+    cov = _Coverage(grid, b, n, widths, reach_m=float(np.max(kin.max_speed_mps)) * dt, dt=dt)
     climb = _vertical(rows, altitude_m)
     launch = float(climb.max())  # the flock leaves together
     rng = np.random.default_rng(seed)
