@@ -94,8 +94,8 @@ def test_optimise_then_plan_then_simulate(tmp_path: Path) -> None:
     assert planned.returncode == 0, planned.stderr
     plan_summary = json.loads(planned.stdout)
     assert plan_summary["predicted_mission_time_s"] == pytest.approx(
-        opt["predicted_mission_time_s"], rel=1e-9
-    )
+        opt["predicted_mission_time_s"], abs=0.051
+    )  # summary.json rounds to 0.1 s
     fleet = parse_fleet(fleet_file.read_text(), str(fleet_file))
     tuned = {(g["recipe"], g["param"]): g["optimised"] for g in summary["genes"]}
     for v in fleet.vehicles:
