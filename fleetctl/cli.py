@@ -327,6 +327,19 @@ def mission_fly(
         float,
         typer.Option("--sim-loss", help="With --sim: packet loss on every link, both ways (0..1)."),
     ] = 0.0,
+    chemistry: Annotated[
+        bool,
+        typer.Option(
+            "--chemistry/--no-chemistry",
+            help="Correct vehicles in flight: separation in a layer, communication range.",
+        ),
+    ] = True,
+    safety_radius: Annotated[
+        float, typer.Option("--safety-radius", help="Chemistry: metres kept between vehicles.")
+    ] = 20.0,
+    comm_range: Annotated[
+        float, typer.Option("--comm-range", help="Chemistry: link range, metres.")
+    ] = 1500.0,
 ) -> None:
     """Plan, preflight and fly the mission; report measured coverage and times.
 
@@ -342,6 +355,12 @@ def mission_fly(
         _fail(f"--sim-loss {sim_loss}: must be in [0, 1)")
     if sim_loss and not sim:
         _fail("--sim-loss needs --sim: it sets the simulated links' packet loss")
+    from fleetctl.corrections import ChemistryConfig, ChemistryConfigError
+
+    try:
+        chem = ChemistryConfig(safety_radius_m=safety_radius, comm_range_m=comm_range)
+    except ChemistryConfigError as exc:
+        _fail(str(exc))
     from mission.errors import MissionError
 
     try:
@@ -403,6 +422,7 @@ def mission_fly(
             replan=replan,
             geofence=geofence,
             sim_flags=("--loss", str(sim_loss)) if sim_loss else (),
+            chemistry=chem if chemistry else None,
         )
     )
     raise typer.Exit(code)

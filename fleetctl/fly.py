@@ -28,7 +28,9 @@ from rich.table import Table
 
 from fleetctl.autopilots.base import LAND, RTL
 from fleetctl.connect import attach_links
+from fleetctl.corrections import ChemistryConfig
 from fleetctl.export import vehicle_file_stem
+from fleetctl.flight_chemistry import ChemistryLog
 from fleetctl.heatmap import render_heatmap
 from fleetctl.link import LinkError, MavNetwork
 from fleetctl.live_coverage import measured_coverage
@@ -163,6 +165,7 @@ def _write_report(
     target: float,
     status: str,
     excluded: dict[str, str] | None = None,
+    chemistry: ChemistryLog | None = None,
 ) -> dict[str, Any]:
     measured = measured_coverage(plan, flights, target)
     report = {
@@ -176,8 +179,14 @@ def _write_report(
         "predicted_mission_time_s": round(plan.predicted_mission_time_s, 1),
         "retransmissions": sum(f.retransmissions for f in flights),
         "excluded_vehicles": dict(excluded or {}),
+        "chemistry": chemistry.as_dict() if chemistry is not None else {"enabled": False},
         "vehicles": [_vehicle_report(f, vp) for f, vp in zip(flights, plan.vehicles, strict=True)],
     }
+    if chemistry is not None:
+        for vehicle in report["vehicles"]:
+            vehicle["corrections"] = [
+                c.as_dict() for c in chemistry.corrections if c.vehicle_id == vehicle["id"]
+            ]
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(report, indent=2), encoding="utf-8")
     render_heatmap(
@@ -322,6 +331,7 @@ async def fly_mission(
     geofence: bool = True,
     sim_flags: Sequence[str] = (),
     sim_per_vehicle: dict[str, dict[str, Any]] | None = None,
+    chemistry: ChemistryConfig | None = None,
 ) -> int:
     """Fly ``plan``; the exit code: 0 done, 3 preflight refused or arming refused and aborted,
     4 a vehicle failed, 130 interrupted (SIGINT/SIGTERM).
@@ -330,7 +340,9 @@ async def fly_mission(
     ``if_arm_refused``: "ask" (the operator; "abort" without a terminal), "abort", or "fly"
     (without the vehicles that refused, re-planned with ``replan(excluded ids)``).
     ``geofence``: upload the plan's fence and enable it. ``sim_flags`` and ``sim_per_vehicle``
-    pass fakevehicle flags (e.g. ``--loss 0.1``) and per-vehicle config keys under ``sim``."""
+    pass fakevehicle flags (e.g. ``--loss 0.1``) and per-vehicle config keys under ``sim``.
+    ``chemistry``: run the in-flight chemistry with these settings (None: off); its
+    corrections are in ``report.json`` under ``chemistry``."""
     fleet = plan.fleet
     sim_fleet: SimFleet | None = None
     network = MavNetwork()
@@ -340,6 +352,7 @@ async def fly_mission(
     loop.add_signal_handler(signal.SIGINT, operator.on_sigint)
     loop.add_signal_handler(signal.SIGTERM, operator.on_sigterm)
     excluded: dict[str, str] = {}
+    chem_log = ChemistryLog(chemistry) if chemistry is not None else None
     try:
         if sim:
             sim_fleet = await SimFleet.start(
@@ -384,7 +397,16 @@ async def fly_mission(
             fence = plan_geofence(plan) if geofence else None
             flying = {vp.vehicle.id: vehicles[vp.vehicle.id] for vp in plan.vehicles}
             operator.flight_task = asyncio.create_task(
-                fly(plan, flying, speedup=speedup, records=records, control=control, fence=fence)
+                fly(
+                    plan,
+                    flying,
+                    speedup=speedup,
+                    records=records,
+                    control=control,
+                    fence=fence,
+                    chemistry=chemistry,
+                    chemistry_log=chem_log,
+                )
             )
             await _monitor(
                 operator.flight_task,
@@ -448,7 +470,9 @@ async def fly_mission(
                 record.event(decision_text)
         interrupted = operator.interrupted
         status = "interrupted" if interrupted else "failed" if failure else "completed"
-        report = _write_report(out, plan, flights, target_coverage, status, excluded)
+        report = _write_report(
+            out, plan, flights, target_coverage, status, excluded, chemistry=chem_log
+        )
         if emit:
             emit({"event": "report", **{k: v for k, v in report.items() if k != "vehicles"}})
         console.print(

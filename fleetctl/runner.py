@@ -11,7 +11,9 @@ takes off before every vehicle is known to be able to:
    (nobody has left the ground) and ``ArmRefused`` names each refusal with the autopilot's
    reason: the caller lets the operator abort or re-plan without those vehicles;
 3. start, all at once: each mission takes off, scans and ends with RTL; each task waits until
-   the last item is reached and its vehicle has landed and disarmed.
+   the last item is reached and its vehicle has landed and disarmed. With a ``chemistry``
+   config one more task runs the in-flight chemistry over the whole fleet meanwhile
+   (``fleetctl.flight_chemistry``: separation and communication-range corrections).
 
 The flown track is recorded from GLOBAL_POSITION_INT with the vehicle's own clock
 (time_boot_ms: simulated seconds under a fakevehicle ``--speedup``). If the flight is cancelled
@@ -46,6 +48,8 @@ from fleetctl.client.mission import (
 )
 from fleetctl.client.params import ParamError
 from fleetctl.client.telemetry import VehicleState
+from fleetctl.corrections import ChemistryConfig
+from fleetctl.flight_chemistry import ChemistryLog, ChemistryPilot
 from fleetctl.link import LinkTimeout
 from fleetctl.mission_items import MissionItem, build_mission_items
 from fleetctl.vehicle import Vehicle
@@ -342,11 +346,15 @@ async def fly(
     records: dict[str, VehicleFlight] | None = None,
     control: FlightControl | None = None,
     fence: Geofence | None = None,
+    chemistry: ChemistryConfig | None = None,
+    chemistry_log: ChemistryLog | None = None,
 ) -> list[VehicleFlight]:
     """Fly ``plan``; one ``VehicleFlight`` per planned vehicle. Raises ``ArmRefused`` (all
     disarmed, nothing flown) or the first failure (after sending every vehicle in the air the
     abort action). Pass ``records`` to keep what was recorded when the flight is cancelled,
-    ``fence`` to upload and enable a geofence on every vehicle."""
+    ``fence`` to upload and enable a geofence on every vehicle, ``chemistry`` to run the
+    in-flight chemistry (``fleetctl.flight_chemistry``) while the missions fly; its corrections
+    go to ``chemistry_log``."""
     if records is None:
         records = {}
     control = control or FlightControl()
@@ -374,13 +382,40 @@ async def fly(
                 records[vid].event(f"refused to arm: {reason}")
             await asyncio.shield(_disarm_all(mine))
             raise ArmRefused(refused)
-        async with asyncio.TaskGroup() as group:
-            for vp in plan.vehicles:
-                vid = vp.vehicle.id
-                group.create_task(
-                    _fly_armed(vp, mine[vid], records[vid], prepared[vid].result(), speedup),
-                    name=f"fly-{vid}",
-                )
+
+        async def fly_all() -> None:
+            async with asyncio.TaskGroup() as group:
+                for vp in plan.vehicles:
+                    vid = vp.vehicle.id
+                    group.create_task(
+                        _fly_armed(vp, mine[vid], records[vid], prepared[vid].result(), speedup),
+                        name=f"fly-{vid}",
+                    )
+
+        if chemistry is None:
+            await fly_all()
+        else:
+            pilot = ChemistryPilot(
+                plan,
+                mine,
+                records,
+                chemistry,
+                chemistry_log if chemistry_log is not None else ChemistryLog(chemistry),
+                speedup=speedup,
+                fence=fence,
+            )
+
+            async def flights() -> None:
+                try:
+                    await fly_all()
+                finally:
+                    pilot.stop()
+
+            # one task for the chemistry loop beside the flights; a failure of either
+            # cancels the other (and the abort below returns everyone)
+            async with asyncio.TaskGroup() as group:
+                group.create_task(pilot.run(), name="chemistry")
+                group.create_task(flights(), name="flights")
     except ArmRefused:
         raise
     except BaseException:

@@ -33,6 +33,10 @@ class ArduPilot(Autopilot):
     name = "ardupilot"
     home_is_seq0 = True
     force_arm_magic = 2989.0
+    # GUIDED accepts setpoints after the switch; a velocity is held GUID_TIMEOUT (3 s), then
+    # the vehicle brakes and holds
+    setpoints_before_guided = 0
+    setpoint_timeout_s = 3.0
     # Copter streams nothing by default: ask for everything fleetctl reads
     streams_hz: ClassVar[dict[int, float]] = {
         mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,

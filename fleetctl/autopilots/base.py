@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 if TYPE_CHECKING:
     from fleetctl.client.command import CommandClient
     from fleetctl.client.params import ParamsClient
+    from fleetctl.link import VehicleLink
 
 # the modes fleetctl needs, by role
 HOLD = "hold"
@@ -17,6 +18,10 @@ MISSION = "mission"
 RTL = "rtl"
 LAND = "land"
 GUIDED = "guided"  # PX4 OFFBOARD / ArduPilot GUIDED
+
+# SET_POSITION_TARGET_LOCAL_NED type_mask for velocity only: ignore position (1|2|4),
+# acceleration (64|128|256), yaw (1024) and yaw rate (2048); 0xDC7 as ArduPilot's docs use
+VELOCITY_ONLY_MASK = 0x0DC7
 
 
 class Autopilot(ABC):
@@ -43,6 +48,49 @@ class Autopilot(ABC):
     async def set_mode(self, commands: CommandClient, role: str) -> None:
         """Switch to the mode of ``role`` (DO_SET_MODE; raises CommandDenied)."""
         await commands.long(mav.MAV_CMD_DO_SET_MODE, *self.mode_params(role))
+
+    # velocity setpoints that must be streaming before the guided mode is asked for
+    setpoints_before_guided: ClassVar[int] = 0
+    # wall seconds a velocity setpoint lasts on board without a new one (then the vehicle stops
+    # or fails over); the stream must be much faster than this
+    setpoint_timeout_s: ClassVar[float] = 1.0
+
+    def send_velocity(
+        self, link: VehicleLink, vel_ned_mps: tuple[float, float, float], time_boot_ms: int
+    ) -> bool:
+        """One SET_POSITION_TARGET_LOCAL_NED velocity setpoint (north, east, down m/s), never
+        acknowledged by either stack; False if the vehicle's address is not known."""
+        vn, ve, vd = (float(x) for x in vel_ned_mps)
+        msg = link.mav.set_position_target_local_ned_encode(
+            time_boot_ms & 0xFFFFFFFF,
+            link.sysid,
+            link.compid,
+            mav.MAV_FRAME_LOCAL_NED,
+            VELOCITY_ONLY_MASK,
+            0.0,
+            0.0,
+            0.0,
+            vn,
+            ve,
+            vd,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )
+        return link.send(msg)
+
+    async def enter_guided(self, commands: CommandClient) -> None:
+        """Switch to the velocity-setpoint mode (the caller streams setpoints already)."""
+        await self.set_mode(commands, GUIDED)
+
+    async def resume_mission(self, commands: CommandClient, seq: int) -> None:
+        """Continue the uploaded mission at item ``seq`` (as uploaded: ArduPilot's home is 0):
+        MAV_CMD_DO_SET_MISSION_CURRENT (ACKed, unlike MISSION_SET_CURRENT), then the mission
+        mode, without MISSION_START (on ArduPilot that restarts from the first item)."""
+        await commands.long(mav.MAV_CMD_DO_SET_MISSION_CURRENT, float(seq), 0.0)
+        await self.set_mode(commands, MISSION)
 
     @abstractmethod
     async def takeoff(

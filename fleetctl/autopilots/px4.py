@@ -34,6 +34,10 @@ _ROLES = {HOLD: (_AUTO, 3), MISSION: (_AUTO, 4), RTL: (_AUTO, 5), LAND: (_AUTO, 
 class Px4(Autopilot):
     name = "px4"
     force_arm_magic = 21196.0
+    # OFFBOARD is refused unless setpoints are already streaming; without them for
+    # COM_OF_LOSS_T (default 1 s) it fails over to Hold
+    setpoints_before_guided = 3
+    setpoint_timeout_s = 1.0
     # PX4's default UDP streams already carry most of these; ask for what fleetctl relies on
     streams_hz: ClassVar[dict[int, float]] = {
         mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,

@@ -1,0 +1,526 @@
+"""Chemistry in flight: one asyncio task that watches the whole fleet and corrects vehicles.
+
+``ChemistryPilot.run()`` ticks at ``ChemistryConfig.rate_hz`` of vehicle time (``speedup``
+times faster in wall time under ``--sim``). Each tick it reads every vehicle's telemetry state
+(position and velocity in the plan's local ENU frame, height above home), asks
+``fleetctl.corrections`` who needs a correction — a predicted loss of separation in the same
+altitude layer, or a vehicle out of the swarm's communication range — and for every vehicle
+being corrected sends one velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, velocity only).
+
+A correction, per vehicle:
+
+1. *enter*: setpoints start streaming (PX4 needs them before OFFBOARD is accepted), then the
+   guided mode is asked for in a short task of its own (the loop never awaits a command);
+2. *active*: the setpoint is the planned leg's velocity (back to the point where the vehicle
+   left a scan leg, then along it, so no part of a leg is left unflown), plus the swarm
+   chemistry's acceleration, through the separation, speed and fence filters;
+3. *resume*: once the conflict is clear (or ``resume_margin_s`` before the bound), the item the
+   vehicle was flying to is made current again and the mission mode is set; the correction
+   ends when the HEARTBEAT shows the mission mode.
+
+If the vehicle leaves the guided mode by itself (a failsafe, the operator) the correction ends
+there and nothing is resumed. Every correction is logged (``Correction.as_dict``) with its
+vehicle, reason, start (vehicle seconds since arming), duration, bound, the closest distance to
+another vehicle during it, the items it left and resumed at, and the fastest setpoint sent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from fleetctl.autopilots.base import GUIDED, MISSION
+from fleetctl.corrections import (
+    CLEAR,
+    PRIORITY_KEEP,
+    PRIORITY_TRIGGER,
+    YIELD_KEEP,
+    YIELD_TRIGGER,
+    ChemistryConfig,
+    FenceLimits,
+    closest_approach,
+    fence_filter,
+    limit_speed,
+    path_velocity,
+    priority_over,
+    separation_filter,
+    straying,
+)
+from fleetctl.vehicle import Vehicle
+from mission.geofence import Geofence
+from mission.model import Plan
+
+if TYPE_CHECKING:
+    from fleetctl.runner import VehicleFlight
+
+__all__ = ["ChemistryLog", "ChemistryPilot", "Correction"]
+
+SEPARATION = "separation"
+STRAYING = "straying"
+_MIN_ACTIVE_S = 1.0  # vehicle seconds a correction stays active before it may clear
+_RESUME_TRIES = 3
+_VZ_GAIN = 0.5  # 1/s: vertical speed per metre off the vehicle's layer
+_VZ_MAX = 1.5  # m/s
+
+
+def _spawn(coro: Any, name: str) -> asyncio.Task:
+    """A command task of a correction; its failure is read by the loop (or dropped)."""
+    task = asyncio.create_task(coro, name=name)
+
+    def retrieve(t: asyncio.Task) -> None:
+        if not t.cancelled():
+            t.exception()
+
+    task.add_done_callback(retrieve)
+    return task
+
+
+@dataclass
+class Correction:
+    """One correction of one vehicle (times in that vehicle's seconds)."""
+
+    vehicle_id: str
+    reason: str
+    other: str | None
+    start_s: float  # vehicle seconds since arming when the first setpoint went out
+    bound_s: float
+    seq: int  # the mission item the vehicle was flying to
+    scanning_leg: bool
+    min_distance_m: float = math.inf
+    duration_s: float | None = None
+    ended: str = ""
+    resumed_seq: int | None = None
+    max_setpoint_mps: float = 0.0
+    setpoints: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "vehicle": self.vehicle_id,
+            "reason": self.reason,
+            "other": self.other,
+            "start_s": round(self.start_s, 2),
+            "duration_s": None if self.duration_s is None else round(self.duration_s, 2),
+            "bound_s": self.bound_s,
+            "min_distance_m": None
+            if not math.isfinite(self.min_distance_m)
+            else round(self.min_distance_m, 2),
+            "ended": self.ended,
+            "seq": self.seq,
+            "resumed_seq": self.resumed_seq,
+            "scanning_leg": self.scanning_leg,
+            "max_setpoint_mps": round(self.max_setpoint_mps, 2),
+            "setpoints": self.setpoints,
+            "setpoint_rate_hz": None
+            if not self.duration_s
+            else round(self.setpoints / self.duration_s, 1),
+        }
+
+
+@dataclass
+class ChemistryLog:
+    """What the chemistry did during one flight, for ``report.json``."""
+
+    config: ChemistryConfig
+    corrections: list[Correction] = field(default_factory=list)
+    min_separation_m: float = math.inf  # horizontal, same layer, both airborne (telemetry)
+    min_separation_pair: tuple[str, str] | None = None
+    ticks: int = 0
+    tick_cpu_s: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        c = self.config
+        return {
+            "enabled": True,
+            "safety_radius_m": c.safety_radius_m,
+            "comm_range_m": c.comm_range_m,
+            "vertical_clearance_m": c.vertical_clearance_m,
+            "horizon_s": c.horizon_s,
+            "max_correction_s": c.max_correction_s,
+            "rate_hz": c.rate_hz,
+            "min_separation_m": None
+            if not math.isfinite(self.min_separation_m)
+            else round(self.min_separation_m, 2),
+            "min_separation_pair": self.min_separation_pair,
+            "ticks": self.ticks,
+            "mean_tick_ms": round(1000.0 * self.tick_cpu_s / max(self.ticks, 1), 3),
+            "corrections": [k.as_dict() for k in self.corrections],
+        }
+
+
+@dataclass
+class _Active:
+    """A correction in progress."""
+
+    index: int
+    log: Correction
+    start_vt: float
+    phase: str = "enter"  # enter → active → resume → (done)
+    task: asyncio.Task | None = None
+    sent: int = 0
+    s_exit: float = 0.0
+    active_since_vt: float = math.nan
+    resume_tries: int = 0
+    last_vel_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class ChemistryPilot:
+    """The chemistry loop over ``vehicles`` (plan vehicle id → attached ``Vehicle``), which
+    reads ``records`` (the runner's per-vehicle flight records: mission seqs of the waypoints,
+    altitude layer, arming time) and appends every correction to ``log``."""
+
+    def __init__(
+        self,
+        plan: Plan,
+        vehicles: dict[str, Vehicle],
+        records: dict[str, VehicleFlight],
+        config: ChemistryConfig,
+        log: ChemistryLog,
+        speedup: float = 1.0,
+        fence: Geofence | None = None,
+    ) -> None:
+        self.plan = plan
+        self.config = config
+        self.log = log
+        self.speedup = max(float(speedup), 1e-3)
+        self.ids = [vp.vehicle.id for vp in plan.vehicles if vp.vehicle.id in vehicles]
+        self.vplans = {vp.vehicle.id: vp for vp in plan.vehicles}
+        self.vehicles = [vehicles[vid] for vid in self.ids]
+        self.records = records
+        n = len(self.ids)
+        self.order = np.arange(n)
+        specs = [self.vplans[vid].vehicle for vid in self.ids]
+        self.vmax = np.array([s.max_speed_mps for s in specs], dtype=float)
+        self.accel = np.array([s.accel_mps2 for s in specs], dtype=float)
+        frame = plan.area.frame
+        he, hn = frame.to_en(plan.fleet.home_lon_deg, plan.fleet.home_lat_deg)
+        self.home_en = np.array([float(he), float(hn)])
+        self.limits = (
+            FenceLimits.from_polygons(
+                fence.inclusion_en, list(fence.exclusions_en), config.fence_margin_m
+            )
+            if fence is not None
+            else None
+        )
+        self.rng = np.random.default_rng(config.seed)
+        self.active: dict[int, _Active] = {}
+        self._stopping = False
+
+    # ------------------------------------------------------------------------- lifecycle
+    def stop(self) -> None:
+        """End the loop once no correction is in progress (the flights are over)."""
+        self._stopping = True
+
+    async def run(self) -> None:
+        """The loop; returns after ``stop()`` once every correction has ended."""
+        period = 1.0 / (self.config.rate_hz * self.speedup)
+        next_wall = time.monotonic()
+        try:
+            while not (self._stopping and not self.active):
+                started = time.process_time()
+                self.tick()
+                self.log.ticks += 1
+                self.log.tick_cpu_s += time.process_time() - started
+                next_wall += period
+                delay = next_wall - time.monotonic()
+                if delay < 0:
+                    next_wall = time.monotonic()
+                    delay = 0.0
+                await asyncio.sleep(delay)
+        finally:
+            for act in self.active.values():
+                if act.task is not None and not act.task.done():
+                    act.task.cancel()
+                if not act.log.ended:
+                    act.log.ended = "cancelled (flight aborted)"
+                    vt = self.vehicles[act.index].state.vehicle_time_s
+                    act.log.duration_s = vt - act.start_vt
+            self.active.clear()
+
+    # ------------------------------------------------------------------------------ tick
+    def _snapshot(self) -> dict[str, np.ndarray]:
+        states = [v.state for v in self.vehicles]
+        n = len(states)
+        lat = np.fromiter((s.lat_deg for s in states), float, n)
+        lon = np.fromiter((s.lon_deg for s in states), float, n)
+        alt = np.fromiter((s.rel_alt_m for s in states), float, n)
+        vel_ned = np.array([s.vel_ned_mps for s in states], dtype=float).reshape(n, 3)
+        flying = np.fromiter((s.armed and s.in_air for s in states), bool, n)
+        role = [s.mode_role for s in states]
+        seq = np.fromiter((s.mission_seq for s in states), int, n)
+        vt = np.fromiter((s.vehicle_time_s for s in states), float, n)
+        valid = flying & np.isfinite(lat) & np.isfinite(lon) & np.isfinite(alt)
+        e, nn = self.plan.area.frame.to_en(np.nan_to_num(lon), np.nan_to_num(lat))
+        pos = np.column_stack([e, nn, np.nan_to_num(alt)])
+        vel = np.column_stack([vel_ned[:, 1], vel_ned[:, 0], -vel_ned[:, 2]])
+        vel = np.where(np.isfinite(vel), vel, 0.0)
+        on_waypoint = np.array(
+            [int(seq[i]) in self.records[vid].seq_points for i, vid in enumerate(self.ids)],
+            dtype=bool,
+        )
+        scanning = np.array(
+            [int(seq[i]) in self.records[vid].scan_seqs for i, vid in enumerate(self.ids)],
+            dtype=bool,
+        )
+        in_mission = np.array([r == MISSION for r in role], dtype=bool)
+        managed = np.zeros(n, dtype=bool)
+        managed[list(self.active)] = True
+        correctable = valid & ((in_mission & on_waypoint) | managed)
+        return {
+            "pos": pos,
+            "vel": vel,
+            "valid": valid,
+            "correctable": correctable,
+            "managed": managed,
+            "scanning": scanning,
+            "seq": seq,
+            "vt": vt,
+        }
+
+    def tick(self) -> None:
+        """One step: detect, start, steer, end corrections (never awaits)."""
+        n = len(self.vehicles)
+        if n == 0:
+            return
+        cfg = self.config
+        snap = self._snapshot()
+        pos, vel, valid = snap["pos"], snap["vel"], snap["valid"]
+        correctable, managed = snap["correctable"], snap["managed"]
+        r = cfg.safety_radius_m
+        d_now, _, d_cpa, dz_cpa = closest_approach(pos, vel, pos, vel, cfg.horizon_s)
+        dz_now = pos[:, None, 2] - pos[None, :, 2]
+        pair = valid[:, None] & valid[None, :] & ~np.eye(n, dtype=bool)
+        same_layer = pair & (
+            (np.abs(dz_now) < cfg.vertical_clearance_m)
+            | (np.abs(dz_cpa) < cfg.vertical_clearance_m)
+        )
+        # the figure the report gives: the closest two airborne vehicles of one layer came
+        layer_now = pair & (np.abs(dz_now) < cfg.vertical_clearance_m)
+        if layer_now.any():
+            masked = np.where(layer_now, d_now, np.inf)
+            k = int(np.argmin(masked))
+            i, j = divmod(k, n)
+            if masked[i, j] < self.log.min_separation_m:
+                self.log.min_separation_m = float(masked[i, j])
+                self.log.min_separation_pair = (self.ids[i], self.ids[j])
+        prio = priority_over(snap["scanning"], self.order, correctable)
+        yields = same_layer & prio.T  # yields[i, j]: j has priority, i gives way
+        keeps = np.where(yields, YIELD_KEEP * r, PRIORITY_KEEP * r)
+        must_yield = yields & (d_cpa < YIELD_TRIGGER * r)
+        must_dodge = same_layer & prio & (d_cpa < PRIORITY_TRIGGER * r)
+        stray, stray_to = straying(pos, valid, self.home_en, cfg.comm_range_m)
+        wants = must_yield.any(axis=1) | must_dodge.any(axis=1)
+        for i in np.flatnonzero(correctable & ~managed & (wants | stray)):
+            self._start(int(i), snap, must_yield | must_dodge, d_cpa, stray[i])
+        if not self.active:
+            return
+        self._steer(snap, same_layer, keeps, d_now, stray, stray_to)
+
+    # ---------------------------------------------------------------------- corrections
+    def _start(
+        self, i: int, snap: dict[str, np.ndarray], conflict: np.ndarray, d_cpa: np.ndarray, stray
+    ) -> None:
+        vid = self.ids[i]
+        record = self.records[vid]
+        seq = int(snap["seq"][i])
+        others = np.flatnonzero(conflict[i])
+        if len(others):
+            j = int(others[np.argmin(d_cpa[i, others])])
+            reason, other = SEPARATION, self.ids[j]
+        else:
+            reason, other = STRAYING, None
+        vt = float(snap["vt"][i])
+        armed_at = record.armed_at_s if record.armed_at_s is not None else 0.0
+        log = Correction(
+            vehicle_id=vid,
+            reason=reason,
+            other=other,
+            start_s=vt - armed_at,
+            bound_s=self.config.max_correction_s,
+            seq=seq,
+            scanning_leg=bool(snap["scanning"][i]),
+        )
+        act = _Active(index=i, log=log, start_vt=vt)
+        a, b = self._leg(vid, seq)
+        seg = b - a
+        length = float(np.hypot(*seg))
+        if length > 1e-6:
+            act.s_exit = float(np.clip((snap["pos"][i, :2] - a) @ (seg / length), 0.0, length))
+        self.active[i] = act
+        self.log.corrections.append(log)
+        record.event(
+            f"chemistry: {reason} correction"
+            + (f" (giving way to {other})" if other else "")
+            + f" at item {seq}"
+        )
+
+    def _leg(self, vid: str, seq: int) -> tuple[np.ndarray, np.ndarray]:
+        """The planned leg into mission item ``seq`` (ENU metres, start and end)."""
+        route = self.vplans[vid].route
+        k = self.records[vid].seq_points.get(seq, 1)
+        k = min(max(k, 1), len(route.points_en) - 1)
+        return route.points_en[k - 1], route.points_en[k]
+
+    def _leg_speed(self, vid: str, seq: int) -> float:
+        vp = self.vplans[vid]
+        k = self.records[vid].seq_points.get(seq, 1)
+        speeds = vp.route.segment_speeds(vp.vehicle.speed_mps)
+        return float(speeds[min(max(k - 1, 0), len(speeds) - 1)])
+
+    def _steer(
+        self,
+        snap: dict[str, np.ndarray],
+        same_layer: np.ndarray,
+        keeps: np.ndarray,
+        d_now: np.ndarray,
+        stray: np.ndarray,
+        stray_to: np.ndarray,
+    ) -> None:
+        cfg = self.config
+        pos, vel, valid = snap["pos"], snap["vel"], snap["valid"]
+        rows = sorted(self.active)
+        idx = np.array(rows)
+        v_des = np.zeros((len(rows), 2))
+        on_line = np.zeros(len(rows), dtype=bool)
+        for m, i in enumerate(rows):
+            act = self.active[i]
+            vid = self.ids[i]
+            a, b = self._leg(vid, act.log.seq)
+            speed = self._leg_speed(vid, act.log.seq)
+            v, act.s_exit, on_line[m] = path_velocity(
+                pos[i, :2], a, b, act.s_exit, speed, cfg.rejoin_tolerance_m
+            )
+            if act.log.reason == STRAYING and stray[i] and np.all(np.isfinite(stray_to[i])):
+                to = stray_to[i] - pos[i, :2]
+                dist = float(np.hypot(*to))
+                v = to / max(dist, 1e-6) * speed
+            v_des[m] = v
+        # the mission's own velocity, to judge whether flying it again is clear
+        path_v = np.column_stack([v_des, np.zeros(len(rows))])
+        _, _, d_path, _ = closest_approach(pos[idx], path_v, pos, vel, cfg.horizon_s)
+        neighbours = same_layer[idx] & valid[None, :]
+        cmd, _ = separation_filter(
+            v_des, pos[idx, :2], pos[:, :2], vel[:, :2], neighbours, keeps[idx], self.accel[idx]
+        )
+        cmd = limit_speed(cmd, self.vmax[idx])
+        cmd, _ = fence_filter(pos[idx, :2], cmd, self.limits, cfg.fence_horizon_s)
+        cmd = limit_speed(cmd, self.vmax[idx])
+        tight, _ = straying(pos, valid, self.home_en, 0.9 * cfg.comm_range_m)
+        for m, i in enumerate(rows):
+            act = self.active[i]
+            vehicle = self.vehicles[i]
+            state = vehicle.state
+            others = neighbours[m] & (np.arange(len(valid)) != i)
+            if others.any():
+                act.log.min_distance_m = min(
+                    act.log.min_distance_m, float(np.min(d_now[i][others]))
+                )
+            vz_up = float(np.clip(_VZ_GAIN * (self._layer(i) - pos[i, 2]), -_VZ_MAX, _VZ_MAX))
+            vel_ned = (float(cmd[m, 1]), float(cmd[m, 0]), -vz_up)
+            self._advance(act, vehicle, snap, d_path[m], others, tight[i], on_line[m])
+            if i not in self.active:
+                continue
+            act.last_vel_ned = vel_ned
+            if vehicle.autopilot.send_velocity(vehicle.link, vel_ned, state.time_boot_ms):
+                act.sent += 1
+                act.log.setpoints += 1
+                act.log.max_setpoint_mps = max(
+                    act.log.max_setpoint_mps, float(np.hypot(cmd[m, 0], cmd[m, 1]))
+                )
+
+    def _layer(self, i: int) -> float:
+        record = self.records[self.ids[i]]
+        alt = record.altitude_m
+        return float(alt) if math.isfinite(alt) else float(self.plan.fleet.altitude_m)
+
+    def _advance(
+        self,
+        act: _Active,
+        vehicle: Vehicle,
+        snap: dict[str, np.ndarray],
+        d_path: np.ndarray,
+        others: np.ndarray,
+        still_stray: bool,
+        on_line: bool,
+    ) -> None:
+        """Move one correction along enter → active → resume → done."""
+        state = vehicle.state
+        vt = state.vehicle_time_s
+        elapsed = vt - act.start_vt
+        cfg = self.config
+        if act.phase == "enter":
+            if state.mode_role == MISSION and int(snap["seq"][act.index]) in (
+                self.records[act.log.vehicle_id].seq_points
+            ):
+                act.log.seq = int(snap["seq"][act.index])  # still flying the mission
+            if act.task is None and act.sent >= vehicle.autopilot.setpoints_before_guided:
+                act.task = _spawn(
+                    vehicle.autopilot.enter_guided(vehicle.commands), f"guided-{act.log.vehicle_id}"
+                )
+            if state.mode_role == GUIDED:
+                act.phase = "active"
+                act.active_since_vt = vt
+                act.task = None
+            elif act.task is not None and act.task.done():
+                exc = act.task.exception()
+                if exc is not None:
+                    self._finish(act, vt, f"guided mode refused: {exc}")
+                    return
+            if elapsed >= cfg.max_correction_s - cfg.resume_margin_s:
+                self._finish(act, vt, "guided mode not confirmed in time")
+            return
+        if act.phase == "active":
+            if state.mode_role != GUIDED:
+                self._finish(act, vt, f"vehicle left guided for {state.mode}")
+                return
+            if elapsed >= cfg.max_correction_s - cfg.resume_margin_s:
+                self._resume(act, vehicle, "bound")
+                return
+            if vt - act.active_since_vt < _MIN_ACTIVE_S:
+                return
+            clear = not others.any() or bool(np.min(d_path[others]) >= CLEAR * cfg.safety_radius_m)
+            if act.log.reason == STRAYING:
+                clear = clear and not still_stray
+            if clear and (on_line or not act.log.scanning_leg):
+                self._resume(act, vehicle, "clear")
+            return
+        if act.phase == "resume":
+            if state.mode_role == MISSION:
+                self._finish(act, vt, act.log.ended or "clear", resumed=True)
+                return
+            if act.task is not None and act.task.done():
+                exc = act.task.exception()
+                if exc is not None:
+                    if act.resume_tries >= _RESUME_TRIES:
+                        self._finish(act, vt, f"resume failed: {exc}")
+                        return
+                    act.task = self._resume_task(act, vehicle)
+
+    def _resume(self, act: _Active, vehicle: Vehicle, why: str) -> None:
+        act.phase = "resume"
+        act.log.ended = why
+        act.task = self._resume_task(act, vehicle)
+
+    def _resume_task(self, act: _Active, vehicle: Vehicle) -> asyncio.Task:
+        act.resume_tries += 1
+        return _spawn(
+            vehicle.autopilot.resume_mission(vehicle.commands, act.log.seq),
+            f"resume-{act.log.vehicle_id}",
+        )
+
+    def _finish(self, act: _Active, vt: float, ended: str, resumed: bool = False) -> None:
+        act.log.duration_s = vt - act.start_vt
+        act.log.ended = ended
+        if resumed:
+            act.log.resumed_seq = self.vehicles[act.index].state.mission_seq
+        if act.task is not None and not act.task.done():
+            act.task.cancel()
+        self.records[act.log.vehicle_id].event(
+            f"chemistry: correction ended after {act.log.duration_s:.1f} s ({ended})"
+            + (f", mission resumed at item {act.log.resumed_seq}" if resumed else "")
+        )
+        del self.active[act.index]
