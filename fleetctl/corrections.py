@@ -23,6 +23,10 @@ Where the thresholds come from (``ChemistryConfig``, set by ``mission fly --safe
   strategy spreads vehicles further apart than that by design, and pulling them together would
   undo the plan.
 
+Two vehicles that are both within ``launch_zone_m`` (50 m) of home are never in conflict: they
+take off from and land on pads metres apart by design. A pair already moving apart is no
+conflict either unless it is closer than R.
+
 Who corrects: in a conflicting pair the vehicle with priority (on a scanning leg over one in
 transit, then the earlier in fleet order) keeps flying its mission and the other yields,
 starting when their predicted closest approach within ``horizon_s`` falls under 1.5 R and
@@ -30,13 +34,15 @@ keeping 1.3 R. The priority vehicle corrects only if the gap is about to close b
 anyway (the yielder could not keep it). A vehicle that cannot be corrected (taking off,
 returning, landing) never yields, so the other one does.
 
-The velocity a correcting vehicle is sent is bounded three ways, in this order:
-``separation_filter`` (for every conflicting neighbour, the closing speed along the line of
-sight may not exceed what the vehicle can brake at half its acceleration before the kept radius:
-a control-barrier condition, with a right-hand sidestep when the two meet head-on),
-``limit_speed`` (the recipe's maximum speed, Vmax) and ``fence_filter`` (the position
-``fence_horizon_s`` ahead must stay inside the plan's geofence less ``fence_margin_m`` and
-outside every no-fly zone grown by the same margin; the speed is scaled down until it does).
+The velocity a correcting vehicle is sent (``choose_velocity``) is, among 50 candidates (its
+desired velocity, a stop, 12 headings × 4 speeds), the one closest to what it wants (its
+planned leg plus the swarm chemistry) whose predicted track over ``horizon_s`` (reaching the
+candidate at the recipe's acceleration, the others flying straight on) keeps the kept gap from
+every neighbour of its layer, whose speed is at most the recipe's maximum (Vmax), and whose
+positions ``fence_horizon_s`` ahead (and half-way) are inside the plan's geofence less
+``fence_margin_m`` and outside every no-fly zone grown by the same margin. Head-on, right
+turns win, so two vehicles pass each other on their left. A vehicle already outside the
+allowed region is sent straight back in (``fence_filter``).
 """
 
 from __future__ import annotations
@@ -46,8 +52,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import nearest_points
 
@@ -55,12 +59,12 @@ __all__ = [
     "ChemistryConfig",
     "ChemistryConfigError",
     "FenceLimits",
+    "choose_velocity",
     "closest_approach",
     "fence_filter",
     "limit_speed",
     "path_velocity",
     "priority_over",
-    "separation_filter",
     "straying",
 ]
 
@@ -69,7 +73,6 @@ YIELD_KEEP = 1.3  # × safety radius: the gap a yielding vehicle keeps
 PRIORITY_TRIGGER = 1.1  # × safety radius: the priority vehicle corrects only below this
 PRIORITY_KEEP = 1.05
 CLEAR = 1.6  # × safety radius: predicted gap (flying the mission again) that ends a correction
-_SIDESTEP = 0.35  # share of the desired speed added to the right when meeting head-on
 
 
 class ChemistryConfigError(ValueError):
@@ -92,10 +95,13 @@ class ChemistryConfig:
     """Bound on one correction, from its first setpoint until the mission mode is back."""
     resume_margin_s: float = 3.0
     """The resume starts this long before the bound, so the bound is never exceeded."""
-    rate_hz: float = 10.0
+    rate_hz: float = 8.0
     """Loop and setpoint rate in vehicle time (≥ 5 Hz: PX4 OFFBOARD needs > 2 Hz)."""
     fence_horizon_s: float = 5.0
     fence_margin_m: float = 5.0
+    launch_zone_m: float = 50.0
+    """Around home, where vehicles take off and land metres apart by design (separated by
+    their launch pads and altitude layers): a pair that is both inside is not a conflict."""
     rejoin_tolerance_m: float = 3.0
     """Cross-track distance within which a vehicle is back on its scan leg."""
     seed: int = 0
@@ -110,6 +116,7 @@ class ChemistryConfig:
             ("rate_hz", self.rate_hz, 5.0, 50.0, "Hz"),
             ("fence_horizon_s", self.fence_horizon_s, 0.5, 60.0, "s"),
             ("fence_margin_m", self.fence_margin_m, 0.0, 100.0, "m"),
+            ("launch_zone_m", self.launch_zone_m, 0.0, 1000.0, "m"),
         ]
         for name, value, lo, hi, unit in checks:
             if not (math.isfinite(value) and lo <= value <= hi):
@@ -171,25 +178,32 @@ def straying(
     """Vehicles out of the swarm's reach: (N,) boolean, and for each the point (N, 2) of the
     nearest node that is in reach (home or an airborne vehicle linked to home, possibly through
     relays), NaN where not straying. The graph: home plus the airborne vehicles, linked where
-    the 3D distance is within ``comm_range_m``."""
+    the 3D distance is within ``comm_range_m`` (home at height 0)."""
     n = len(pos)
-    idx = np.flatnonzero(airborne)
-    nodes = np.vstack([np.array([[home_en[0], home_en[1], 0.0]]), pos[idx]])
-    diff = nodes[:, None, :] - nodes[None, :, :]
-    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-    linked = dist <= comm_range_m
-    _, labels = connected_components(csr_matrix(linked), directed=False)
-    reach = labels == labels[0]
     stray = np.zeros(n, dtype=bool)
     target = np.full((n, 2), np.nan)
+    idx = np.flatnonzero(airborne)
+    if len(idx) == 0:
+        return stray, target
+    p = pos[idx]
+    to_home = np.sqrt((p[:, 0] - home_en[0]) ** 2 + (p[:, 1] - home_en[1]) ** 2 + p[:, 2] ** 2)
+    reach = to_home <= comm_range_m
     if reach.all():
         return stray, target
-    reached = nodes[reach]
+    diff = p[:, None, :] - p[None, :, :]
+    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    linked = dist <= comm_range_m
+    while True:  # grow the ground station's component through relays
+        grown = reach | (linked & reach[None, :]).any(axis=1)
+        if (grown == reach).all():
+            break
+        reach = grown
     for k in np.flatnonzero(~reach):
-        i = idx[k - 1]
+        i = idx[k]
         stray[i] = True
-        nearest = np.argmin(dist[k, reach])
-        target[i] = reached[nearest, :2]
+        d = np.where(reach, dist[k], np.inf)
+        j = int(np.argmin(d))
+        target[i] = p[j, :2] if d[j] < to_home[k] else home_en
     return stray, target
 
 
@@ -227,57 +241,95 @@ def path_velocity(
     return v, s_exit, False
 
 
-def separation_filter(
-    v_des: np.ndarray,
+_HEADINGS = np.radians(np.arange(0.0, 360.0, 30.0))  # candidate turns from the desired one
+_SPEEDS = np.array([1.0, 0.75, 0.5, 0.25])  # candidate speeds, share of the desired speed
+_STEP_S = 0.5  # time step of the predicted trajectories
+_LEFT_COST = 0.05  # extra cost (share of speed²) of turning left: head-on, both go right
+
+
+def choose_velocity(
     pos_i: np.ndarray,
+    vel_i: np.ndarray,
+    v_des: np.ndarray,
+    speed: np.ndarray,
+    vmax: np.ndarray,
+    accel: np.ndarray,
     pos_j: np.ndarray,
     vel_j: np.ndarray,
     neighbours: np.ndarray,
     keep_m: np.ndarray,
-    accel_mps2: np.ndarray,
-    iterations: int = 4,
+    horizon_s: float,
+    limits: FenceLimits | None = None,
+    fence_horizon_s: float = 5.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The velocities (M, 2) closest to ``v_des`` (M, 2) that keep each correcting vehicle i
-    (positions ``pos_i`` (M, 2)) from closing on any neighbour j (``neighbours`` (M, N) mask over
-    ``pos_j``/``vel_j`` (N, 2)) faster than it could brake at half ``accel_mps2`` (M,) before
-    ``keep_m`` (M, N): n·v_i ≥ n·v_j − √(a·(d − keep)), n the unit vector from j to i. Head-on
-    (desired velocity straight at j) a sidestep to the right is added first. Also returns
-    which rows were changed (M,) bool."""
-    v = np.array(v_des, dtype=float, copy=True)
-    if not neighbours.any():
-        return v, np.zeros(len(v), dtype=bool)
-    p = pos_i[:, None, :] - pos_j[None, :, :]
-    d = np.hypot(p[..., 0], p[..., 1])
+    """The horizontal velocity (M, 2) each correcting vehicle i should fly: of candidate
+    velocities (the desired ``v_des`` (M, 2), zero, and 12 headings × 4 speeds up to
+    ``speed`` (M,) m/s, never above ``vmax`` (M,)), the one closest to ``v_des`` whose predicted
+    track keeps at least ``keep_m`` (M, N) from every neighbour j (``neighbours`` (M, N) over
+    ``pos_j``/``vel_j`` (N, 2)) for ``horizon_s``, and whose points ``fence_horizon_s`` ahead
+    (and half-way) are allowed by ``limits``. Vehicle i reaches a candidate at ``accel`` (M,)
+    m/s² from ``vel_i``; neighbours keep their velocity. Among equal candidates, right turns
+    win (head-on, both sidestep to their right). Where no candidate keeps the distance, the one
+    with the smallest shortfall is taken. Also returns each row's predicted smallest distance
+    (M,) for its choice (inf without neighbours)."""
+    m = len(v_des)
+    if m == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    des_speed = np.hypot(v_des[:, 0], v_des[:, 1])
+    base = np.where(des_speed > 0.1, np.arctan2(v_des[:, 1], v_des[:, 0]), 0.0)
+    cap = np.minimum(np.maximum(speed, des_speed), vmax)
+    ang = base[:, None, None] + _HEADINGS[None, :, None]  # (M, H, 1)
+    mag = cap[:, None, None] * _SPEEDS[None, None, :]  # (M, 1, S)
+    grid = np.stack([np.cos(ang) * mag, np.sin(ang) * mag], axis=-1).reshape(
+        m, -1, 2
+    )  # (M, H*S, 2)
+    cands = np.concatenate(
+        [limit_speed(v_des, vmax)[:, None, :], np.zeros((m, 1, 2)), grid], axis=1
+    )  # (M, K, 2)
+    k = cands.shape[1]
+    # predicted track of i for each candidate: constant acceleration to it, then constant
+    t = np.arange(_STEP_S, horizon_s + 1e-9, _STEP_S)  # (T,)
+    dv = cands - vel_i[:, None, :]
+    dvn = np.hypot(dv[..., 0], dv[..., 1])
+    t_r = dvn / np.maximum(accel, 1e-3)[:, None]  # (M, K) time to reach the candidate
     with np.errstate(invalid="ignore", divide="ignore"):
-        n = np.where(d[..., None] > 1e-6, p / d[..., None], 0.0)
-    allowed = np.sqrt(accel_mps2[:, None] * np.maximum(d - keep_m, 0.0))
-    b = np.einsum("mnk,nk->mn", n, vel_j) - allowed
-    mask = neighbours & (d > 1e-6)
-    # head-on: the desired velocity points at the nearest neighbour; step to the right of it
-    dd = np.where(mask, d, np.inf)
-    near = np.argmin(dd, axis=1)
-    rows = np.arange(len(v))
-    has = np.isfinite(dd[rows, near])
-    n_near = n[rows, near]
-    speed = np.hypot(v[:, 0], v[:, 1])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        toward = np.where(speed > 1e-6, -(np.einsum("mk,mk->m", v, n_near)) / speed, 0.0)
-    # i faces j along -n; its right is -n turned 90° clockwise: (-n_y, n_x)
-    right = np.stack([-n_near[:, 1], n_near[:, 0]], axis=1)
-    head_on = has & (toward > 0.9)
-    v[head_on] += right[head_on] * (_SIDESTEP * speed[head_on])[:, None]
-    changed = head_on.copy()
-    for _ in range(iterations):
-        slack = b - np.einsum("mnk,mk->mn", n, v)  # > 0: violated by that much
-        slack = np.where(mask, slack, -np.inf)
-        worst = np.argmax(slack, axis=1)
-        need = slack[rows, worst]
-        fix = need > 1e-9
-        if not fix.any():
-            break
-        v[fix] += n[rows[fix], worst[fix]] * need[fix, None]
-        changed |= fix
-    return v, changed
+        acc = np.where(t_r[..., None] > 1e-9, dv / t_r[..., None], 0.0)  # (M, K, 2)
+    tt = np.minimum(t[None, None, :], t_r[..., None])  # (M, K, T)
+    track = (
+        pos_i[:, None, None, :]
+        + vel_i[:, None, None, :] * tt[..., None]
+        + 0.5 * acc[:, :, None, :] * tt[..., None] ** 2
+        + cands[:, :, None, :] * (t[None, None, :] - tt)[..., None]
+    )  # (M, K, T, 2)
+    cost = np.sum((cands - v_des[:, None, :]) ** 2, axis=-1)  # (M, K)
+    # > 0: the candidate turns left of v_des
+    left = v_des[:, None, 0] * cands[..., 1] - v_des[:, None, 1] * cands[..., 0]
+    cost += np.where(left > 1e-6, _LEFT_COST * cap[:, None] ** 2, 0.0)
+    dmin = np.full((m, k), np.inf)
+    shortfall = np.zeros((m, k))
+    if neighbours.any():
+        rows, cols = np.nonzero(neighbours)
+        other = pos_j[cols][:, None, :] + vel_j[cols][:, None, :] * t[None, :, None]  # (P, T, 2)
+        diff = track[rows] - other[:, None, :, :]  # (P, K, T, 2)
+        d = np.hypot(diff[..., 0], diff[..., 1]).min(axis=-1)  # (P, K)
+        now = np.hypot(*(pos_i[rows] - pos_j[cols]).T)[:, None]
+        d = np.minimum(d, now)  # (P, K)
+        miss = np.maximum(keep_m[rows, cols][:, None] - d, 0.0)
+        np.minimum.at(dmin, rows, d)
+        np.add.at(shortfall, rows, miss)
+    ok_fence = np.ones((m, k), dtype=bool)
+    if limits is not None:
+        for frac in (0.5, 1.0):
+            ahead = pos_i[:, None, :] + cands * (frac * fence_horizon_s)
+            ok_fence &= limits.ok(ahead.reshape(-1, 2)).reshape(m, k)
+    score = np.where(shortfall > 0, 1e6 + 1e3 * shortfall, 0.0) + cost
+    score = np.where(ok_fence, score, np.inf)
+    best = np.argmin(score, axis=1)
+    rows_m = np.arange(m)
+    none_ok = ~np.isfinite(score[rows_m, best])
+    chosen = cands[rows_m, best]
+    chosen[none_ok] = 0.0  # nothing in the fence: stop (fence_filter steers back inside)
+    return chosen, dmin[rows_m, best]
 
 
 def limit_speed(v: np.ndarray, vmax: np.ndarray) -> np.ndarray:

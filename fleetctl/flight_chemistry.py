@@ -43,15 +43,16 @@ from fleetctl.corrections import (
     YIELD_TRIGGER,
     ChemistryConfig,
     FenceLimits,
+    choose_velocity,
     closest_approach,
     fence_filter,
     limit_speed,
     path_velocity,
     priority_over,
-    separation_filter,
     straying,
 )
 from fleetctl.vehicle import Vehicle
+from mission.chemistry import Kinetics, swarm_acceleration
 from mission.geofence import Geofence
 from mission.model import Plan
 
@@ -66,6 +67,8 @@ _MIN_ACTIVE_S = 1.0  # vehicle seconds a correction stays active before it may c
 _RESUME_TRIES = 3
 _VZ_GAIN = 0.5  # 1/s: vertical speed per metre off the vehicle's layer
 _VZ_MAX = 1.5  # m/s
+_IMMINENT_S = 3.0  # vehicle seconds to the closest approach that make it imminent
+_CHEM_TAU_S = 1.0  # the chemistry's acceleration is applied over this response time
 
 
 def _spawn(coro: Any, name: str) -> asyncio.Task:
@@ -165,6 +168,7 @@ class _Active:
     s_exit: float = 0.0
     active_since_vt: float = math.nan
     resume_tries: int = 0
+    last_vt: float = math.nan  # vehicle time of the latest setpoint
     last_vel_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
@@ -206,9 +210,16 @@ class ChemistryPilot:
             if fence is not None
             else None
         )
+        # the recipes' chemistry, for the vehicles being corrected: cohesion and random
+        # steering off (a correction must not pull vehicles together or kick them at random;
+        # the pull back into communication range is the straying correction's own target)
+        kin = Kinetics.from_vehicles(specs, comm_range_m=config.comm_range_m)
+        self.kin = kin.replace(cohesion=np.zeros(n), random_steering=np.zeros(n))
         self.rng = np.random.default_rng(config.seed)
         self.active: dict[int, _Active] = {}
         self._stopping = False
+        self._stray: tuple[np.ndarray, np.ndarray] | None = None
+        self._late: list[_Active] = []  # bound reached before the mission mode was back
 
     # ------------------------------------------------------------------------- lifecycle
     def stop(self) -> None:
@@ -235,10 +246,9 @@ class ChemistryPilot:
             for act in self.active.values():
                 if act.task is not None and not act.task.done():
                     act.task.cancel()
-                if not act.log.ended:
-                    act.log.ended = "cancelled (flight aborted)"
-                    vt = self.vehicles[act.index].state.vehicle_time_s
-                    act.log.duration_s = vt - act.start_vt
+                act.log.ended = "cancelled (flight aborted)"
+                last = act.last_vt if math.isfinite(act.last_vt) else act.start_vt
+                act.log.duration_s = last - act.start_vt
             self.active.clear()
 
     # ------------------------------------------------------------------------------ tick
@@ -287,13 +297,26 @@ class ChemistryPilot:
         if n == 0:
             return
         cfg = self.config
+        for act in list(self._late):
+            state = self.vehicles[act.index].state
+            if state.mode_role == MISSION:
+                act.log.resumed_seq = state.mission_seq
+                self._late.remove(act)
+            elif act.task is not None and act.task.done():
+                if act.task.exception() is not None and act.resume_tries < _RESUME_TRIES:
+                    act.task = self._resume_task(act, self.vehicles[act.index])
+                else:
+                    self._late.remove(act)
         snap = self._snapshot()
         pos, vel, valid = snap["pos"], snap["vel"], snap["valid"]
         correctable, managed = snap["correctable"], snap["managed"]
         r = cfg.safety_radius_m
-        d_now, _, d_cpa, dz_cpa = closest_approach(pos, vel, pos, vel, cfg.horizon_s)
+        d_now, t_cpa, d_cpa, dz_cpa = closest_approach(pos, vel, pos, vel, cfg.horizon_s)
         dz_now = pos[:, None, 2] - pos[None, :, 2]
+        away = np.hypot(pos[:, 0] - self.home_en[0], pos[:, 1] - self.home_en[1])
+        out = away > cfg.launch_zone_m
         pair = valid[:, None] & valid[None, :] & ~np.eye(n, dtype=bool)
+        pair &= out[:, None] | out[None, :]
         same_layer = pair & (
             (np.abs(dz_now) < cfg.vertical_clearance_m)
             | (np.abs(dz_cpa) < cfg.vertical_clearance_m)
@@ -310,9 +333,22 @@ class ChemistryPilot:
         prio = priority_over(snap["scanning"], self.order, correctable)
         yields = same_layer & prio.T  # yields[i, j]: j has priority, i gives way
         keeps = np.where(yields, YIELD_KEEP * r, PRIORITY_KEEP * r)
-        must_yield = yields & (d_cpa < YIELD_TRIGGER * r)
-        must_dodge = same_layer & prio & (d_cpa < PRIORITY_TRIGGER * r)
-        stray, stray_to = straying(pos, valid, self.home_en, cfg.comm_range_m)
+        closing = (t_cpa > 0) | (d_now < r)
+        must_yield = yields & closing & (d_cpa < YIELD_TRIGGER * r)
+        # the vehicle with priority corrects only if the other one cannot (it is taking off,
+        # returning, landing) or the gap is about to close anyway
+        helpless = ~correctable
+        imminent = t_cpa < _IMMINENT_S
+        must_dodge = (
+            same_layer
+            & prio
+            & closing
+            & (d_cpa < PRIORITY_TRIGGER * r)
+            & (helpless[None, :] | imminent)
+        )
+        if self.log.ticks % max(round(cfg.rate_hz), 1) == 0 or self._stray is None:
+            self._stray = straying(pos, valid, self.home_en, cfg.comm_range_m)  # about 1 Hz
+        stray, stray_to = self._stray
         wants = must_yield.any(axis=1) | must_dodge.any(axis=1)
         for i in np.flatnonzero(correctable & ~managed & (wants | stray)):
             self._start(int(i), snap, must_yield | must_dodge, d_cpa, stray[i])
@@ -399,17 +435,33 @@ class ChemistryPilot:
                 dist = float(np.hypot(*to))
                 v = to / max(dist, 1e-6) * speed
             v_des[m] = v
+        v_des += self._chemistry(pos, vel, valid, idx)
         # the mission's own velocity, to judge whether flying it again is clear
         path_v = np.column_stack([v_des, np.zeros(len(rows))])
         _, _, d_path, _ = closest_approach(pos[idx], path_v, pos, vel, cfg.horizon_s)
         neighbours = same_layer[idx] & valid[None, :]
-        cmd, _ = separation_filter(
-            v_des, pos[idx, :2], pos[:, :2], vel[:, :2], neighbours, keeps[idx], self.accel[idx]
+        speeds = np.array([self._leg_speed(self.ids[i], self.active[i].log.seq) for i in rows])
+        cmd, _ = choose_velocity(
+            pos[idx, :2],
+            vel[idx, :2],
+            v_des,
+            speeds,
+            self.vmax[idx],
+            self.accel[idx],
+            pos[:, :2],
+            vel[:, :2],
+            neighbours,
+            keeps[idx],
+            cfg.horizon_s,
+            self.limits,
+            cfg.fence_horizon_s,
         )
-        cmd = limit_speed(cmd, self.vmax[idx])
         cmd, _ = fence_filter(pos[idx, :2], cmd, self.limits, cfg.fence_horizon_s)
         cmd = limit_speed(cmd, self.vmax[idx])
-        tight, _ = straying(pos, valid, self.home_en, 0.9 * cfg.comm_range_m)
+        if any(self.active[i].log.reason == STRAYING for i in rows):
+            tight, _ = straying(pos, valid, self.home_en, 0.9 * cfg.comm_range_m)
+        else:
+            tight = np.zeros(len(valid), dtype=bool)
         for m, i in enumerate(rows):
             act = self.active[i]
             vehicle = self.vehicles[i]
@@ -424,6 +476,7 @@ class ChemistryPilot:
             self._advance(act, vehicle, snap, d_path[m], others, tight[i], on_line[m])
             if i not in self.active:
                 continue
+            act.last_vt = state.vehicle_time_s
             act.last_vel_ned = vel_ned
             if vehicle.autopilot.send_velocity(vehicle.link, vel_ned, state.time_boot_ms):
                 act.sent += 1
@@ -431,6 +484,26 @@ class ChemistryPilot:
                 act.log.max_setpoint_mps = max(
                     act.log.max_setpoint_mps, float(np.hypot(cmd[m, 0], cmd[m, 1]))
                 )
+
+    def _chemistry(
+        self, pos: np.ndarray, vel: np.ndarray, valid: np.ndarray, idx: np.ndarray
+    ) -> np.ndarray:
+        """Velocity change (M, 2) the swarm chemistry (``mission.chemistry``, over every
+        airborne vehicle) asks of the corrected vehicles ``idx``: its acceleration over
+        ``_CHEM_TAU_S``, at most what the vehicle can do in that time."""
+        members = np.flatnonzero(valid)
+        if len(members) == 0:
+            return np.zeros((len(idx), 2))
+        kin = Kinetics(
+            **{name: getattr(self.kin, name)[members] for name in self.kin.__dataclass_fields__}
+        )
+        accel = swarm_acceleration(
+            pos[members, :2], vel[members, :2], kin, self.rng, 1.0 / self.config.rate_hz
+        )
+        where = np.searchsorted(members, idx)
+        ok = (where < len(members)) & (members[np.minimum(where, len(members) - 1)] == idx)
+        a = np.where(ok[:, None], accel[np.minimum(where, len(members) - 1)], 0.0)
+        return limit_speed(a * _CHEM_TAU_S, self.accel[idx] * _CHEM_TAU_S)
 
     def _layer(self, i: int) -> float:
         record = self.records[self.ids[i]]
@@ -468,14 +541,15 @@ class ChemistryPilot:
             elif act.task is not None and act.task.done():
                 exc = act.task.exception()
                 if exc is not None:
-                    self._finish(act, vt, f"guided mode refused: {exc}")
+                    self._finish(act, f"guided mode refused: {exc}")
                     return
             if elapsed >= cfg.max_correction_s - cfg.resume_margin_s:
-                self._finish(act, vt, "guided mode not confirmed in time")
+                # the mode never changed: nothing to resume, the vehicle flies its mission
+                self._finish(act, "guided mode not confirmed in time")
             return
         if act.phase == "active":
             if state.mode_role != GUIDED:
-                self._finish(act, vt, f"vehicle left guided for {state.mode}")
+                self._finish(act, f"vehicle left guided for {state.mode}")
                 return
             if elapsed >= cfg.max_correction_s - cfg.resume_margin_s:
                 self._resume(act, vehicle, "bound")
@@ -490,13 +564,19 @@ class ChemistryPilot:
             return
         if act.phase == "resume":
             if state.mode_role == MISSION:
-                self._finish(act, vt, act.log.ended or "clear", resumed=True)
+                self._finish(act, act.log.ended or "clear", resumed=True)
+                return
+            if elapsed + 1.0 / cfg.rate_hz >= cfg.max_correction_s:
+                # the bound: no more setpoints, whatever the vehicle does (PX4 holds after
+                # COM_OF_LOSS_T, ArduPilot brakes after GUID_TIMEOUT); the resume goes on
+                self._finish(act, "bound: " + act.log.ended, keep_task=True)
+                self._late.append(act)
                 return
             if act.task is not None and act.task.done():
                 exc = act.task.exception()
                 if exc is not None:
                     if act.resume_tries >= _RESUME_TRIES:
-                        self._finish(act, vt, f"resume failed: {exc}")
+                        self._finish(act, f"resume failed: {exc}")
                         return
                     act.task = self._resume_task(act, vehicle)
 
@@ -512,12 +592,16 @@ class ChemistryPilot:
             f"resume-{act.log.vehicle_id}",
         )
 
-    def _finish(self, act: _Active, vt: float, ended: str, resumed: bool = False) -> None:
-        act.log.duration_s = vt - act.start_vt
+    def _finish(
+        self, act: _Active, ended: str, resumed: bool = False, keep_task: bool = False
+    ) -> None:
+        """End the velocity control: its duration runs from the first to the last setpoint."""
+        last = act.last_vt if math.isfinite(act.last_vt) else act.start_vt
+        act.log.duration_s = last - act.start_vt
         act.log.ended = ended
         if resumed:
             act.log.resumed_seq = self.vehicles[act.index].state.mission_seq
-        if act.task is not None and not act.task.done():
+        if act.task is not None and not act.task.done() and not keep_task:
             act.task.cancel()
         self.records[act.log.vehicle_id].event(
             f"chemistry: correction ended after {act.log.duration_s:.1f} s ({ended})"
