@@ -83,6 +83,16 @@ def _spawn(coro: Any, name: str) -> asyncio.Task:
     return task
 
 
+def _reported_seq(act: _Active, vehicle: Vehicle) -> int:
+    """The item the vehicle reported current when its mission was resumed."""
+    task = act.task
+    if task is not None and task.done() and not task.cancelled() and task.exception() is None:
+        seq = task.result()
+        if seq is not None:
+            return int(seq)
+    return vehicle.state.mission_seq
+
+
 @dataclass
 class Correction:
     """One correction of one vehicle (times in that vehicle's seconds)."""
@@ -300,7 +310,7 @@ class ChemistryPilot:
         for act in list(self._late):
             state = self.vehicles[act.index].state
             if state.mode_role == MISSION:
-                act.log.resumed_seq = state.mission_seq
+                act.log.resumed_seq = _reported_seq(act, self.vehicles[act.index])
                 self._late.remove(act)
             elif act.task is not None and act.task.done():
                 if act.task.exception() is not None and act.resume_tries < _RESUME_TRIES:
@@ -563,7 +573,7 @@ class ChemistryPilot:
                 self._resume(act, vehicle, "clear")
             return
         if act.phase == "resume":
-            if state.mode_role == MISSION:
+            if state.mode_role == MISSION and (act.task is None or act.task.done()):
                 self._finish(act, act.log.ended or "clear", resumed=True)
                 return
             if elapsed + 1.0 / cfg.rate_hz >= cfg.max_correction_s:
@@ -600,7 +610,7 @@ class ChemistryPilot:
         act.log.duration_s = last - act.start_vt
         act.log.ended = ended
         if resumed:
-            act.log.resumed_seq = self.vehicles[act.index].state.mission_seq
+            act.log.resumed_seq = _reported_seq(act, self.vehicles[act.index])
         if act.task is not None and not act.task.done() and not keep_task:
             act.task.cancel()
         self.records[act.log.vehicle_id].event(

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from fleetctl.link import LinkTimeout
 
 if TYPE_CHECKING:
     from fleetctl.client.command import CommandClient
@@ -85,12 +88,24 @@ class Autopilot(ABC):
         """Switch to the velocity-setpoint mode (the caller streams setpoints already)."""
         await self.set_mode(commands, GUIDED)
 
-    async def resume_mission(self, commands: CommandClient, seq: int) -> None:
+    async def resume_mission(self, commands: CommandClient, seq: int) -> int | None:
         """Continue the uploaded mission at item ``seq`` (as uploaded: ArduPilot's home is 0):
         MAV_CMD_DO_SET_MISSION_CURRENT (ACKed, unlike MISSION_SET_CURRENT), then the mission
-        mode, without MISSION_START (on ArduPilot that restarts from the first item)."""
-        await commands.long(mav.MAV_CMD_DO_SET_MISSION_CURRENT, float(seq), 0.0)
+        mode, without MISSION_START (on ArduPilot that restarts from the first item). Returns
+        the current item the vehicle reported (MISSION_CURRENT) before the mode change, None
+        if it reported none within a second and a half."""
+        link = commands.link
+        reported: list[int] = []
+        unsubscribe = link.subscribe("MISSION_CURRENT", lambda m: reported.append(m.seq))
+        try:
+            await commands.long(mav.MAV_CMD_DO_SET_MISSION_CURRENT, float(seq), 0.0)
+            if not reported or reported[-1] != seq:
+                with contextlib.suppress(LinkTimeout):
+                    await link.wait_for("MISSION_CURRENT", 1.5, lambda m: m.seq == seq)
+        finally:
+            unsubscribe()
         await self.set_mode(commands, MISSION)
+        return reported[-1] if reported else None
 
     @abstractmethod
     async def takeoff(
