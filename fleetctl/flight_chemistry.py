@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from fleetctl.autopilots.base import GUIDED, MISSION
+from fleetctl.autopilots.base import GUIDED, HOLD, MISSION
 from fleetctl.corrections import (
     CLEAR,
     PRIORITY_KEEP,
@@ -67,6 +67,7 @@ _MIN_ACTIVE_S = 1.0  # vehicle seconds a correction stays active before it may c
 _RESUME_TRIES = 3
 _VZ_GAIN = 0.5  # 1/s: vertical speed per metre off the vehicle's layer
 _VZ_MAX = 1.5  # m/s
+_ABANDONED_WATCH_S = 15.0  # wall seconds a given-up correction is watched for a late mode
 _IMMINENT_S = 3.0  # vehicle seconds to the closest approach that make it imminent
 _CHEM_TAU_S = 1.0  # the chemistry's acceleration is applied over this response time
 
@@ -230,6 +231,10 @@ class ChemistryPilot:
         self._stopping = False
         self._stray: tuple[np.ndarray, np.ndarray] | None = None
         self._late: list[_Active] = []  # bound reached before the mission mode was back
+        # corrections given up before the guided mode was confirmed: a late mode change (a
+        # slow link) would leave the vehicle in guided, or in PX4's Hold after the stream
+        # stopped; it is sent back to its mission then. index -> (seq, wall time given up)
+        self._abandoned: dict[int, tuple[int, float]] = {}
 
     # ------------------------------------------------------------------------- lifecycle
     def stop(self) -> None:
@@ -317,6 +322,7 @@ class ChemistryPilot:
                     act.task = self._resume_task(act, self.vehicles[act.index])
                 else:
                     self._late.remove(act)
+        self._watch_abandoned()
         snap = self._snapshot()
         pos, vel, valid = snap["pos"], snap["vel"], snap["valid"]
         correctable, managed = snap["correctable"], snap["managed"]
@@ -365,6 +371,25 @@ class ChemistryPilot:
         if not self.active:
             return
         self._steer(snap, same_layer, keeps, d_now, stray, stray_to)
+
+    def _watch_abandoned(self) -> None:
+        now = time.monotonic()
+        for i, (seq, since) in list(self._abandoned.items()):
+            if i in self.active or now - since > _ABANDONED_WATCH_S:
+                del self._abandoned[i]
+                continue
+            vehicle = self.vehicles[i]
+            role = vehicle.state.mode_role
+            if vehicle.state.armed and role in (GUIDED, HOLD):
+                del self._abandoned[i]
+                _spawn(
+                    vehicle.autopilot.resume_mission(vehicle.commands, seq),
+                    f"resume-{self.ids[i]}",
+                )
+                self.records[self.ids[i]].event(
+                    f"chemistry: the guided mode came late ({vehicle.state.mode}); "
+                    f"mission resumed at item {seq}"
+                )
 
     # ---------------------------------------------------------------------- corrections
     def _start(
@@ -552,10 +577,12 @@ class ChemistryPilot:
                 exc = act.task.exception()
                 if exc is not None:
                     self._finish(act, f"guided mode refused: {exc}")
+                    self._abandoned[act.index] = (act.log.seq, time.monotonic())
                     return
             if elapsed >= cfg.max_correction_s - cfg.resume_margin_s:
                 # the mode never changed: nothing to resume, the vehicle flies its mission
                 self._finish(act, "guided mode not confirmed in time")
+                self._abandoned[act.index] = (act.log.seq, time.monotonic())
             return
         if act.phase == "active":
             if state.mode_role != GUIDED:
