@@ -29,7 +29,7 @@ conflict either unless it is closer than R.
 
 Who corrects: in a conflicting pair the vehicle with priority (on a scanning leg over one in
 transit, then the earlier in fleet order) keeps flying its mission and the other yields,
-starting when their predicted closest approach within ``horizon_s`` falls under 1.5 R and
+starting when their predicted closest approach within ``horizon_s`` (20 s) falls under 1.5 R and
 keeping 1.3 R. The priority vehicle corrects only if the gap is about to close below 1.1 R
 anyway (the yielder could not keep it). A vehicle that cannot be corrected (taking off,
 returning, landing) never yields, so the other one does.
@@ -89,7 +89,7 @@ class ChemistryConfig:
     """Link range between two vehicles or a vehicle and the ground station (--comm-range)."""
     vertical_clearance_m: float = 2.5
     """Height difference that separates two vehicles by itself."""
-    horizon_s: float = 12.0
+    horizon_s: float = 20.0
     """Look-ahead for predicted conflicts (straight-line extrapolation)."""
     max_correction_s: float = 45.0
     """Bound on one correction, from its first setpoint until the mission mode is back."""

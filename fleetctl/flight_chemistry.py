@@ -14,7 +14,8 @@ A correction, per vehicle:
 2. *active*: the setpoint is the planned leg's velocity (back to the point where the vehicle
    left a scan leg, then along it, so no part of a leg is left unflown), plus the swarm
    chemistry's acceleration, through the separation, speed and fence filters;
-3. *resume*: once the conflict is clear (or ``resume_margin_s`` before the bound), the item the
+3. *resume*: once the conflict is clear (or ``resume_margin_s``, at least half a wall second,
+   before the bound), the item the
    vehicle was flying to is made current again and the mission mode is set; the correction
    ends when the HEARTBEAT shows the mission mode.
 
@@ -68,6 +69,8 @@ _RESUME_TRIES = 3
 _VZ_GAIN = 0.5  # 1/s: vertical speed per metre off the vehicle's layer
 _VZ_MAX = 1.5  # m/s
 _ABANDONED_WATCH_S = 15.0  # wall seconds a given-up correction is watched for a late mode
+_MAX_WALL_HZ = 200.0  # the loop's wall rate at most (a simulator's speedup multiplies it)
+_RESUME_WALL_S = 0.5  # wall seconds the resume is given at least before the bound
 _IMMINENT_S = 3.0  # vehicle seconds to the closest approach that make it imminent
 _CHEM_TAU_S = 1.0  # the chemistry's acceleration is applied over this response time
 
@@ -111,6 +114,8 @@ class Correction:
     resumed_seq: int | None = None
     max_setpoint_mps: float = 0.0
     setpoints: int = 0
+    guided_after_s: float | None = None  # vehicle seconds until the guided mode showed
+    resume_after_s: float | None = None  # vehicle seconds until the resume was asked
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -129,6 +134,12 @@ class Correction:
             "scanning_leg": self.scanning_leg,
             "max_setpoint_mps": round(self.max_setpoint_mps, 2),
             "setpoints": self.setpoints,
+            "guided_after_s": None
+            if self.guided_after_s is None
+            else round(self.guided_after_s, 2),
+            "resume_after_s": None
+            if self.resume_after_s is None
+            else round(self.resume_after_s, 2),
             "setpoint_rate_hz": None
             if not self.duration_s
             else round(self.setpoints / self.duration_s, 1),
@@ -230,6 +241,12 @@ class ChemistryPilot:
         self.active: dict[int, _Active] = {}
         self._stopping = False
         self._stray: tuple[np.ndarray, np.ndarray] | None = None
+        # the resume needs two command round trips of wall time: under a simulator's speedup
+        # that is speedup times more vehicle time
+        self.resume_margin_s = min(
+            max(config.resume_margin_s, _RESUME_WALL_S * self.speedup),
+            config.max_correction_s / 2,
+        )
         self._late: list[_Active] = []  # bound reached before the mission mode was back
         # corrections given up before the guided mode was confirmed: a late mode change (a
         # slow link) would leave the vehicle in guided, or in PX4's Hold after the stream
@@ -243,7 +260,7 @@ class ChemistryPilot:
 
     async def run(self) -> None:
         """The loop; returns after ``stop()`` once every correction has ended."""
-        period = 1.0 / (self.config.rate_hz * self.speedup)
+        period = max(1.0 / (self.config.rate_hz * self.speedup), 1.0 / _MAX_WALL_HZ)
         next_wall = time.monotonic()
         try:
             while not (self._stopping and not self.active):
@@ -572,6 +589,7 @@ class ChemistryPilot:
             if state.mode_role == GUIDED:
                 act.phase = "active"
                 act.active_since_vt = vt
+                act.log.guided_after_s = elapsed
                 act.task = None
             elif act.task is not None and act.task.done():
                 exc = act.task.exception()
@@ -579,7 +597,7 @@ class ChemistryPilot:
                     self._finish(act, f"guided mode refused: {exc}")
                     self._abandoned[act.index] = (act.log.seq, time.monotonic())
                     return
-            if elapsed >= cfg.max_correction_s - cfg.resume_margin_s:
+            if elapsed >= cfg.max_correction_s - self.resume_margin_s:
                 # the mode never changed: nothing to resume, the vehicle flies its mission
                 self._finish(act, "guided mode not confirmed in time")
                 self._abandoned[act.index] = (act.log.seq, time.monotonic())
@@ -588,7 +606,7 @@ class ChemistryPilot:
             if state.mode_role != GUIDED:
                 self._finish(act, f"vehicle left guided for {state.mode}")
                 return
-            if elapsed >= cfg.max_correction_s - cfg.resume_margin_s:
+            if elapsed >= cfg.max_correction_s - self.resume_margin_s:
                 self._resume(act, vehicle, "bound")
                 return
             if vt - act.active_since_vt < _MIN_ACTIVE_S:
@@ -619,6 +637,7 @@ class ChemistryPilot:
 
     def _resume(self, act: _Active, vehicle: Vehicle, why: str) -> None:
         act.phase = "resume"
+        act.log.resume_after_s = vehicle.state.vehicle_time_s - act.start_vt
         act.log.ended = why
         act.task = self._resume_task(act, vehicle)
 

@@ -3,7 +3,8 @@
 The scenario: a planned two-vehicle fleet in one altitude layer whose routes are replaced by
 two crossing diagonals (the same length from home, so both vehicles reach the crossing
 together). Flown through ``fly_mission`` against real fakevehicle processes (PX4 profile, one
-process, so the ground-truth rows of both share one clock). With the chemistry they keep the
+process, so the ground-truth rows of both share one clock), with the chemistry at 10× and
+without it at 20×. With the chemistry they keep the
 safety radius by ground truth and both complete; without it they come closer than the radius,
 so the first check can fail.
 """
@@ -55,11 +56,11 @@ vehicles:
   - {{id: uav2, recipe: quad, connection: "udpin://0.0.0.0:14542", autopilot: px4}}
 """
 # ENU metres from home: uav1 scans south-west → north-east, uav2 south-east → north-west;
-# the scan legs cross at (0, 300) at the same time. uav1 then flies further north, so the
-# two do not come home together (they land on pads metres apart).
+# the scan legs cross at (0, 150) at the same time. uav2 comes home by way of a point west of
+# it, so the two do not arrive together (they land on pads metres apart).
 ROUTES = {
-    "uav1": [(0, 0), (-150, 150), (150, 450), (150, 800), (0, 0)],
-    "uav2": [(0, 0), (150, 150), (-150, 450), (0, 0)],
+    "uav1": [(0, 0), (-100, 50), (100, 250), (0, 0)],
+    "uav2": [(0, 0), (100, 50), (-100, 250), (-120, 0), (0, 0)],
 }
 SCAN_LEG = 1  # segment index of the crossing scan leg in both routes
 
@@ -68,8 +69,8 @@ def _area_geojson() -> str:
     d_lat, d_lon = 1 / 111_132, 1 / (111_132 * math.cos(math.radians(HOME[0])))
     # a small square around the crossing: only the geofence (the hull of the area and the
     # routes) and the plan's vehicles come from it; the planner is quick on it
-    x0, y0 = HOME[1] - 100 * d_lon, HOME[0] + 200 * d_lat
-    x1, y1 = HOME[1] + 100 * d_lon, HOME[0] + 400 * d_lat
+    x0, y0 = HOME[1] - 80 * d_lon, HOME[0] + 70 * d_lat
+    x1, y1 = HOME[1] + 80 * d_lon, HOME[0] + 230 * d_lat
     ring = [[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
     return json.dumps({"type": "Polygon", "coordinates": [ring]})
 
@@ -115,7 +116,9 @@ def crossing_plan() -> Plan:
     return dataclasses.replace(base, vehicles=tuple(vehicles))
 
 
-def _fly(tmp_path: Path, chemistry: ChemistryConfig | None) -> tuple[int, dict, Plan]:
+def _fly(
+    tmp_path: Path, chemistry: ChemistryConfig | None, speedup: float
+) -> tuple[int, dict, Plan]:
     the_plan = crossing_plan()
     text = io.StringIO()
     code = asyncio.run(
@@ -123,7 +126,7 @@ def _fly(tmp_path: Path, chemistry: ChemistryConfig | None) -> tuple[int, dict, 
             the_plan,
             tmp_path / "out",
             sim=True,
-            speedup=20,
+            speedup=speedup,
             target_coverage=0.95,
             console=Console(file=text, width=200),
             chemistry=chemistry,
@@ -157,7 +160,7 @@ def _min_separation(tracks: dict[int, np.ndarray], home: np.ndarray) -> float:
     at_alt = (np.abs(a[:, 3] - ALTITUDE) < 2.0) & (np.abs(b[:, 3] - ALTITUDE) < 2.0)
     far = (np.hypot(*(a[:, 1:3] - home).T) > 50) | (np.hypot(*(b[:, 1:3] - home).T) > 50)
     keep = at_alt & far
-    assert keep.sum() > 100  # the crossing legs are in the window
+    assert keep.sum() > 100  # the crossing legs are in the window (10 Hz rows)
     return float(np.min(np.hypot(*(a[keep, 1:3] - b[keep, 1:3]).T)))
 
 
@@ -170,7 +173,9 @@ def _home(the_plan: Plan) -> np.ndarray:
 @pytest.mark.slow
 def test_crossing_vehicles_keep_the_safety_radius_and_complete(tmp_path: Path) -> None:
     config = ChemistryConfig()
-    code, report, the_plan = _fly(tmp_path, config)
+    # 10×: a correction needs command round trips, which under a speedup cost that many
+    # times more vehicle time
+    code, report, the_plan = _fly(tmp_path, config, speedup=10)
     assert code == 0, report
     assert [v["completed"] for v in report["vehicles"]] == [True, True]
     tracks = _truth_tracks(tmp_path / "out", the_plan)
@@ -184,7 +189,8 @@ def test_crossing_vehicles_keep_the_safety_radius_and_complete(tmp_path: Path) -
     for c in corrections:
         # bounded, and the mission resumed at the item the vehicle was flying to
         assert c["duration_s"] is not None and c["duration_s"] <= c["bound_s"], c
-        assert c["ended"] == "clear" and c["resumed_seq"] == c["seq"], c
+        # cleared (the bound may only be reached while the mission mode is coming back)
+        assert c["ended"] in ("clear", "bound: clear") and c["resumed_seq"] == c["seq"], c
         assert c["max_setpoint_mps"] <= 15.0 + 1e-6  # the recipe's Vmax
         assert c["setpoint_rate_hz"] >= 5.0, c
     yielder = next(c for c in corrections if c["reason"] == "separation")
@@ -193,7 +199,7 @@ def test_crossing_vehicles_keep_the_safety_radius_and_complete(tmp_path: Path) -
     # no part of uav2's scan leg was left unflown: its true track at altitude passes within a
     # few metres of every point of the leg
     leg = the_plan.vehicles[1].route.points_en[SCAN_LEG : SCAN_LEG + 2]
-    samples = leg[0] + np.linspace(0.0, 1.0, 85)[:, None] * (leg[1] - leg[0])
+    samples = leg[0] + np.linspace(0.0, 1.0, 57)[:, None] * (leg[1] - leg[0])
     flown = tracks[2][np.abs(tracks[2][:, 3] - ALTITUDE) < 2.0, 1:3]
     gaps = np.min(np.hypot(*(samples[:, None, :] - flown[None, :, :]).transpose(2, 0, 1)), axis=1)
     assert gaps.max() < 6.0, gaps.max()
@@ -205,7 +211,7 @@ def test_crossing_vehicles_keep_the_safety_radius_and_complete(tmp_path: Path) -
 
 @pytest.mark.slow
 def test_without_chemistry_the_crossing_loses_separation(tmp_path: Path) -> None:
-    code, report, the_plan = _fly(tmp_path, None)
+    code, report, the_plan = _fly(tmp_path, None, speedup=20)
     assert code == 0
     assert report["chemistry"] == {"enabled": False}
     separation = _min_separation(_truth_tracks(tmp_path / "out", the_plan), _home(the_plan))
