@@ -21,7 +21,9 @@ Where the thresholds come from (``ChemistryConfig``, set by ``mission fly --safe
   (relays count). A vehicle outside the ground station's component is straying. The recipe's
   perception radius R (KP1, 150–250 m in the bundled fleets) is not used for this: the regions
   strategy spreads vehicles further apart than that by design, and pulling them together would
-  undo the plan.
+  undo the plan. Straying corrections pull a vehicle that drifted back; a plan whose own
+  routes leave the range (``planned_stray_time``) would be fought all the way, so for such a
+  plan they are off (the report says so) and the range is a planning problem.
 
 Two vehicles that are both within ``launch_zone_m`` (50 m) of home are never in conflict: they
 take off from and land on pads metres apart by design. A pair already moving apart is no
@@ -64,6 +66,7 @@ __all__ = [
     "fence_filter",
     "limit_speed",
     "path_velocity",
+    "planned_stray_time",
     "priority_over",
     "straying",
 ]
@@ -205,6 +208,38 @@ def straying(
         j = int(np.argmin(d))
         target[i] = p[j, :2] if d[j] < to_home[k] else home_en
     return stray, target
+
+
+def planned_stray_time(
+    routes: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    altitudes: np.ndarray,
+    home_en: np.ndarray,
+    comm_range_m: float,
+    step_s: float = 5.0,
+) -> float | None:
+    """The first time (s from launch) a vehicle's planned position is out of the swarm's
+    reach, None if the plan stays within ``comm_range_m`` throughout. ``routes``: per vehicle
+    (points (P, 2) ENU metres, segment start times (P-1,), segment end times (P-1,)), the
+    vehicles flying at ``altitudes`` (N,) m; a vehicle counts while its route lasts."""
+    if not routes:
+        return None
+    end = max(float(t_end[-1]) for _, _, t_end in routes if len(t_end))
+    for t in np.arange(0.0, end + step_s, step_s):
+        pos = np.zeros((len(routes), 3))
+        flying = np.zeros(len(routes), dtype=bool)
+        for i, (points, t_start, t_end) in enumerate(routes):
+            if not len(t_end) or t > t_end[-1]:
+                continue
+            k = int(np.clip(np.searchsorted(t_end, t), 0, len(t_end) - 1))
+            span = max(float(t_end[k] - t_start[k]), 1e-9)
+            f = float(np.clip((t - t_start[k]) / span, 0.0, 1.0))
+            pos[i, :2] = points[k] + f * (points[k + 1] - points[k])
+            pos[i, 2] = altitudes[i]
+            flying[i] = True
+        stray, _ = straying(pos, flying, home_en, comm_range_m)
+        if stray.any():
+            return float(t)
+    return None
 
 
 # -------------------------------------------------------------------------- velocities

@@ -49,6 +49,7 @@ from fleetctl.corrections import (
     fence_filter,
     limit_speed,
     path_velocity,
+    planned_stray_time,
     priority_over,
     straying,
 )
@@ -156,6 +157,7 @@ class ChemistryLog:
     min_separation_pair: tuple[str, str] | None = None
     ticks: int = 0
     tick_cpu_s: float = 0.0
+    straying_off: float | None = None  # the plan itself leaves the range at this time (s)
 
     def as_dict(self) -> dict[str, Any]:
         c = self.config
@@ -171,6 +173,10 @@ class ChemistryLog:
             if not math.isfinite(self.min_separation_m)
             else round(self.min_separation_m, 2),
             "min_separation_pair": self.min_separation_pair,
+            "straying_corrections": self.straying_off is None,
+            "plan_leaves_comm_range_at_s": None
+            if self.straying_off is None
+            else round(self.straying_off, 1),
             "ticks": self.ticks,
             "mean_tick_ms": round(1000.0 * self.tick_cpu_s / max(self.ticks, 1), 3),
             "corrections": [k.as_dict() for k in self.corrections],
@@ -238,6 +244,15 @@ class ChemistryPilot:
         kin = Kinetics.from_vehicles(specs, comm_range_m=config.comm_range_m)
         self.kin = kin.replace(cohesion=np.zeros(n), random_steering=np.zeros(n))
         self.rng = np.random.default_rng(config.seed)
+        routes = [
+            (vp.route.points_en, vp.route.t_start_s, vp.route.t_end_s)
+            for vp in (self.vplans[vid] for vid in self.ids)
+        ]
+        altitudes = np.array([s.altitude_or(plan.fleet.altitude_m) for s in specs])
+        self.plan_strays_at = planned_stray_time(
+            routes, altitudes, self.home_en, config.comm_range_m
+        )
+        log.straying_off = self.plan_strays_at
         self.active: dict[int, _Active] = {}
         self._stopping = False
         self._stray: tuple[np.ndarray, np.ndarray] | None = None
@@ -382,6 +397,8 @@ class ChemistryPilot:
         if self.log.ticks % max(round(cfg.rate_hz), 1) == 0 or self._stray is None:
             self._stray = straying(pos, valid, self.home_en, cfg.comm_range_m)  # about 1 Hz
         stray, stray_to = self._stray
+        if self.plan_strays_at is not None:
+            stray = np.zeros(n, dtype=bool)  # the plan itself leaves the range: not corrected
         wants = must_yield.any(axis=1) | must_dodge.any(axis=1)
         for i in np.flatnonzero(correctable & ~managed & (wants | stray)):
             self._start(int(i), snap, must_yield | must_dodge, d_cpa, stray[i])

@@ -19,6 +19,7 @@ from fleetctl.corrections import (
     closest_approach,
     fence_filter,
     path_velocity,
+    planned_stray_time,
     priority_over,
     straying,
 )
@@ -63,6 +64,19 @@ def test_straying_follows_relays_to_the_ground_station() -> None:
     assert target[2].tolist() == [1800.0, 0.0]
     stray, _ = straying(pos, np.array([True, False, True, True]), home, 1000.0)
     assert stray.tolist() == [False, False, True, False]  # 1 on the ground is not straying
+
+
+def test_a_plan_that_leaves_the_range_is_found_with_its_time() -> None:
+    home = np.array([0.0, 0.0])
+    # vehicle 0 hovers near home, vehicle 1 flies east at 10 m/s for 100 s
+    routes = [
+        (np.array([[0.0, 0.0], [0.0, 10.0]]), np.array([0.0]), np.array([100.0])),
+        (np.array([[0.0, 0.0], [1000.0, 0.0]]), np.array([0.0]), np.array([100.0])),
+    ]
+    altitudes = np.array([40.0, 43.0])
+    assert planned_stray_time(routes, altitudes, home, 2000.0) is None
+    at = planned_stray_time(routes, altitudes, home, 600.0, step_s=1.0)
+    assert at is not None and 59.0 <= at <= 61.0  # 600 m out (3D, 43 m up) after about 60 s
 
 
 def test_path_velocity_goes_back_to_where_it_left_the_leg() -> None:
