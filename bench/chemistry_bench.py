@@ -12,15 +12,16 @@ place them over a 2 km × 2 km area in the 5 altitude layers of the default flee
 their missions at 12 m/s. Setpoints go to ``Vehicle`` objects whose links have no address (they
 are dropped, as ``VehicleLink.send`` does before a vehicle is heard), so only the loop's own work
 is measured: snapshot, conflict prediction, priority, straying, candidate selection. Two cases:
-``steady`` (no conflict, the common case) and ``stress`` (one vehicle in ten put 25 m ahead of
+``spread`` (random positions and headings: the few pairs of a layer that happen to be on a
+collision course correct, the common case) and ``stress`` (one vehicle in ten put 25 m ahead of
 another of its layer, head-on: the pair's yielder corrects each tick). CPU = process time per
 tick × the loop rate (8 Hz of vehicle time at 1×) / N, in % of one core per vehicle.
 
 Part B (the in-flight target): the crossing scenario of ``tests/fleetctl/test_fly_chemistry.py``
-(two PX4 fakevehicles on crossing scan legs in one layer, speedup 20) flown through
-``fly_mission`` with and without the chemistry: ground-truth closest approach at mission
-altitude outside the launch zone, the corrections (duration against the bound, resumed item,
-setpoint rate in vehicle time), both missions completed.
+(two PX4 fakevehicles on crossing scan legs in one layer) flown through ``fly_mission`` with
+the chemistry (speedup 10, as the test) and without it (speedup 20): ground-truth closest
+approach at mission altitude outside the launch zone, the corrections (duration against the
+bound, resumed item, setpoint rate in vehicle time), both missions completed.
 
 Prints a table per part, PASS/FAIL per target, and finally one JSON line with every figure.
 """
@@ -145,7 +146,7 @@ def cpu_case(n: int, base: Plan, stress: bool) -> dict[str, float]:
     per_tick = spent / TICKS
     return {
         "vehicles": n,
-        "case": "stress" if stress else "steady",
+        "case": "stress" if stress else "spread",
         "correcting": len(pilot.active),
         "tick_ms": round(1000 * per_tick, 3),
         "cpu_per_vehicle_pct": round(100 * per_tick * config.rate_hz / n, 4),
@@ -170,7 +171,7 @@ def flight_case(work: Path, chemistry: bool) -> dict[str, object]:
             the_plan,
             out,
             sim=True,
-            speedup=20,
+            speedup=10 if chemistry else 20,
             target_coverage=0.95,
             console=Console(file=open("/dev/null", "w"), width=200),  # noqa: SIM115
             chemistry=config,
@@ -226,7 +227,7 @@ def main() -> None:
     if not args.quick:
         with tempfile.TemporaryDirectory(prefix="chemistry_bench_") as tmp:
             flights = [flight_case(Path(tmp), True), flight_case(Path(tmp), False)]
-        ft = Table(title="crossing flight (2 PX4 fakevehicles, speedup 20, safety radius 20 m)")
+        ft = Table(title="crossing flight (2 PX4 fakevehicles, 10x / 20x, safety radius 20 m)")
         for col in flights[0]:
             ft.add_column(col)
         for f in flights:

@@ -450,11 +450,7 @@ class ChemistryPilot:
             scanning_leg=bool(snap["scanning"][i]),
         )
         act = _Active(index=i, log=log, start_vt=vt)
-        a, b = self._leg(vid, seq)
-        seg = b - a
-        length = float(np.hypot(*seg))
-        if length > 1e-6:
-            act.s_exit = float(np.clip((snap["pos"][i, :2] - a) @ (seg / length), 0.0, length))
+        act.s_exit = self._progress(vid, seq, snap["pos"][i])
         self.active[i] = act
         self.log.corrections.append(log)
         record.event(
@@ -469,6 +465,15 @@ class ChemistryPilot:
         k = self.records[vid].seq_points.get(seq, 1)
         k = min(max(k, 1), len(route.points_en) - 1)
         return route.points_en[k - 1], route.points_en[k]
+
+    def _progress(self, vid: str, seq: int, pos: np.ndarray) -> float:
+        """Metres along the leg into ``seq`` that a vehicle at ``pos`` has flown."""
+        a, b = self._leg(vid, seq)
+        seg = b - a
+        length = float(np.hypot(*seg))
+        if length <= 1e-6:
+            return 0.0
+        return float(np.clip((pos[:2] - a) @ (seg / length), 0.0, length))
 
     def _leg_speed(self, vid: str, seq: int) -> float:
         vp = self.vplans[vid]
@@ -598,7 +603,11 @@ class ChemistryPilot:
             if state.mode_role == MISSION and int(snap["seq"][act.index]) in (
                 self.records[act.log.vehicle_id].seq_points
             ):
-                act.log.seq = int(snap["seq"][act.index])  # still flying the mission
+                seq = int(snap["seq"][act.index])  # still flying the mission
+                if seq != act.log.seq:  # passed a waypoint meanwhile: the next leg
+                    act.log.seq = seq
+                    act.log.scanning_leg = bool(snap["scanning"][act.index])
+                    act.s_exit = self._progress(act.log.vehicle_id, seq, snap["pos"][act.index])
             if act.task is None and act.sent >= vehicle.autopilot.setpoints_before_guided:
                 act.task = _spawn(
                     vehicle.autopilot.enter_guided(vehicle.commands), f"guided-{act.log.vehicle_id}"
