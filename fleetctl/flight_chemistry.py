@@ -12,13 +12,15 @@ A correction, per vehicle:
 1. *enter*: setpoints start streaming (PX4 needs them before OFFBOARD is accepted), then the
    guided mode is asked for in a short task of its own (the loop never awaits a command);
 2. *active*: the setpoint is the planned leg's velocity (back to the point where the vehicle
-   left a scan leg, then along it, so no part of a leg is left unflown), plus the swarm
-   chemistry's acceleration, through the separation, speed and fence filters;
-3. *resume*: once the conflict is clear (or ``resume_margin_s``, at least half a wall second,
-   before the bound), the item the
-   vehicle was flying to is made current again and the mission mode is set; the correction
-   ends when the HEARTBEAT shows the mission mode.
+   left a scan leg, then along it, so no part of a leg is left unflown) plus the swarm
+   chemistry's velocity change (``mission.chemistry``), turned into the closest safe candidate
+   (``corrections.choose_velocity``: separation over the horizon, the recipe's Vmax, the fence);
+3. *resume*: once flying the mission is clear again (or ``resume_margin_s``, at least half a
+   wall second, before the bound), the item the vehicle was flying to is made current again
+   and the mission mode is set; the correction ends when the HEARTBEAT shows the mission mode.
 
+The bound (``max_correction_s`` of vehicle time) runs from the first setpoint to the last: no
+setpoint is sent after it, whether or not the mission mode is back (the resume goes on).
 If the vehicle leaves the guided mode by itself (a failsafe, the operator) the correction ends
 there and nothing is resumed. Every correction is logged (``Correction.as_dict``) with its
 vehicle, reason, start (vehicle seconds since arming), duration, bound, the closest distance to
@@ -383,17 +385,10 @@ class ChemistryPilot:
         keeps = np.where(yields, YIELD_KEEP * r, PRIORITY_KEEP * r)
         closing = (t_cpa > 0) | (d_now < r)
         must_yield = yields & closing & (d_cpa < YIELD_TRIGGER * r)
-        # the vehicle with priority corrects only if the other one cannot (it is taking off,
-        # returning, landing) or the gap is about to close anyway
-        helpless = ~correctable
+        # the vehicle with priority corrects only if the gap is about to close anyway (the
+        # other one could not keep it); a vehicle that cannot correct has priority itself
         imminent = t_cpa < _IMMINENT_S
-        must_dodge = (
-            same_layer
-            & prio
-            & closing
-            & (d_cpa < PRIORITY_TRIGGER * r)
-            & (helpless[None, :] | imminent)
-        )
+        must_dodge = same_layer & prio & closing & imminent & (d_cpa < PRIORITY_TRIGGER * r)
         if self.log.ticks % max(round(cfg.rate_hz), 1) == 0 or self._stray is None:
             self._stray = straying(pos, valid, self.home_en, cfg.comm_range_m)  # about 1 Hz
         stray, stray_to = self._stray
@@ -546,6 +541,12 @@ class ChemistryPilot:
                     act.log.min_distance_m, float(np.min(d_now[i][others]))
                 )
             vz_up = float(np.clip(_VZ_GAIN * (self._layer(i) - pos[i, 2]), -_VZ_MAX, _VZ_MAX))
+            h = float(np.hypot(cmd[m, 0], cmd[m, 1]))
+            vmax = float(self.vmax[i])
+            if h * h + vz_up * vz_up > vmax * vmax:  # the 3D speed within Vmax too
+                vz_up = float(np.clip(vz_up, -vmax, vmax))
+                scale = math.sqrt(max(vmax * vmax - vz_up * vz_up, 0.0)) / max(h, 1e-9)
+                cmd[m] *= scale
             vel_ned = (float(cmd[m, 1]), float(cmd[m, 0]), -vz_up)
             self._advance(act, vehicle, snap, d_path[m], others, tight[i], on_line[m])
             if i not in self.active:
@@ -556,7 +557,7 @@ class ChemistryPilot:
                 act.sent += 1
                 act.log.setpoints += 1
                 act.log.max_setpoint_mps = max(
-                    act.log.max_setpoint_mps, float(np.hypot(cmd[m, 0], cmd[m, 1]))
+                    act.log.max_setpoint_mps, math.sqrt(sum(x * x for x in vel_ned))
                 )
 
     def _chemistry(
