@@ -204,7 +204,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="CPU part only")
     args = parser.parse_args()
-    console = Console()
+    console = Console(width=170)
     from tests.fleetctl.test_fly_chemistry import crossing_plan
 
     base = crossing_plan()
