@@ -43,10 +43,26 @@ class Kinematics:
     a: float
     u_corner: float
     """Speed through a 90° corner with the vehicle's corner tolerance (see mission.timing)."""
+    _memo: dict[tuple[float, float, float], float | tuple[float, float]] = field(
+        default_factory=dict, compare=False, repr=False, hash=False
+    )
+    """``trap`` and ``lane_costs`` results: the fill and its bisection time the same lanes
+    many times over."""
 
     @classmethod
     def of(cls, vehicle: VehicleSpec, transit: bool = False) -> Kinematics:
         """Scan flight, or (``transit``) flight at the vehicle's maximum speed."""
+        key = (
+            vehicle.corner_tolerance_m, vehicle.speed_mps, vehicle.accel_mps2,
+            vehicle.max_speed_mps, transit,
+        )  # fmt: skip
+        kin = _KINEMATICS.get(key)
+        if kin is None:
+            kin = _KINEMATICS[key] = cls._of(vehicle, transit)
+        return kin
+
+    @classmethod
+    def _of(cls, vehicle: VehicleSpec, transit: bool) -> Kinematics:
         s = math.sin(math.pi / 4)
         radius = max(vehicle.corner_tolerance_m, 1e-3) * s / (1 - s)
         u = min(vehicle.speed_mps, math.sqrt(vehicle.accel_mps2 * radius))
@@ -57,6 +73,16 @@ class Kinematics:
         """Seconds to fly ``length`` m entering at u0 and leaving at u1 (trapezoidal profile)."""
         if length <= 0:
             return 0.0
+        key = (length, u0, u1)
+        memo = self._memo
+        t = memo.get(key)
+        if t is None:
+            if len(memo) >= _MEMO_LIMIT:
+                memo.clear()
+            t = memo[key] = self._trap(length, u0, u1)
+        return t
+
+    def _trap(self, length: float, u0: float, u1: float) -> float:
         v, a = self.v, self.a
         u0 = min(u0, math.sqrt(u1 * u1 + 2 * a * length))
         u1 = min(u1, math.sqrt(u0 * u0 + 2 * a * length))
@@ -68,9 +94,14 @@ class Kinematics:
 
     def lane_costs(self, length: float) -> tuple[float, float]:
         """(seconds to fly a lane between two corners, extra seconds if it ends at rest)."""
-        u = self.u_corner
-        through = self.trap(length, u, u)
-        return through, self.trap(length, u, 0.0) - through
+        key = (length, -1.0, -1.0)  # no trap key has negative speeds
+        memo = self._memo
+        costs = memo.get(key)
+        if costs is None:
+            u = self.u_corner
+            through = self.trap(length, u, u)
+            costs = memo[key] = (through, self.trap(length, u, 0.0) - through)
+        return costs
 
     def partial_length(self, budget: float, full_length: float, u0: float) -> float:
         """Longest ℓ ≤ full_length with trap(ℓ, u0, 0) ≤ budget (closed form; metres)."""
@@ -87,6 +118,11 @@ class Kinematics:
             p = max((a * budget + u0) / 2, u0)
             ell = (2 * p * p - u0 * u0) / (2 * a)
         return float(min(max(ell, 0.0), full_length))
+
+
+_MEMO_LIMIT = 200_000
+_KINEMATICS: dict[tuple, Kinematics] = {}
+"""``Kinematics.of`` by the vehicle's parameters (the allocator asks for it per fill)."""
 
 
 @dataclass(frozen=True)

@@ -61,11 +61,11 @@ class Cell:
     xl: np.ndarray
     xr: np.ndarray
 
-    @property
+    @cached_property
     def y_lo(self) -> float:
         return float(self.ys[0])
 
-    @property
+    @cached_property
     def y_hi(self) -> float:
         return float(self.ys[-1])
 
@@ -99,7 +99,7 @@ class Cell:
         left, right = self.chord(y)
         return float(np.trapezoid(right - left, y))
 
-    @property
+    @cached_property
     def area_m2(self) -> float:
         return self.area_between(self.y_lo, self.y_hi)
 

@@ -20,6 +20,7 @@ from shapely.geometry import MultiPoint, MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 from sklearn.cluster import KMeans
+from threadpoolctl import threadpool_limits
 
 __all__ = ["exact_partition", "grid_points", "kmeans_subregions"]
 
@@ -121,7 +122,11 @@ def kmeans_subregions(
         step /= 2
         pts = grid_points(scan_en, step)
     k = min(k, len(pts))
-    km = KMeans(n_clusters=k, n_init=4 if k <= 10 else 2, random_state=seed).fit(pts)
+    # One OpenMP thread: a few thousand points cluster in ~0.1 s alone, while the default
+    # thread team spins for seconds when the cores are busy (and one thread makes the
+    # floating-point reduction order, hence the result, reproducible).
+    with threadpool_limits(limits=1, user_api="openmp"):
+        km = KMeans(n_clusters=k, n_init=4 if k <= 10 else 2, random_state=seed).fit(pts)
     centres = km.cluster_centers_
     hulls = [MultiPoint(pts[km.labels_ == i]).convex_hull.intersection(scan_en) for i in range(k)]
     envelope = scan_en.envelope.buffer(max(scan_en.length, 1.0))
