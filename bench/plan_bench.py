@@ -4,6 +4,11 @@ Run from the repository root (after ``pip install -e .``):
 
     .venv/bin/python bench/plan_bench.py            # all combinations (about a minute)
     .venv/bin/python bench/plan_bench.py --quick    # only the 5-drone pentagon ones
+    .venv/bin/python bench/plan_bench.py --workers 1  # the planner in one process
+
+``--workers`` (default 2, this machine's cores) is ``PlanOptions.workers``: the regions
+strategy's lane-direction screens and refinements in forked processes, the same plans. The
+JSON line records it and the 1-minute load average at the end (other jobs slow the timings).
 
 For each combination it runs ``mission.plan.plan()`` with the default options and prints a table:
 coverage, overlap, overlap beyond the configured sidelap, gap, predicted mission time, physical
@@ -29,9 +34,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -312,6 +318,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--quick", action="store_true", help="only the 5-drone pentagon combinations"
     )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="planner worker processes (PlanOptions.workers; default 2, this machine's cores)",
+    )
     args = parser.parse_args(argv)
 
     console = Console(highlight=False, width=None if sys.stdout.isatty() else 150)
@@ -325,8 +337,10 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for case, fleet_name in combos:
         console.print(f"[dim]planning {case.name} × {fleet_name} ...[/dim]")
-        results.append(run_case(case, fleet_name))
-    naive = run_case(by_name["pentagon"], "fleet_heterogeneous5", NAIVE_OPTIONS)
+        results.append(run_case(case, fleet_name, PlanOptions(workers=args.workers)))
+    naive = run_case(
+        by_name["pentagon"], "fleet_heterogeneous5", replace(NAIVE_OPTIONS, workers=args.workers)
+    )
     naive["options"] = "strategy=regions split=capability"
     print_table(console, results, naive)
 
@@ -342,11 +356,14 @@ def main(argv: list[str] | None = None) -> int:
     target_checks = checks(results, naive)
     print_checks(console, target_checks)
     total = time.perf_counter() - t0
-    console.print(f"bench wall time {total:.1f} s")
+    load = os.getloadavg()[0]
+    console.print(f"bench wall time {total:.1f} s, workers {args.workers}, load average {load:.2f}")
 
     line = {
         "bench": "plan",
         "quick": bool(args.quick),
+        "workers": args.workers,
+        "load_avg_1m": round(load, 2),
         "results": results,
         "naive_pentagon": naive,
         "naive_pentagon_efficiency": naive.get("efficiency"),

@@ -17,8 +17,10 @@ the other's time is reported in ``Plan.alternatives``.
 from __future__ import annotations
 
 import math
+import multiprocessing
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -87,6 +89,9 @@ class PlanOptions:
     min_plan_coverage: float = 0.995
     """Plans first leave the small wedges at slanted lane ends; if the coverage falls below this,
     the strategy is planned again with boundary spurs over those wedges."""
+    workers: int = 1
+    """Processes for the independent lane-direction screens of the regions strategy (forked,
+    POSIX only; 1 = all in this process). The plan is the same for any count."""
 
 
 # --------------------------------------------------------------------------------- context
@@ -430,23 +435,38 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     orders = _vehicle_orders(ctx.vehicles)
     widths = [v.scan_width_m for v in ctx.vehicles]
 
+    # Balanced fills without offsets, by (angle, vehicle order, style): the local search
+    # revisits orders, and each refinement starts from the fill its screen made.
+    fills: dict[tuple, tuple[list[list[LanePiece]], np.ndarray, float]] = {}
+
+    def plain_fill(
+        angle: float, vorder: list[int], style: FillStyle
+    ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
+        return _plain_fill(ctx, cache, fills, angle, vorder, style)
+
     def screen(angle: float, vorder: list[int], style: FillStyle) -> float:
-        _, cells, order, home_sw = cache[angle]
+        _, cells, _, _ = cache[angle]
         if opts.split != "time":
             # Fixed splits do not balance; screen by lane count (fewest turns).
             return sum(c.y_hi - c.y_lo for c in cells)
-        starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
-        _, _, t = balanced_fill(
-            cells, order, ctx.vehicles, vorder, starts,
-            sidelap=ctx.sidelap, inset_m=opts.inset_m, style=style,
-        )  # fmt: skip
-        return t
+        return plain_fill(angle, vorder, style)[2]
+
+    def screen_all(jobs: list[tuple[float, list[int], FillStyle]]) -> list[float]:
+        """``screen`` of each job; the fills it needs in ``opts.workers`` processes."""
+        if opts.split == "time" and opts.workers > 1:
+            keys = list(dict.fromkeys((a, tuple(v), st) for a, v, st in jobs))
+            keys = [k for k in keys if k not in fills]
+            if len(keys) > 1:
+                fills.update(_fork_map(_screen_job, keys, opts.workers, (ctx, cache, fills)))
+        return [screen(a, v, st) for a, v, st in jobs]
 
     # Stage 1: every direction with two representative vehicle orders; stage 2: all orders
     # for the best directions.
     first = []
     # Large fleets: a coarser fan of directions (each fill is proportionally dearer).
     fan = opts if n <= 10 else replace(opts, angle_step_deg=max(opts.angle_step_deg, 30.0))
+    stage1 = orders[:1] + orders[-1:] if opts.split == "time" and n <= 10 else orders[:1]
+    jobs: list[tuple[float, list[int], FillStyle]] = []
     for angle in _candidate_angles(scan, fan, full_turn=True):
         frame = SweepFrame(angle)
         cells = decompose(frame.geometry_to_sweep(scan))
@@ -454,9 +474,8 @@ def _plan_regions(ctx: _Context) -> _Candidate:
             continue
         home_sw = frame.to_sweep(ctx.home_en[None])[0]
         cache[angle] = (frame, cells, _cell_order(cells, home_sw), home_sw)
-        stage1 = orders[:1] + orders[-1:] if opts.split == "time" and n <= 10 else orders[:1]
-        for vorder in stage1:
-            first.append((screen(angle, vorder, FillStyle()), angle, vorder, FillStyle()))
+        jobs += [(angle, vorder, FillStyle()) for vorder in stage1]
+    first = [(t, *job) for t, job in zip(screen_all(jobs), jobs, strict=True)]
     first.sort(key=lambda s: s[0])
     screened = list(first)
     if opts.split == "time":
@@ -466,6 +485,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 top_angles.append(angle)
             if len(top_angles) == 4:
                 break
+        jobs = []
         for rank, angle in enumerate(top_angles):
             # The best two directions also try budgeting routes as laid (not reversible).
             styles = _FILL_STYLES if rank < 2 else _FILL_STYLES[:2]
@@ -473,7 +493,8 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 for style in styles:
                     if style == FillStyle() and orders[k] in stage1:
                         continue  # screened in stage 1
-                    screened.append((screen(angle, vorder, style), angle, vorder, style))
+                    jobs.append((angle, vorder, style))
+        screened += [(t, *job) for t, job in zip(screen_all(jobs), jobs, strict=True)]
     if not screened:
         raise PlanError("the scan zone has no sweepable area; check the area and no-fly zones")
     screened.sort(key=lambda s: s[0])
@@ -499,47 +520,15 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     for style in _FILL_STYLES:
         picked += [c for c in screened if c[3] == style][: max(opts.refine_candidates - 1, 1)]
     screened = sorted(picked, key=lambda s: s[0])
-    best: tuple | None = None
-    finalists: list[tuple] = []
-    for _, angle, vorder, style in screened:
-        frame, cells, order, home_sw = cache[angle]
-        starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
-        offsets = np.zeros(n)
-        for it in range(_MAX_BALANCE_ITERATIONS if opts.split == "time" else 1):
-            if opts.split == "time":
-                pieces, approx, _ = balanced_fill(
-                    cells, order, ctx.vehicles, vorder, starts,
-                    sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, style=style,
-                )  # fmt: skip
-            else:
-                pieces = split_fixed(
-                    cells, order, ctx.vehicles, vorder, starts,
-                    mode=opts.split, sidelap=ctx.sidelap, inset_m=opts.inset_m,
-                )  # fmt: skip
-                approx = None
-            routes = _exact_routes(ctx, frame, cells, pieces, style.reversible)
-            ends = np.array([_scan_end(r) for r, p in zip(routes, pieces, strict=True) if p])
-            # Prefer balanced plans: equal finishing times is the allocation's contract.
-            score = (
-                _spread(ends) > 2 * _BALANCED_SPREAD,
-                _expected_target_time(routes, widths, opts.target_coverage),
-            )
-            # What a re-balance needs: how the pieces were filled (None for fixed splits).
-            fill_state = (vorder, style, offsets.copy(), approx)
-            finalists.append((score, routes, [list(p) for p in pieces], angle, fill_state))
-            if best is None or score < best[0]:
-                best = (score, routes, pieces, angle, fill_state)
-            if approx is None:
-                break
-            if it + 1 >= opts.balance_iterations and _spread(ends) <= _BALANCED_SPREAD:
-                break
-            for i in range(n):
-                if pieces[i]:
-                    offsets[i] += _damping(it) * (_scan_end(routes[i]) - approx[i])
+    jobs = [(angle, tuple(vorder), style) for _, angle, vorder, style in screened]
+    if opts.workers > 1 and len(jobs) > 1:
+        refined = _fork_map(_refine_job, jobs, opts.workers, (ctx, cache, fills))
+    else:
+        refined = [_refine(ctx, cache, fills, *job) for job in jobs]
+    finalists: list[tuple] = [f for batch in refined for f in batch]
+    best = min(finalists, key=lambda f: f[0]) if finalists else None  # the first of the best
     assert best is not None
-    score, routes, pieces, angle, fill_state = (
-        _best_by_coverage(ctx, finalists) if n <= 10 else best
-    )
+    _, routes, pieces, angle, fill_state = _best_by_coverage(ctx, finalists) if n <= 10 else best
     frame, cells, order, home_sw = cache[angle]
     claims = [
         unary_union(pieces_footprint(pieces[i], cells, frame, opts.inset_m)) for i in range(n)
@@ -593,6 +582,103 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         return chosen[1]
 
     return _Candidate("regions", routes, strips, regions, None, notes, finish, respur)
+
+
+def _plain_fill(
+    ctx: _Context, cache: dict, fills: dict, angle: float, vorder: list[int], style: FillStyle
+) -> tuple[list[list[LanePiece]], np.ndarray, float]:
+    """The balanced fill without offsets of one lane direction, vehicle order and style,
+    computed once (``fills``); the caller gets its own lists."""
+    key = (angle, tuple(vorder), style)
+    if key not in fills:
+        _, cells, order, home_sw = cache[angle]
+        starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(len(ctx.vehicles))]
+        fills[key] = balanced_fill(
+            cells, order, ctx.vehicles, list(vorder), starts,
+            sidelap=ctx.sidelap, inset_m=ctx.opts.inset_m, style=style,
+        )  # fmt: skip
+    pieces, approx, t = fills[key]
+    return [list(p) for p in pieces], approx.copy(), t
+
+
+def _refine(
+    ctx: _Context,
+    cache: dict,
+    fills: dict,
+    angle: float,
+    vorder: tuple[int, ...],
+    style: FillStyle,
+) -> list[tuple]:
+    """Exact routes of one screened candidate, re-balanced with the exact times fed back
+    into the fill; every pass is a finalist (score, routes, pieces, angle, fill state)."""
+    opts = ctx.opts
+    n = len(ctx.vehicles)
+    widths = [v.scan_width_m for v in ctx.vehicles]
+    vorder_l = list(vorder)
+    frame, cells, order, home_sw = cache[angle]
+    starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
+    offsets = np.zeros(n)
+    out: list[tuple] = []
+    for it in range(_MAX_BALANCE_ITERATIONS if opts.split == "time" else 1):
+        if opts.split == "time" and not offsets.any():
+            pieces, approx, _ = _plain_fill(ctx, cache, fills, angle, vorder_l, style)
+        elif opts.split == "time":
+            pieces, approx, _ = balanced_fill(
+                cells, order, ctx.vehicles, vorder_l, starts,
+                sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, style=style,
+            )  # fmt: skip
+        else:
+            pieces = split_fixed(
+                cells, order, ctx.vehicles, vorder_l, starts,
+                mode=opts.split, sidelap=ctx.sidelap, inset_m=opts.inset_m,
+            )  # fmt: skip
+            approx = None
+        routes = _exact_routes(ctx, frame, cells, pieces, style.reversible)
+        ends = np.array([_scan_end(r) for r, p in zip(routes, pieces, strict=True) if p])
+        # Prefer balanced plans: equal finishing times is the allocation's contract.
+        score = (
+            _spread(ends) > 2 * _BALANCED_SPREAD,
+            _expected_target_time(routes, widths, opts.target_coverage),
+        )
+        # What a re-balance needs: how the pieces were filled (None for fixed splits).
+        fill_state = (vorder_l, style, offsets.copy(), approx)
+        out.append((score, routes, [list(p) for p in pieces], angle, fill_state))
+        if approx is None:
+            break
+        if it + 1 >= opts.balance_iterations and _spread(ends) <= _BALANCED_SPREAD:
+            break
+        for i in range(n):
+            if pieces[i]:
+                offsets[i] += _damping(it) * (_scan_end(routes[i]) - approx[i])
+    return out
+
+
+_FORK_STATE: tuple | None = None
+"""A worker's inputs (ctx, cache, fills): set in the parent just before the fork, inherited."""
+
+
+def _screen_job(key: tuple[float, tuple[int, ...], FillStyle]) -> tuple:
+    assert _FORK_STATE is not None
+    ctx, cache, fills = _FORK_STATE
+    return key, _plain_fill(ctx, cache, fills, *key)
+
+
+def _refine_job(key: tuple[float, tuple[int, ...], FillStyle]) -> list[tuple]:
+    assert _FORK_STATE is not None
+    return _refine(*_FORK_STATE, *key)
+
+
+def _fork_map(fn: Callable, keys: list, workers: int, state: tuple) -> list:
+    """``[fn(k) for k in keys]`` in ``workers`` forked processes that inherit ``state``
+    (the same arithmetic as in this process, results in the order of ``keys``)."""
+    global _FORK_STATE
+    _FORK_STATE = state
+    try:
+        mp = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(max_workers=min(workers, len(keys)), mp_context=mp) as pool:
+            return list(pool.map(fn, keys, chunksize=1))
+    finally:
+        _FORK_STATE = None
 
 
 # -------------------------------------------------------------------------- swarm strategy
@@ -869,6 +955,8 @@ def _context(area: Area, fleet: Fleet, opts: PlanOptions) -> _Context:
         raise PlanError(f"target coverage {opts.target_coverage} is outside (0, 1]; give e.g. 0.95")
     if opts.subregions is not None and opts.subregions < 1:
         raise PlanError(f"subregions = {opts.subregions}; give a count of at least 1")
+    if opts.workers < 1:
+        raise PlanError(f"workers = {opts.workers}; give a process count of at least 1")
     sidelap = fleet.sidelap if opts.sidelap is None else opts.sidelap
     if not 0.0 <= sidelap < 0.5:
         raise PlanError(f"sidelap {sidelap} is outside [0, 0.5); give e.g. 0.05")
