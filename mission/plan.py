@@ -521,7 +521,8 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         picked += [c for c in screened if c[3] == style][: max(opts.refine_candidates - 1, 1)]
     screened = sorted(picked, key=lambda s: s[0])
     jobs = [(angle, tuple(vorder), style) for _, angle, vorder, style in screened]
-    if opts.workers > 1 and len(jobs) > 1:
+    if opts.workers > 1 and len(jobs) > 1 and opts.split == "time":
+        # (Fixed splits refine in one pass each: not worth a fork.)
         refined = _fork_map(_refine_job, jobs, opts.workers, (ctx, cache, fills))
     else:
         refined = [_refine(ctx, cache, fills, *job) for job in jobs]
