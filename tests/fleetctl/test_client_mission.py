@@ -417,6 +417,40 @@ async def test_scripted_invalid_sequence_is_tolerated_and_download_retries() -> 
     ]
 
 
+@pytest.mark.asyncio
+async def test_scripted_slow_link_stretches_the_item_timeout_to_its_round_trip() -> None:
+    """A radio with a 0.5 s round trip answers every MISSION_REQUEST_INT 0.6 s late: the spec's
+    0.25 s x 6 requests would give up first; waiting three round trips downloads it."""
+    takeoff = _small_mission()[0]
+    policy = TransferPolicy(count_timeout_s=0.2, count_retries=2, item_retries=1)
+
+    async def answer_late(vehicle: _ScriptedVehicle, items: int) -> None:
+        await vehicle.next("MISSION_REQUEST_LIST")
+        vehicle.mav.mission_count_send(255, 190, items, 0)
+        for seq in range(items):
+            req = await vehicle.next("MISSION_REQUEST_INT")
+            assert req.seq == seq
+            await asyncio.sleep(0.6)
+            vehicle.mav.mission_item_int_send(
+                255, 190, seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, takeoff.command, 0, 1,
+                *takeoff.params[:4], takeoff.x_int, takeoff.y_int, takeoff.alt_m, 0,
+            )  # fmt: skip
+
+    async with scripted() as (link, vehicle):
+        assert link.rtt_s is None  # unmeasured: the policy's own timeout
+        late = asyncio.create_task(answer_late(vehicle, 1))
+        with pytest.raises(MissionTransferError, match="no item 0"):
+            await download(link, policy=policy)
+        late.cancel()
+        while not vehicle.inbox.empty():
+            vehicle.inbox.get_nowait()
+        link.rtt_s = 0.5  # as TIMESYNC would measure it on this radio
+        late = asyncio.create_task(answer_late(vehicle, 3))
+        down = await asyncio.wait_for(download(link, policy=policy), 10.0)
+        await late
+    assert [d.seq for d in down] == [0, 1, 2]
+
+
 # ------------------------------------------------------------------------------- pure logic
 def test_wire_items_are_mission_item_int() -> None:
     item = waypoint_item(50.123456789, -3.98765432, 41.25, acceptance_radius_m=3.0)
