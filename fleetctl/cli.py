@@ -25,7 +25,11 @@ from typing import TYPE_CHECKING, Annotated, NoReturn
 import typer
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from mission.area import Area
     from mission.model import Plan
+    from mission.recipes import Fleet
 
 __all__ = ["EXIT_ERROR", "Split", "Strategy", "app", "fleet_app", "main", "mission_app"]
 
@@ -558,6 +562,43 @@ def fleet_status(
     raise typer.Exit(0 if all(r.ready for r in rows) else EXIT_NOT_READY)
 
 
+def load_scan_inputs(
+    area_path: Path,
+    fleet_path: Path,
+    no_fly_path: Path | None,
+    out_dir: Path,
+    check_fleet: Callable[[Fleet], None] | None = None,
+) -> tuple[Area, Fleet, str]:
+    """The scan area (local frame around the fleet's home), the fleet and its YAML text, read
+    and validated for a command writing into ``out_dir``; ``check_fleet`` adds the command's
+    own fleet check before the area is built. Raises MissionError or _Failure (one line)."""
+    area_text = _read_text(area_path, "area")
+    fleet_text = _read_text(fleet_path, "fleet")
+    no_fly_text = _read_text(no_fly_path, "no-fly zone") if no_fly_path is not None else None
+    if out_dir.exists() and not out_dir.is_dir():
+        raise _Failure(f"{out_dir}: the output path exists and is not a directory; give --out DIR")
+
+    from mission.area import build_area, check_coverable, parse_geojson_polygons
+    from mission.recipes import parse_fleet
+
+    fleet = parse_fleet(fleet_text, str(fleet_path))
+    if check_fleet is not None:
+        check_fleet(fleet)
+    area_lonlat = parse_geojson_polygons(area_text, str(area_path), role="area")
+    no_fly_lonlat = None
+    if no_fly_text is not None:
+        no_fly_lonlat = parse_geojson_polygons(no_fly_text, str(no_fly_path), role="no-fly zone")
+    scan_area = build_area(
+        area_lonlat,
+        no_fly_lonlat,
+        source=str(area_path),
+        reference_lonlat=fleet.home_lonlat,
+        no_fly_source=str(no_fly_path) if no_fly_path is not None else None,
+    )
+    check_coverable(scan_area, fleet)
+    return scan_area, fleet, fleet_text
+
+
 def _plan_and_write(
     *,
     area_path: Path,
@@ -573,28 +614,7 @@ def _plan_and_write(
     seed: int,
 ) -> tuple[Plan, list[Path]]:
     """Read, validate, plan and write; raises MissionError or _Failure (one line)."""
-    area_text = _read_text(area_path, "area")
-    fleet_text = _read_text(fleet_path, "fleet")
-    no_fly_text = _read_text(no_fly_path, "no-fly zone") if no_fly_path is not None else None
-    if out_dir.exists() and not out_dir.is_dir():
-        raise _Failure(f"{out_dir}: the output path exists and is not a directory; give --out DIR")
-
-    from mission.area import build_area, check_coverable, parse_geojson_polygons
-    from mission.recipes import parse_fleet
-
-    fleet = parse_fleet(fleet_text, str(fleet_path))
-    area_lonlat = parse_geojson_polygons(area_text, str(area_path), role="area")
-    no_fly_lonlat = None
-    if no_fly_text is not None:
-        no_fly_lonlat = parse_geojson_polygons(no_fly_text, str(no_fly_path), role="no-fly zone")
-    scan_area = build_area(
-        area_lonlat,
-        no_fly_lonlat,
-        source=str(area_path),
-        reference_lonlat=fleet.home_lonlat,
-        no_fly_source=str(no_fly_path) if no_fly_path is not None else None,
-    )
-    check_coverable(scan_area, fleet)
+    scan_area, fleet, _ = load_scan_inputs(area_path, fleet_path, no_fly_path, out_dir)
 
     from mission.plan import PlanOptions
     from mission.plan import plan as make_plan

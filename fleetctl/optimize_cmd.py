@@ -21,9 +21,12 @@ import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from fleetctl.cli import _Failure, _os_reason, _read_text
+from fleetctl.cli import _Failure, _os_reason, load_scan_inputs
+
+if TYPE_CHECKING:
+    from mission.recipes import Fleet
 
 __all__ = ["run_optimize"]
 
@@ -73,13 +76,6 @@ def run_optimize(
         raise _Failure(f"--population {population}: give at least 4")
     if workers is not None and workers < 1:
         raise _Failure(f"--workers {workers}: give at least 1")
-    area_text = _read_text(area_path, "area")
-    fleet_text = _read_text(fleet_path, "fleet")
-    no_fly_text = _read_text(no_fly_path, "no-fly zone") if no_fly_path is not None else None
-    if out_dir.exists() and not out_dir.is_dir():
-        raise _Failure(f"{out_dir}: the output path exists and is not a directory; give --out DIR")
-
-    from mission.area import build_area, check_coverable, parse_geojson_polygons
     from mission.optimize import (
         OptimizeOptions,
         fleet_genes,
@@ -91,24 +87,16 @@ def run_optimize(
     from mission.recipes import parse_fleet
     from mission.simulate import SimOptions, simulate_plan
 
-    fleet = parse_fleet(fleet_text, str(fleet_path))
-    if not fleet_genes(fleet):
-        raise _Failure(
-            f"{fleet_path}: no recipe has a tunable kinetic parameter; give some of them a "
-            "range {min, max, default}"
-        )
-    area_ll = parse_geojson_polygons(area_text, str(area_path), role="area")
-    no_fly_ll = None
-    if no_fly_text is not None:
-        no_fly_ll = parse_geojson_polygons(no_fly_text, str(no_fly_path), role="no-fly zone")
-    area = build_area(
-        area_ll,
-        no_fly_ll,
-        source=str(area_path),
-        reference_lonlat=fleet.home_lonlat,
-        no_fly_source=str(no_fly_path) if no_fly_path is not None else None,
+    def check_tunable(fleet: Fleet) -> None:
+        if not fleet_genes(fleet):
+            raise _Failure(
+                f"{fleet_path}: no recipe has a tunable kinetic parameter; give some of them a "
+                "range {min, max, default}"
+            )
+
+    area, fleet, fleet_text = load_scan_inputs(
+        area_path, fleet_path, no_fly_path, out_dir, check_tunable
     )
-    check_coverable(area, fleet)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
