@@ -275,16 +275,29 @@ async def _monitor(
     started = time.monotonic()
     coverage: float | None = None
 
+    def flown() -> list[VehicleFlight]:
+        return [records[vp.vehicle.id] for vp in plan.vehicles if vp.vehicle.id in records]
+
     async def measure() -> None:
         nonlocal coverage
         while True:
-            flights = [records[vp.vehicle.id] for vp in plan.vehicles if vp.vehicle.id in records]
-            report = await asyncio.to_thread(measured_coverage, plan, flights, target)
+            report = await asyncio.to_thread(measured_coverage, plan, flown(), target)
             coverage = report.coverage
             await asyncio.sleep(_COVERAGE_EVERY_S)
 
     def view() -> Group:
         return _live_view(plan, vehicles, records, started, speedup, coverage, target)
+
+    def show() -> None:
+        live.update(view())
+        if emit:
+            emit(
+                {
+                    "event": "state",
+                    "coverage": None if coverage is None else round(coverage, 4),
+                    "vehicles": {k: _state_event(v) for k, v in vehicles.items()},
+                }
+            )
 
     measuring = asyncio.create_task(measure())
     live = Live(view(), console=console, refresh_per_second=2)
@@ -302,15 +315,12 @@ async def _monitor(
                     prompt.cancel()
                     console.print()
                 live.start()
-            live.update(view())
-            if emit:
-                emit(
-                    {
-                        "event": "state",
-                        "coverage": None if coverage is None else round(coverage, 4),
-                        "vehicles": {k: _state_event(v) for k, v in vehicles.items()},
-                    }
-                )
+            show()
+        # the last state: the whole flown tracks (a measurement in flight lags the end by up to
+        # _COVERAGE_EVERY_S plus its own time, longer on a busy machine)
+        measuring.cancel()
+        coverage = (await asyncio.to_thread(measured_coverage, plan, flown(), target)).coverage
+        show()
     finally:
         measuring.cancel()
         live.stop()

@@ -62,6 +62,8 @@ HEARTBEAT_TIMEOUT_S = 5.0  # a vehicle silent (any message) this long counts as 
 TIMESYNC_INTERVAL_S = 5.0  # one round-trip probe per destination this often (MAVSDK: 5 s)
 TIMESYNC_REPLY_TIMEOUT_S = 5.0  # a TIMESYNC reply later than this is not counted
 RTT_SMOOTHING = 0.25  # weight of a new round-trip sample in the moving average
+RTT_TIMEOUT_FACTOR = 3.0
+"""A wait for an answer lasts at least this many measured round trips (TIMESYNC)."""
 _ANY = "*"
 _RECEIVE_BUFFER_BYTES = 4 << 20
 
@@ -193,6 +195,15 @@ class VehicleLink:
     def autopilot(self) -> int | None:
         """MAV_AUTOPILOT from the last HEARTBEAT (None before one arrived)."""
         return None if self.heartbeat is None else self.heartbeat.autopilot
+
+    def answer_timeout(self, timeout_s: float) -> float:
+        """``timeout_s`` (wall s), longer on a link whose measured round trip needs it: a slow
+        radio, or a vehicle (or this process) lagging behind its queue, answers after the
+        protocol's nominal timeout, and resending at that pace only adds traffic until the
+        retries run out. At least ``RTT_TIMEOUT_FACTOR`` measured round trips (TIMESYNC)."""
+        if self.rtt_s is None:
+            return timeout_s
+        return max(timeout_s, RTT_TIMEOUT_FACTOR * self.rtt_s)
 
     def connected(self, now: float | None = None) -> bool:
         """Heard from within ``HEARTBEAT_TIMEOUT_S`` (any message counts, as libmav does)."""

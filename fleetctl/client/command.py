@@ -1,6 +1,7 @@
 """Command microservice, client side: COMMAND_LONG / COMMAND_INT with retries and reasons.
 
-Each command is sent, then retransmitted after ``ack_timeout_s`` without a COMMAND_ACK, up to
+Each command is sent, then retransmitted after ``ack_timeout_s`` (at least three measured round
+trips: ``VehicleLink.answer_timeout``) without a COMMAND_ACK, up to
 ``retries`` times (COMMAND_LONG's ``confirmation`` counts the resends). IN_PROGRESS stops the
 resends and waits up to ``in_progress_timeout_s`` for the final result. ACCEPTED returns; any
 other result raises ``CommandDenied`` carrying the MAV_RESULT and the STATUSTEXT the autopilot
@@ -136,7 +137,9 @@ class CommandClient:
             link.send(build(attempt))
             self.sent += 1
             try:
-                ack = await link.wait_for("COMMAND_ACK", policy.ack_timeout_s, is_ack)
+                ack = await link.wait_for(
+                    "COMMAND_ACK", link.answer_timeout(policy.ack_timeout_s), is_ack
+                )
             except LinkTimeout:
                 continue
             if ack.result == mav.MAV_RESULT_IN_PROGRESS:

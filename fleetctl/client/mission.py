@@ -539,8 +539,8 @@ async def upload(
             # before the vehicle pulls, and after the last item without an ACK: re-send COUNT;
             # mid-transfer the vehicle re-requests by itself, so only wait
             resend = (not started or round_done) and count_in_row <= policy.count_retries
-            timeout_s = _stretched(
-                policy.count_timeout_s if resend else policy.idle_timeout_s, link
+            timeout_s = link.answer_timeout(
+                policy.count_timeout_s if resend else policy.idle_timeout_s
             )
             left = last_event + timeout_s - time.monotonic()
             if left <= 0:
@@ -603,25 +603,13 @@ async def upload(
                 raise await _error(box, link, "upload", mission_type, result, policy)
 
 
-RTT_TIMEOUT_FACTOR = 3.0
-"""A wait for an answer lasts at least this many measured round trips (TIMESYNC)."""
-
-
-def _stretched(timeout_s: float, link: VehicleLink) -> float:
-    """``timeout_s`` (wall s), longer on a link whose measured round trip needs it: a slow
-    radio (or a vehicle lagging behind its queue) answers after the spec's 250 ms item timeout,
-    and re-requesting at that pace only adds traffic until the retries run out."""
-    rtt = getattr(link, "rtt_s", None)
-    return timeout_s if rtt is None else max(timeout_s, RTT_TIMEOUT_FACTOR * rtt)
-
-
 # --------------------------------------------------------------------------------- download
 async def _request_count(
     box: _Inbox, link: VehicleLink, mission_type: int, policy: TransferPolicy
 ) -> int:
     for _attempt in range(policy.count_retries + 1):
         link.send(link.mav.mission_request_list_encode(link.sysid, link.compid, mission_type))
-        deadline = time.monotonic() + _stretched(policy.count_timeout_s, link)
+        deadline = time.monotonic() + link.answer_timeout(policy.count_timeout_s)
         while (left := deadline - time.monotonic()) > 0:
             msg = await box.get(left)
             if msg is None or _mission_type_of(msg) != mission_type:
@@ -646,7 +634,7 @@ async def _request_item(
 ) -> WireItem:
     for _attempt in range(policy.item_retries + 1):
         link.send(link.mav.mission_request_int_encode(link.sysid, link.compid, seq, mission_type))
-        deadline = time.monotonic() + _stretched(policy.item_timeout_s, link)
+        deadline = time.monotonic() + link.answer_timeout(policy.item_timeout_s)
         while (left := deadline - time.monotonic()) > 0:
             msg = await box.get(left)
             if msg is None or _mission_type_of(msg) != mission_type:
@@ -715,7 +703,7 @@ async def clear(
     with _inbox(link) as box:
         for _attempt in range(policy.count_retries + 1):
             link.send(link.mav.mission_clear_all_encode(link.sysid, link.compid, mission_type))
-            deadline = time.monotonic() + _stretched(policy.count_timeout_s, link)
+            deadline = time.monotonic() + link.answer_timeout(policy.count_timeout_s)
             while (left := deadline - time.monotonic()) > 0:
                 msg = await box.get(left)
                 if msg is None or msg.get_type() != "MISSION_ACK":

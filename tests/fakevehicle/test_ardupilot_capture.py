@@ -43,9 +43,12 @@ FACTS_PATH = DATA / "ardupilot_sitl_facts.md"
 
 VEHICLE_SYSID = 1
 GCS_SYSIDS = (255, 245)
-SPEEDUP = 50.0  # the flight replay: ~330 simulated s in ~7 wall s
-BOOT_S = 100.0  # simulated s of BOOT (2 wall s): room to replay the capture's boot-time requests
-GPS_LOCK_S = BOOT_S + 150.0  # simulated s until armable: room for the capture's pre-arm phase
+# The flight replay: ~330 simulated s in ~17 wall s. Faster floods this process with the
+# requested streams (over 2,000 messages per wall second at 50x): on a busy machine it falls
+# behind its socket, sees stale states and misses COMMAND_ACKs.
+SPEEDUP = 20.0
+BOOT_S = 3.0 * SPEEDUP  # simulated s of BOOT (3 wall s): room to replay the boot-time requests
+GPS_LOCK_S = BOOT_S + 5.0 * SPEEDUP  # until armable (5 wall s more): room for the pre-arm phase
 ARMED = mav.MAV_MODE_FLAG_SAFETY_ARMED
 PREARM = mav.MAV_SYS_STATUS_PREARM_CHECK
 MOVING_MPS = 1.0  # ground speed above which the vehicle counts as moving
@@ -344,7 +347,7 @@ class Recorder:
         self.log: list[tuple[float, Any]] = []
         self.tracker = StateTracker()
         self._next_hb = 0.0
-        # at --speedup 50 the requested streams are thousands of packets per wall second: a
+        # at --speedup 20 the requested streams are a thousand packets per wall second: a
         # big socket buffer keeps a busy machine from dropping them before we read them
         with contextlib.suppress(OSError, AttributeError):
             gcs.link.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
@@ -823,7 +826,7 @@ def _flight_rates(flight: Flight) -> dict[str, float]:
 @pytest.mark.slow
 def test_stream_rates_after_request_data_stream_and_intervals(flight: Flight) -> None:
     """REQUEST_DATA_STREAM(ALL, 4 Hz) then SET_MESSAGE_INTERVAL (the later one wins), in vehicle
-    time, at --speedup 50."""
+    time, at --speedup 20."""
     bad = _rate_mismatches(_flight_rates(flight), _capture_rates())
     assert not bad, f"rate per s (fake, capture): {bad}"
 
@@ -1071,7 +1074,7 @@ def _hold_after_last_setpoint(times_speeds: list[tuple[float, float]], last_sp_t
     strict=True,
     reason="capture: a GUIDED velocity target is held GUID_TIMEOUT (3 s) of vehicle time; the "
     "fake measures it in wall seconds (Profile.setpoint_timeout_s / vehicle._run_setpoint), so "
-    "at --speedup 50 it flies on for ~150 simulated s",
+    "at --speedup 20 it flies on for ~60 simulated s",
 )
 @pytest.mark.slow
 def test_guided_velocity_hold_in_vehicle_time(flight: Flight) -> None:

@@ -36,7 +36,8 @@ from tests.fakevehicle.conftest import FakeVehicleProcess, Gcs, free_udp_ports, 
 M = mavutil.mavlink
 SYSID = 1
 SPEEDUP = 20.0  # targeted tests
-FUZZ_SPEEDUP = 10.0  # fuzzed vehicles (fewer physics steps per wall second: more CPU for input)
+FUZZ_SPEEDUP = 4.0  # fuzzed vehicles: fewer physics steps, and less of the telemetry the fuzzed
+# stream requests turn up to 50 Hz, per wall second: more CPU for the input
 FAST_BOOT = ("--boot-s", "0.2", "--gps-lock-s", "0.4")
 HOME_ALT_M = 488.0  # --home default: the (flat) ground is at this altitude AMSL
 FUZZ_DATAGRAMS = 100_000
@@ -641,19 +642,39 @@ class Fuzzer:
         return data
 
 
+def _ping_reply(datagram: bytes, stamp: int) -> bool:
+    """Whether a vehicle datagram is a MAVLink 2 PING answering ``stamp``. Read from the raw
+    frame (header byte 7..9: message id 4; payload: time_usec first), so that the telemetry the
+    fuzzed stream requests turned up is skipped without decoding it."""
+    return (
+        len(datagram) >= 18
+        and datagram[0] == 0xFD
+        and datagram[7:10] == b"\x04\x00\x00"
+        and int.from_bytes(datagram[10:18], "little") == stamp
+    )
+
+
 def ping_barrier(sim: Sim, k: int, sender: mav.MAVLink) -> None:
     """PING the vehicle through the fuzzed socket; its answer proves it handled what came before."""
     stamp = PING_MAGIC + k
     data = frame(sender.ping_encode(stamp, k & 0xFFFFFFFF, 0, 0), sender)
-    for _attempt in range(20):  # a loaded machine (CI) can leave the vehicle seconds behind
-        sim.send_raw(data)
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:
-            msg = sim.gcs.link.recv_match(type="PING", blocking=True, timeout=0.1)
-            if msg is not None and msg.time_usec == stamp:
-                return
-        if sim.proc.proc.poll() is not None:
-            break
+    sock = sim.gcs.link.port
+    try:
+        for _attempt in range(20):  # a loaded machine (CI) can leave the vehicle seconds behind
+            sim.send_raw(data)
+            deadline = time.monotonic() + 1.0
+            while (left := deadline - time.monotonic()) > 0:
+                sock.settimeout(min(left, 0.1))
+                try:
+                    datagram = sock.recv(65536)
+                except (TimeoutError, BlockingIOError):
+                    continue
+                if _ping_reply(datagram, stamp):
+                    return
+            if sim.proc.proc.poll() is not None:
+                break
+    finally:
+        sock.setblocking(False)  # as pymavlink keeps it
     dead = sim.stderr_if_dead()
     pytest.fail(f"{sim.autopilot} stopped answering PING after {k * FUZZ_BURST} datagrams\n{dead}")
 

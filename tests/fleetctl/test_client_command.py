@@ -1,0 +1,36 @@
+"""The command client against a scripted vehicle on a real UDP socket."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from fleetctl.client.command import CommandClient, CommandPolicy, CommandTimeout
+from tests.fleetctl.test_client_mission import _ScriptedVehicle, scripted
+
+
+@pytest.mark.asyncio
+async def test_command_ack_wait_stretches_to_measured_round_trips() -> None:
+    """A vehicle that acknowledges 0.6 s late: with the 0.2 s policy the client gives up;
+    once TIMESYNC measured a 0.5 s round trip it waits 1.5 s and the first send is accepted."""
+    policy = CommandPolicy(ack_timeout_s=0.2, retries=1)
+
+    async def ack_late(vehicle: _ScriptedVehicle) -> None:
+        while True:
+            cmd = await vehicle.next("COMMAND_LONG", 10.0)
+            await asyncio.sleep(0.6)
+            vehicle.mav.command_ack_send(cmd.command, mav.MAV_RESULT_ACCEPTED, 0, 0, 255, 190)
+
+    async with scripted() as (link, vehicle):
+        client = CommandClient(link, policy)
+        late = asyncio.create_task(ack_late(vehicle))
+        with pytest.raises(CommandTimeout, match=r"2 tries, 0\.2 s each"):
+            await client.long(mav.MAV_CMD_DO_SET_MODE, 1, 4)
+        await asyncio.sleep(1.0)  # the late ACKs of that attempt arrive and are ignored
+        link.rtt_s = 0.5
+        sent = client.sent
+        assert await client.long(mav.MAV_CMD_DO_SET_MODE, 1, 4) == mav.MAV_RESULT_ACCEPTED
+        assert client.sent == sent + 1
+        late.cancel()
