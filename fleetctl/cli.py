@@ -344,6 +344,15 @@ def mission_fly(
     comm_range: Annotated[
         float, typer.Option("--comm-range", help="Chemistry: link range, metres.")
     ] = 1500.0,
+    sim_fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--sim-fault",
+            help="With --sim: VEHICLE:KIND@PROGRESS (repeatable), KIND crash, battery or "
+            "linkcut=SECONDS, fired when the measured coverage reaches PROGRESS, e.g. "
+            "uav3:crash@0.3.",
+        ),
+    ] = None,
 ) -> None:
     """Plan, preflight and fly the mission; report measured coverage and times.
 
@@ -365,6 +374,15 @@ def mission_fly(
         chem = ChemistryConfig(safety_radius_m=safety_radius, comm_range_m=comm_range)
     except ChemistryConfigError as exc:
         _fail(str(exc))
+    if sim_fault and not sim:
+        _fail("--sim-fault needs --sim: it scripts faults of the simulated vehicles")
+    from fleetctl.sim_faults import SimFaultError, parse_sim_fault
+
+    try:
+        for text in sim_fault or []:
+            parse_sim_fault(text)  # the form, before planning; the vehicle after
+    except SimFaultError as exc:
+        _fail(str(exc))
     from mission.errors import MissionError
 
     try:
@@ -382,6 +400,11 @@ def mission_fly(
             seed=seed,
         )
     except (MissionError, _Failure) as exc:
+        _fail(str(exc))
+
+    try:
+        faults = [parse_sim_fault(t, (v.id for v in plan.fleet.vehicles)) for t in sim_fault or []]
+    except SimFaultError as exc:
         _fail(str(exc))
 
     import asyncio
@@ -427,6 +450,7 @@ def mission_fly(
             geofence=geofence,
             sim_flags=("--loss", str(sim_loss)) if sim_loss else (),
             chemistry=chem if chemistry else None,
+            sim_faults=faults,
         )
     )
     raise typer.Exit(code)

@@ -312,7 +312,8 @@ class ChemistryPilot:
         role = [s.mode_role for s in states]
         seq = np.fromiter((s.mission_seq for s in states), int, n)
         vt = np.fromiter((s.vehicle_time_s for s in states), float, n)
-        valid = flying & np.isfinite(lat) & np.isfinite(lon) & np.isfinite(alt)
+        lost = np.fromiter((self.records[vid].lost for vid in self.ids), bool, n)
+        valid = flying & ~lost & np.isfinite(lat) & np.isfinite(lon) & np.isfinite(alt)
         e, nn = self.plan.area.frame.to_en(np.nan_to_num(lon), np.nan_to_num(lat))
         pos = np.column_stack([e, nn, np.nan_to_num(alt)])
         vel = np.column_stack([vel_ned[:, 1], vel_ned[:, 0], -vel_ned[:, 2]])

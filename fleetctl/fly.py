@@ -38,6 +38,7 @@ from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
 from fleetctl.prompt import ask
 from fleetctl.runner import ArmRefused, FlightControl, VehicleFlight, fly, remaining_scan_s
 from fleetctl.sim import SimError, SimFleet
+from fleetctl.sim_faults import FaultInjector, FaultTarget, SimFault
 from fleetctl.vehicle import Vehicle
 from mission.geofence import plan_geofence
 from mission.model import Plan
@@ -48,6 +49,7 @@ EXIT_PREFLIGHT = 3
 EXIT_FAILED = 4
 EXIT_INTERRUPTED = 130
 _COVERAGE_EVERY_S = 3.0  # wall seconds between live coverage measurements
+_FAULT_CHECK_EVERY_S = 0.25  # ... while a scripted simulation fault waits for its coverage
 
 
 def _preflight_table(rows: list[PreflightRow]) -> Table:
@@ -144,6 +146,8 @@ def _vehicle_report(flight: VehicleFlight, vp: Any) -> dict[str, Any]:
         "id": flight.vehicle_id,
         "sysid": flight.sysid,
         "completed": flight.completed,
+        "lost": flight.lost,
+        "lost_at_s": None if math.isnan(flight.lost_at_s) else round(flight.lost_at_s, 1),
         "items": flight.items,
         "items_reached": flight.reached,
         "distance_m": round(flight.distance_m, 1),
@@ -168,6 +172,8 @@ def _write_report(
     chemistry: ChemistryLog | None = None,
 ) -> dict[str, Any]:
     measured = measured_coverage(plan, flights, target)
+    if status == "completed" and measured.coverage < target and any(f.lost for f in flights):
+        status = "incomplete"  # vehicles were lost before their work was done
     report = {
         "status": status,
         "coverage": round(measured.coverage, 4),
@@ -269,21 +275,39 @@ async def _monitor(
     console: Console,
     operator: _Operator,
     emit: Callable[[dict[str, Any]], None] | None,
+    faults: FaultInjector | None = None,
 ) -> None:
     """The live view until the flight task ends; asks the operator after a first Ctrl-C.
-    Coverage is measured from the tracks so far every few seconds, in a worker thread."""
+    Coverage is measured from the tracks so far every few seconds, in a worker thread; the
+    scripted simulation ``faults`` fire as it grows."""
     started = time.monotonic()
     coverage: float | None = None
 
     def flown() -> list[VehicleFlight]:
         return [records[vp.vehicle.id] for vp in plan.vehicles if vp.vehicle.id in records]
 
+    async def fire_faults(fraction: float) -> None:
+        assert faults is not None
+        for fault, error in await faults.progress(fraction):
+            text = f"sim fault {fault.label} at {fraction:.0%} coverage" + (
+                f" failed: {error}" if error else ""
+            )
+            if fault.vehicle_id in records:
+                records[fault.vehicle_id].event(text)
+            console.print(text)
+            if emit:
+                emit({"event": "sim_fault", "fault": fault.label, "coverage": round(fraction, 4),
+                      "error": error})  # fmt: skip
+
     async def measure() -> None:
         nonlocal coverage
         while True:
             report = await asyncio.to_thread(measured_coverage, plan, flown(), target)
             coverage = report.coverage
-            await asyncio.sleep(_COVERAGE_EVERY_S)
+            if faults is not None and faults.pending:
+                await fire_faults(coverage)
+            pending = faults is not None and faults.pending
+            await asyncio.sleep(_FAULT_CHECK_EVERY_S if pending else _COVERAGE_EVERY_S)
 
     def view() -> Group:
         return _live_view(plan, vehicles, records, started, speedup, coverage, target)
@@ -342,9 +366,10 @@ async def fly_mission(
     sim_flags: Sequence[str] = (),
     sim_per_vehicle: dict[str, dict[str, Any]] | None = None,
     chemistry: ChemistryConfig | None = None,
+    sim_faults: Sequence[SimFault] = (),
 ) -> int:
     """Fly ``plan``; the exit code: 0 done, 3 preflight refused or arming refused and aborted,
-    4 a vehicle failed, 130 interrupted (SIGINT/SIGTERM).
+    4 a vehicle failed (or was lost before the target coverage), 130 interrupted (SIGINT/SIGTERM).
 
     ``interactive``: an operator at the terminal answers questions (Ctrl-C, arming refused).
     ``if_arm_refused``: "ask" (the operator; "abort" without a terminal), "abort", or "fly"
@@ -352,7 +377,8 @@ async def fly_mission(
     ``geofence``: upload the plan's fence and enable it. ``sim_flags`` and ``sim_per_vehicle``
     pass fakevehicle flags (e.g. ``--loss 0.1``) and per-vehicle config keys under ``sim``.
     ``chemistry``: run the in-flight chemistry with these settings (None: off); its
-    corrections are in ``report.json`` under ``chemistry``."""
+    corrections are in ``report.json`` under ``chemistry``. ``sim_faults``: faults of the
+    simulated vehicles, fired as the measured coverage grows (``fleetctl.sim_faults``)."""
     fleet = plan.fleet
     sim_fleet: SimFleet | None = None
     network = MavNetwork()
@@ -372,8 +398,14 @@ async def fly_mission(
                 extra_flags=sim_flags,
                 per_vehicle=sim_per_vehicle,
             )
+        injector = None
         if sim_fleet is not None:
             connections = [(v.vehicle_id, v.connection, v.sysid) for v in sim_fleet.vehicles]
+            if sim_faults:
+                targets = {
+                    v.vehicle_id: FaultTarget(v.control_port, v.sysid) for v in sim_fleet.vehicles
+                }
+                injector = FaultInjector(list(sim_faults), targets, speedup)
         else:
             connections = [(v.id, v.connection, v.sysid) for v in fleet.vehicles]
         sysids = await attach_links(network, connections)
@@ -428,6 +460,7 @@ async def fly_mission(
                 console,
                 operator,
                 emit,
+                injector,
             )
             if operator.flight_task.cancelled():
                 break
@@ -490,7 +523,9 @@ async def fly_mission(
             f"mission time {report['mission_time_s']} s (predicted "
             f"{report['predicted_mission_time_s']} s); report in {out / 'report.json'}"
         )
-        return EXIT_INTERRUPTED if interrupted else EXIT_FAILED if failure else 0
+        if interrupted:
+            return EXIT_INTERRUPTED
+        return EXIT_FAILED if failure or report["status"] == "incomplete" else 0
     except asyncio.CancelledError:
         if not operator.interrupted:
             raise

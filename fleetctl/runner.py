@@ -50,7 +50,7 @@ from fleetctl.client.params import ParamError
 from fleetctl.client.telemetry import VehicleState
 from fleetctl.corrections import ChemistryConfig
 from fleetctl.flight_chemistry import ChemistryLog, ChemistryPilot
-from fleetctl.link import LinkTimeout
+from fleetctl.link import HEARTBEAT_TIMEOUT_S, LinkTimeout
 from fleetctl.mission_items import MissionItem, build_mission_items
 from fleetctl.vehicle import Vehicle
 from mission.geofence import Geofence
@@ -70,6 +70,8 @@ __all__ = [
 _GEOD = Geod(ellps="WGS84")
 _WALL_MARGIN_S = 60.0  # wall seconds allowed beyond the plan's prediction
 _START_ATTEMPTS = 3  # arm + start tries when a vehicle disarms itself before taking off
+LOST_AFTER_S = 30.0  # vehicle seconds of silence in flight after which a vehicle is lost
+LOST_AFTER_MIN_WALL_S = 8.0  # ... but never fewer wall seconds (a busy machine, a slow radio)
 
 
 class FlightError(Exception):
@@ -117,6 +119,8 @@ class VehicleFlight:
     altitude_m: float = math.nan  # mission altitude above home (its layer), m
     seq_points: dict[int, int] = field(default_factory=dict)  # waypoint seq -> route point
     reached: int = 0  # mission items the vehicle reported reached
+    lost: bool = False  # silent for good in flight (crashed or out of reach)
+    lost_at_s: float = math.nan  # its vehicle time when last heard of, s
 
     def event(self, text: str) -> None:
         self.events.append(text)
@@ -288,17 +292,69 @@ async def _fly_armed(
     record.event("mission started")
     last_seq = len(items) - 1
     budget_s = (vp.scan_end_s + vp.return_s) / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
-    await vehicle.wait_until(
+    lost_after_s = max(LOST_AFTER_S / max(speedup, 1e-3), LOST_AFTER_MIN_WALL_S)
+    await _watch(
+        vehicle,
+        record,
         lambda s: _at_last_item(s, last_seq) or (not s.armed and _items_done(s, record) > 0),
         budget_s,
         "the mission's last item",
+        lost_after_s,
     )
-    await vehicle.wait_until(lambda s: not s.armed and not s.in_air, 120.0, "landed")
+    if not record.lost:
+        await _watch(
+            vehicle,
+            record,
+            lambda s: not s.armed and not s.in_air,
+            120.0,
+            "landed",
+            lost_after_s,
+        )
+    if record.lost:
+        record.reached = _items_done(state, record)
+        return
     record.landed_at_s = state.vehicle_time_s
     record.battery_end_pct = state.battery_remaining_pct
     record.reached = _items_done(state, record)
     record.completed = _at_last_item(state, last_seq)
     record.event("landed and disarmed" + ("" if record.completed else " before the end"))
+
+
+async def _watch(
+    vehicle: Vehicle,
+    record: VehicleFlight,
+    predicate: Callable[[VehicleState], bool],
+    timeout_s: float,
+    what: str,
+    lost_after_s: float,
+) -> None:
+    """Wait (wall s) until ``predicate``, noting silences of the link in ``record``: silent for
+    ``HEARTBEAT_TIMEOUT_S`` is "link lost" (the autopilot flies on: it may come back), silent for
+    ``lost_after_s`` marks the vehicle lost (crashed, or out of reach for good) and returns, so
+    that the others fly on. LinkTimeout if ``what`` is not seen within ``timeout_s``."""
+    link = vehicle.link
+    deadline = time.monotonic() + timeout_s
+    silent_since: float | None = None
+    while not predicate(vehicle.state):
+        now = time.monotonic()
+        heard = link.last_heard_wall if link.last_heard_wall is not None else now
+        if now - heard >= HEARTBEAT_TIMEOUT_S:
+            if silent_since is None:
+                silent_since = heard
+                record.event(f"link lost: nothing heard for {now - heard:.1f} wall s")
+            if now - heard >= lost_after_s:
+                record.lost = True
+                record.lost_at_s = vehicle.state.vehicle_time_s
+                record.event(
+                    f"lost: nothing heard for {now - heard:.1f} wall s; its work is not done"
+                )
+                return
+        elif silent_since is not None:
+            record.event(f"link back after {heard - silent_since:.1f} wall s")
+            silent_since = None
+        if now >= deadline:
+            raise LinkTimeout(f"vehicle {vehicle.sysid}: {what} not seen within {timeout_s:g} s")
+        await asyncio.sleep(0.05)
 
 
 def _at_last_item(state: VehicleState, last_seq: int) -> bool:

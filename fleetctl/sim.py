@@ -43,6 +43,7 @@ class SimVehicle:
     sysid: int
     autopilot: str
     connection: str
+    control_port: int  # its simulator's fault-injection channel (fakevehicle --control)
 
 
 def physics_of(spec: VehicleSpec) -> dict[str, float]:
@@ -164,7 +165,8 @@ class SimFleet:
             config_path = work_dir / f"fakevehicle_{stack}_{first}.yaml"
             config_path.write_text(yaml.safe_dump(config, sort_keys=False), encoding="utf-8")
             truth = work_dir / f"truth_{stack}_{first}.csv"
-            base = _free_port_block(len(run))
+            base = _free_port_block(len(run) + 1)  # the vehicles' ports, then the control port
+            control_port = base + len(run)
             home = f"{fleet.home_lat_deg},{fleet.home_lon_deg},{fleet.home_alt_m}"
             args = [
                 sys.executable,
@@ -186,6 +188,8 @@ class SimFleet:
                 str(config_path),
                 "--truth-log",
                 str(truth),
+                "--control",
+                f"udp://127.0.0.1:{control_port}",
                 *extra_flags,
             ]
             proc = await asyncio.create_subprocess_exec(
@@ -199,7 +203,7 @@ class SimFleet:
             await self._wait_ready(proc, len(run))
             for k, (sysid, spec) in enumerate(run):
                 self.vehicles.append(
-                    SimVehicle(spec.id, sysid, stack, f"udpin://127.0.0.1:{base + k}")
+                    SimVehicle(spec.id, sysid, stack, f"udpin://127.0.0.1:{base + k}", control_port)
                 )
 
     @staticmethod
