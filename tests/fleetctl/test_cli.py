@@ -9,6 +9,7 @@ fail before planning, so each run costs only the interpreter's start-up.
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -383,10 +384,22 @@ def test_good_plan_writes_every_output(tmp_path: Path) -> None:
     assert f"other: {other}" in proc.stdout
 
 
+def _rectangle(path: Path, east_m: float = 600.0, north_m: float = 400.0) -> Path:
+    """A rectangle 100 m north-east of the bundled fleets' home (50.4501 N, 30.5234 E)."""
+    lat0, lon0 = 50.4501, 30.5234
+    d_lat, d_lon = 1 / 111_132, 1 / (111_132 * math.cos(math.radians(lat0)))
+    x0, y0 = lon0 + 100 * d_lon, lat0 + 100 * d_lat
+    x1, y1 = x0 + east_m * d_lon, y0 + north_m * d_lat
+    ring = [[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
+    path.write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}), encoding="utf-8")
+    return path
+
+
 def test_json_output_and_options_reach_the_planner(tmp_path: Path) -> None:
     out = tmp_path / "swarm"
+    area = _rectangle(tmp_path / "area.geojson")
     proc = run_cli(
-        "mission", "plan", "--area", PENTAGON, "--fleet", HETERO, "--out", out,
+        "mission", "plan", "--area", area, "--fleet", HETERO, "--out", out,
         "--strategy", "swarm", "--subregions", "3", "--seed", "1", "--target-coverage", "0.9",
         "--json",
     )  # fmt: skip

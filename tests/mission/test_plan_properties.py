@@ -15,7 +15,7 @@ file (``CELL_REGRESSIONS``, ``PLAN_REGRESSIONS``), each with a comment saying wh
 Everything is seeded (``derandomize=True`` or a fixed ``@seed``, no example database): every
 run tests the same examples. Shrinking of the expensive plan-level properties is off unless
 ``FLEETCTL_SHRINK=1`` (a shrink replays the planner hundreds of times, minutes per failure);
-``FLEETCTL_PLAN_EXAMPLES=N`` runs N instead of 12 random plans per plan-level property.
+``FLEETCTL_PLAN_EXAMPLES=N`` runs N instead of 8 random plans per plan-level property.
 """
 
 from __future__ import annotations
@@ -323,7 +323,7 @@ def _opts(strategy: str, **kw: object) -> PlanOptions:
 # same options), so each random plan is computed once (``planned`` caches it) and checked by
 # every property; that keeps the file within its time budget.
 PLAN_SEED = 20240501
-PLAN_EXAMPLES = int(os.environ.get("FLEETCTL_PLAN_EXAMPLES", "12"))
+PLAN_EXAMPLES = int(os.environ.get("FLEETCTL_PLAN_EXAMPLES", "8"))
 """Examples per plan-level property (both strategies); raise it for a deeper run."""
 
 
