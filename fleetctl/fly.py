@@ -147,6 +147,7 @@ def _vehicle_report(flight: VehicleFlight, vp: Any) -> dict[str, Any]:
         "sysid": flight.sysid,
         "completed": flight.completed,
         "lost": flight.lost,
+        "low_battery": flight.low_battery,
         "lost_at_s": None if math.isnan(flight.lost_at_s) else round(flight.lost_at_s, 1),
         "items": flight.items,
         "items_reached": flight.reached,

@@ -72,6 +72,7 @@ _WALL_MARGIN_S = 60.0  # wall seconds allowed beyond the plan's prediction
 _START_ATTEMPTS = 3  # arm + start tries when a vehicle disarms itself before taking off
 LOST_AFTER_S = 30.0  # vehicle seconds of silence in flight after which a vehicle is lost
 LOST_AFTER_MIN_WALL_S = 8.0  # ... but never fewer wall seconds (a busy machine, a slow radio)
+LOW_BATTERY_PCT = 15.0  # in flight below this the vehicle returns (preflight wants 20 % spare)
 
 
 class FlightError(Exception):
@@ -120,6 +121,7 @@ class VehicleFlight:
     seq_points: dict[int, int] = field(default_factory=dict)  # waypoint seq -> route point
     reached: int = 0  # mission items the vehicle reported reached
     lost: bool = False  # silent for good in flight (crashed or out of reach)
+    low_battery: bool = False  # went under LOW_BATTERY_PCT in flight (sent home)
     lost_at_s: float = math.nan  # its vehicle time when last heard of, s
 
     def event(self, text: str) -> None:
@@ -336,6 +338,7 @@ async def _watch(
     deadline = time.monotonic() + timeout_s
     silent_since: float | None = None
     while not predicate(vehicle.state):
+        await _check_battery(vehicle, record)
         now = time.monotonic()
         heard = link.last_heard_wall if link.last_heard_wall is not None else now
         if now - heard >= HEARTBEAT_TIMEOUT_S:
@@ -355,6 +358,22 @@ async def _watch(
         if now >= deadline:
             raise LinkTimeout(f"vehicle {vehicle.sysid}: {what} not seen within {timeout_s:g} s")
         await asyncio.sleep(0.05)
+
+
+async def _check_battery(vehicle: Vehicle, record: VehicleFlight) -> None:
+    """Under ``LOW_BATTERY_PCT`` in the air: note it once and make sure the vehicle returns
+    (the autopilot's own failsafe may already be landing it or bringing it home)."""
+    state = vehicle.state
+    pct = state.battery_remaining_pct
+    if record.low_battery or not (state.in_air and math.isfinite(pct) and pct < LOW_BATTERY_PCT):
+        return
+    record.low_battery = True
+    if state.mode_role in (RTL, LAND):
+        record.event(f"low battery ({pct:.0f} %): the autopilot's failsafe chose {state.mode}")
+        return
+    record.event(f"low battery ({pct:.0f} %): sent RTL; its remaining work is not done")
+    with contextlib.suppress(CommandError, LinkTimeout):
+        await vehicle.return_to_launch()
 
 
 def _at_last_item(state: VehicleState, last_seq: int) -> bool:

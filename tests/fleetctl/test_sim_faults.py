@@ -77,21 +77,28 @@ def test_bad_sim_fault_is_one_line_exit_2(tmp_path: Path, args: tuple, reason: s
 
 
 @pytest.mark.slow
-def test_crash_at_progress_marks_the_vehicle_lost_and_the_others_finish(tmp_path: Path) -> None:
-    proc = _fly(tmp_path, "--json", "--sim-fault", "uav3:crash@0.3")
+def test_crash_and_battery_at_progress_leave_the_others_flying(tmp_path: Path) -> None:
+    """uav3 crashes and uav2's battery fails at 30 % coverage: uav3 is lost, uav2 comes down
+    (the autopilot's critical-battery failsafe), the other three complete their missions."""
+    proc = _fly(tmp_path, "--json", "--sim-fault", "uav3:crash@0.3", "--sim-fault",
+                "uav2:battery@0.3")  # fmt: skip
     stdout, err = proc.communicate(timeout=300)
     assert "Traceback" not in err
     out = tmp_path / "out"
     report = json.loads((out / "report.json").read_text())
     events = [json.loads(line) for line in stdout.splitlines() if line.startswith("{")]
-    fired = [e for e in events if e["event"] == "sim_fault"]
-    assert [(e["fault"], e["error"]) for e in fired] == [("uav3:crash@0.3", None)]
-    assert 0.3 <= fired[0]["coverage"] < 0.6
+    fired = sorted((e["fault"], e["error"]) for e in events if e["event"] == "sim_fault")
+    assert fired == [("uav2:battery@0.3", None), ("uav3:crash@0.3", None)]
+    assert all(0.3 <= e["coverage"] < 0.6 for e in events if e["event"] == "sim_fault")
     by_id = {v["id"]: v for v in report["vehicles"]}
     assert by_id["uav3"]["lost"] and not by_id["uav3"]["completed"]
     assert any(e.startswith("lost: nothing heard") for e in by_id["uav3"]["events"])
-    assert all(v["completed"] and not v["lost"] for k, v in by_id.items() if k != "uav3")
-    # without re-planning (yet) uav3's remaining lanes stay unscanned: short of the target
+    assert by_id["uav2"]["low_battery"] and not by_id["uav2"]["lost"]
+    assert not by_id["uav2"]["completed"]
+    assert any(e.startswith("low battery (") for e in by_id["uav2"]["events"])
+    others = [v for k, v in by_id.items() if k not in ("uav2", "uav3")]
+    assert all(v["completed"] and not v["lost"] and not v["low_battery"] for v in others)
+    # without re-planning (yet) their remaining lanes stay unscanned: short of the target
     assert report["status"] == "incomplete" and proc.returncode == 4, err[-2000:]
     rows = _truth_rows(out)
     assert rows[3][-1]["crashed"] == "1"
