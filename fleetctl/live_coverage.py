@@ -20,7 +20,7 @@ from fleetctl.runner import VehicleFlight
 from mission.coverage import evaluate_coverage
 from mission.model import CoverageReport, LegKind, Plan, Route
 
-__all__ = ["flown_route", "measured_coverage"]
+__all__ = ["covered_geometry", "flown_route", "measured_coverage"]
 
 
 def flown_route(plan: Plan, flight: VehicleFlight) -> Route | None:
@@ -73,3 +73,23 @@ def measured_coverage(
     return evaluate_coverage(
         plan.area.scan_en, routes, target_coverage=target_coverage, cell_m=plan.coverage.cell_m
     )
+
+
+def covered_geometry(plan: Plan, flights: Sequence[VehicleFlight]) -> shapely.Geometry:
+    """The ground under some camera footprint so far (local ENU metres, the plan's frame):
+    each flown scanning stretch swept by its vehicle's scan width (flat ends), all unioned.
+    What the re-planner subtracts from the area to find the remaining work."""
+    swaths = []
+    for flight in flights:
+        route = flown_route(plan, flight)
+        if route is None:
+            continue
+        pts, scanning = route.points_en, np.asarray(route.scanning, dtype=bool)
+        # runs of consecutive scanning segments: segment i joins points i and i + 1
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], scanning.astype(int), [0]])))
+        for start, stop in zip(edges[::2], edges[1::2], strict=True):
+            line = shapely.linestrings(pts[start : stop + 1])
+            swaths.append(shapely.buffer(line, flight.scan_width_m / 2.0, cap_style="flat"))
+    if not swaths:
+        return shapely.Polygon()
+    return shapely.union_all(swaths)

@@ -35,6 +35,9 @@ class Autopilot(ABC):
     force_arm_magic: ClassVar[float]
     # MAVLink message id -> Hz, requested with SET_MESSAGE_INTERVAL after connecting
     streams_hz: ClassVar[dict[int, float]]
+    # streams the stack sends by default that fleetctl never reads: switched off (interval
+    # -1), which spares the radio, the vehicle and this process (a fleet of hundreds)
+    streams_off: ClassVar[tuple[int, ...]] = ()
 
     @abstractmethod
     def mode_params(self, role: str) -> tuple[float, float, float]:

@@ -48,6 +48,11 @@ class Px4(Autopilot):
         mav.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
         mav.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
     }
+    # PX4's UDP GCS defaults stream ATTITUDE at 15 Hz and VFR_HUD at 4 Hz: 60 % of its traffic
+    streams_off: ClassVar[tuple[int, ...]] = (
+        mav.MAVLINK_MSG_ID_ATTITUDE,
+        mav.MAVLINK_MSG_ID_VFR_HUD,
+    )
 
     def mode_params(self, role: str) -> tuple[float, float, float]:
         main, sub = _ROLES[role]

@@ -28,7 +28,7 @@ class ParamError(Exception):
 
 @dataclass(frozen=True)
 class ParamPolicy:
-    """Per-try timeout (wall s) and retries."""
+    """Per-try timeout (wall s; at least three measured round trips) and retries."""
 
     timeout_s: float = 1.0
     retries: int = 5  # 6 tries: at 10 % loss each way one try fails 19 % of the time
@@ -68,7 +68,9 @@ class ParamsClient:
             send()
             try:
                 return await self.link.wait_for(
-                    "PARAM_VALUE", self.policy.timeout_s, lambda m: _name(m.param_id) == name
+                    "PARAM_VALUE",
+                    self.link.answer_timeout(self.policy.timeout_s),
+                    lambda m: _name(m.param_id) == name,
                 )
             except LinkTimeout:
                 continue

@@ -96,10 +96,13 @@ class TelemetryClient:
             link.subscribe(msg_type, handler)
 
     async def request_streams(self, commands: CommandClient) -> None:
-        """SET_MESSAGE_INTERVAL for every stream the autopilot behaviour names."""
-        for msg_id, hz in self.autopilot.streams_hz.items():
+        """SET_MESSAGE_INTERVAL for every stream the autopilot behaviour names, and -1 (off)
+        for the default streams fleetctl never reads."""
+        intervals = {msg_id: 1e6 / hz for msg_id, hz in self.autopilot.streams_hz.items()}
+        intervals.update(dict.fromkeys(self.autopilot.streams_off, -1.0))
+        for msg_id, interval_us in intervals.items():
             try:
-                await commands.long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+                await commands.long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
             except CommandError:
                 self.refused_streams.append(msg_id)
         with contextlib.suppress(CommandError):  # home once now, not at its slow stream rate

@@ -13,9 +13,9 @@ from pyproj import Geod
 
 from fleetctl.client.mission import FENCE, download
 from fleetctl.link import MavNetwork
-from fleetctl.live_coverage import measured_coverage
+from fleetctl.live_coverage import covered_geometry, measured_coverage
 from fleetctl.preflight import FleetMember, run_preflight
-from fleetctl.runner import fly
+from fleetctl.runner import VehicleFlight, fly
 from fleetctl.sim import SimFleet
 from fleetctl.vehicle import Vehicle
 from mission.area import build_area, parse_geojson_polygons
@@ -95,6 +95,11 @@ def test_three_vehicles_fly_a_plan_end_to_end(autopilot: str, tmp_path: Path) ->
     flights = asyncio.run(run())
     measured = measured_coverage(the_plan, flights, 0.95)
     assert measured.coverage >= 0.95, measured.coverage  # the plan predicts >= 99.5 %
+    # the covered geometry (what re-planning subtracts) agrees with the raster's coverage
+    covered = covered_geometry(the_plan, flights)
+    share = covered.intersection(area.scan_en).area / area.scan_en.area
+    assert abs(share - measured.coverage) < 0.02, (share, measured.coverage)
+    assert covered_geometry(the_plan, [VehicleFlight("nobody", 9)]).is_empty
     assert measured.time_to_target_s < 1.3 * the_plan.coverage.time_to_target_s
     geod = Geod(ellps="WGS84")
     for f, vp in zip(flights, the_plan.vehicles, strict=True):

@@ -56,6 +56,16 @@ def test_three_vehicles_on_one_port_take_off_and_return(autopilot: str) -> None:
         try:
             assert {v.autopilot.name for v in vehicles} == {autopilot}
             await asyncio.gather(*(_fly_and_return(v) for v in vehicles))
+            # the default streams fleetctl switched off (prepare) stay off
+            off = [mav.mavlink_map[m].msgname for m in vehicles[0].autopilot.streams_off]
+            heard: list[str] = []
+            undo = [
+                vehicles[0].link.subscribe(n, lambda m: heard.append(m.get_type())) for n in off
+            ]
+            await asyncio.sleep(1.0)  # 10 vehicle seconds: 150 ATTITUDE at PX4's default rate
+            for unsubscribe in undo:
+                unsubscribe()
+            assert not heard, heard
             return vehicles
         finally:
             await network.close()
