@@ -1,0 +1,787 @@
+"""Re-planning in flight: remaining work, events that change it, and fast new routes.
+
+Pure geometry (no I/O, no asyncio): the runner calls ``replan(state, event)`` (e.g. through
+``asyncio.to_thread``) and uploads the routes it returns. Everything is in the area's local
+ENU frame (metres east/north of ``Area.frame``'s origin); route times are seconds from *now*
+(the moment the state describes), lengths metres, speeds m/s.
+
+Bookkeeping: ``remaining_geometry`` = scan area − covered − no-fly zones, without slivers too
+narrow to fly back for. ``MissionState`` holds the area, the covered geometry, the mission
+clock and each active vehicle's position and remaining assignment (the part of the area it
+is responsible for; ``state_from_plan`` builds it from a ``Plan``).
+
+Events: ``VehicleLost`` and ``LowBattery`` hand the vehicle's remaining work to its nearest
+neighbours (a *local* re-plan: only those vehicles get new routes; a low-battery vehicle also
+gets its route home). ``VehicleJoined`` takes work from the newcomer's nearest neighbours
+(local). ``NoFlyZoneAdded``, ``NoFlyZoneRemoved`` and ``AreaChanged`` change the area's
+topology: the whole remainder is re-partitioned among every active vehicle (*global*).
+
+The fast path reuses the planner's stages with one lane direction per candidate (two or
+three candidates, no screening): boustrophedon cells of the work (``mission.cells``), the
+time-balanced lane fill from the vehicles' current positions (``mission.allocate``,
+``VehicleStart``) and the exact routes (``mission.sweep``), starting where each vehicle is and
+ending above home, transits around the no-fly zones.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, MultiPolygon, Point, Polygon
+from shapely.geometry.base import BaseGeometry
+from shapely.ops import nearest_points, unary_union
+
+from mission.allocate import VehicleStart, balanced_fill, fill
+from mission.area import Area, check_home_clear
+from mission.cells import SweepFrame, decompose
+from mission.errors import PlanError
+from mission.model import LegKind, Plan, Route
+from mission.plan import _cell_order, _finish_route, _speeds
+from mission.recipes import Fleet, VehicleSpec
+from mission.sweep import RouteDraft, build_route, orient_pieces, pieces_footprint
+from mission.timing import segment_times, vertical_time
+from mission.transit import FreeSpace
+
+__all__ = [
+    "AreaChanged",
+    "Event",
+    "LowBattery",
+    "MissionState",
+    "NoFlyZoneAdded",
+    "NoFlyZoneRemoved",
+    "ReplanOptions",
+    "ReplanResult",
+    "VehicleJoined",
+    "VehicleLost",
+    "VehicleState",
+    "position_at",
+    "progress_at",
+    "remaining_geometry",
+    "replan",
+    "route_prefix",
+    "state_from_plan",
+    "swept_footprint",
+]
+
+SLIVER_FRACTION = 0.25
+"""Remaining parts narrower than this fraction of the narrowest scan width are dropped."""
+_CLEARANCE_M = 2.0
+"""How far transits keep from no-fly zones (metres), as ``FreeSpace``'s default."""
+
+
+# ------------------------------------------------------------------------------ options
+
+
+@dataclass(frozen=True)
+class ReplanOptions:
+    """Knobs of the fast re-planner."""
+
+    sidelap: float | None = None
+    """Fraction of scan width shared by neighbouring lanes; None = the fleet's."""
+    inset_m: float = 0.5
+    """Lanes end this far inside the work's boundary (metres)."""
+    sliver_fraction: float = SLIVER_FRACTION
+    """Drop remaining parts narrower than this × the narrowest active scan width."""
+    neighbours: int = 4
+    """How many nearest vehicles share a lost (or joining) vehicle's work in a local re-plan."""
+    local_mode: Literal["pool", "share", "best"] = "pool"
+    """Local re-plans: "pool" re-partitions the group's remaining work with the orphaned
+    work from scratch; "share" lets each finish its own and shares only the orphaned work;
+    "best" plans both and keeps the faster (twice the time). Global re-plans always try
+    both."""
+    simplify_m: float = 0.5
+    """Tolerance (metres) for simplifying the remaining work before it is decomposed (the
+    covered geometry from telemetry has many vertices)."""
+    angles: int = 1
+    """Lane directions tried per re-plan (the long side of the work's rotated bounding box,
+    its perpendicular, the area's original lane direction if known); the fastest is kept."""
+
+
+# -------------------------------------------------------------------------------- state
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleState:
+    """One active vehicle as the runner sees it now.
+
+    ``position_en``: current horizontal position (ENU metres, shape (2,)). ``assigned_en``: the
+    part of the area this vehicle is responsible for (what it has covered may be included;
+    the remaining work is its intersection with the remaining geometry). ``scan_end_at_s``:
+    mission clock (seconds) at which its current route finishes scanning (None: unknown,
+    estimated from its remaining area). ``airborne``: False for a vehicle still on the ground
+    (its new route then starts with the climb).
+    """
+
+    spec: VehicleSpec
+    position_en: np.ndarray
+    assigned_en: BaseGeometry = field(default_factory=Polygon)
+    scan_end_at_s: float | None = None
+    airborne: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class MissionState:
+    """What ``replan`` needs: the area (ENU, with its current no-fly zones), the fleet (home,
+    altitude, sidelap), the covered geometry (union of footprints flown so far, ENU metres),
+    the mission clock ``now_s`` (seconds from launch) and the active vehicles."""
+
+    area: Area
+    fleet: Fleet
+    covered_en: BaseGeometry
+    now_s: float
+    vehicles: tuple[VehicleState, ...]
+    target_coverage: float = 0.95
+    lane_angle_rad: float | None = None
+    """The lane direction the original plan used (radians from east), tried first."""
+
+    def vehicle(self, vehicle_id: str) -> VehicleState:
+        for v in self.vehicles:
+            if v.spec.id == vehicle_id:
+                return v
+        known = ", ".join(v.spec.id for v in self.vehicles) or "none"
+        raise PlanError(f"no active vehicle {vehicle_id!r} (active: {known})")
+
+    def advanced(
+        self,
+        covered_en: BaseGeometry,
+        positions_en: Mapping[str, np.ndarray],
+        now_s: float,
+    ) -> MissionState:
+        """The same assignments with new progress: covered geometry, positions (ENU m) of
+        the vehicles listed (others keep theirs) and the mission clock (seconds)."""
+        vehicles = tuple(
+            replace(v, position_en=np.asarray(positions_en[v.spec.id], float))
+            if v.spec.id in positions_en
+            else v
+            for v in self.vehicles
+        )
+        return replace(self, covered_en=covered_en, vehicles=vehicles, now_s=float(now_s))
+
+    @property
+    def home_en(self) -> np.ndarray:
+        p = check_home_clear(self.area, self.fleet)
+        return np.array([p.x, p.y])
+
+
+# ------------------------------------------------------------------------------- events
+
+
+@dataclass(frozen=True)
+class VehicleLost:
+    """The vehicle stopped answering (heartbeat timeout) or crashed; its work is reassigned."""
+
+    vehicle_id: str
+
+
+@dataclass(frozen=True)
+class LowBattery:
+    """The vehicle must return to launch now; its remaining work is reassigned."""
+
+    vehicle_id: str
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleJoined:
+    """A new vehicle joins at ``position_en`` (ENU metres; ``airborne`` False: on the ground
+    there, its route starts with the climb)."""
+
+    spec: VehicleSpec
+    position_en: tuple[float, float]
+    airborne: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class NoFlyZoneAdded:
+    """A new no-fly zone (polygon, ENU metres)."""
+
+    polygon_en: Polygon | MultiPolygon
+
+
+@dataclass(frozen=True, eq=False)
+class NoFlyZoneRemoved:
+    """A no-fly zone is lifted: the parts of the current no-fly zones inside ``polygon_en``
+    (ENU metres; e.g. the zone as it was added) become flyable and scannable again."""
+
+    polygon_en: Polygon | MultiPolygon
+
+
+@dataclass(frozen=True, eq=False)
+class AreaChanged:
+    """The drawn area is now ``boundary_en`` (ENU metres, same frame): grown or shrunk."""
+
+    boundary_en: Polygon | MultiPolygon
+
+
+Event = VehicleLost | LowBattery | VehicleJoined | NoFlyZoneAdded | NoFlyZoneRemoved | AreaChanged
+
+
+@dataclass(frozen=True, eq=False)
+class ReplanResult:
+    """New missions after an event.
+
+    ``routes``: vehicle id → new route (ENU metres, times in seconds from now), from its
+    current position through its new work and back above home; only vehicles whose work
+    changed (a low-battery vehicle's is its way home). ``unchanged``: vehicles that keep their
+    current missions. ``scope``: "local" (one vehicle's work changed hands among neighbours)
+    or "global" (the remainder re-partitioned among everyone). ``predicted_finish_s``:
+    seconds from now until the last vehicle finishes scanning. ``state``: the state after the
+    event (area, vehicles and assignments updated), to feed the next event after ``advanced``.
+    """
+
+    routes: dict[str, Route]
+    unchanged: tuple[str, ...]
+    scope: Literal["local", "global"]
+    predicted_finish_s: float
+    remaining_en: BaseGeometry
+    state: MissionState
+    planning_time_s: float
+    notes: tuple[str, ...] = ()
+
+
+# ------------------------------------------------------------------------ bookkeeping
+
+
+def _polygonal(geom: BaseGeometry) -> BaseGeometry:
+    """Only the polygon parts of ``geom`` (an empty Polygon if none)."""
+    parts = [g for g in shapely.get_parts(geom) if g.geom_type in ("Polygon", "MultiPolygon")]
+    if not parts:
+        return Polygon()
+    return unary_union(parts)
+
+
+def remaining_geometry(
+    scan_en: BaseGeometry,
+    covered_en: BaseGeometry | None,
+    no_fly_en: BaseGeometry | None = None,
+    *,
+    min_width_m: float,
+    simplify_m: float = 0.0,
+) -> BaseGeometry:
+    """What is left to scan (ENU metres): ``scan_en`` − ``covered_en`` − ``no_fly_en``, with
+    the parts narrower than ``min_width_m`` (metres) dropped (a morphological opening: every
+    dropped point lies in a strip narrower than that). ``simplify_m`` (metres) simplifies
+    the result. Returns a (possibly empty) Polygon or MultiPolygon."""
+    left = scan_en
+    if no_fly_en is not None and not no_fly_en.is_empty:
+        left = left.difference(no_fly_en)
+    if covered_en is not None and not covered_en.is_empty:
+        left = left.difference(covered_en)
+    left = _polygonal(left)
+    if left.is_empty:
+        return Polygon()
+    if min_width_m > 0:
+        r = min_width_m / 2.0
+        opened = left.buffer(-r, join_style="mitre").buffer(r, join_style="mitre")
+        left = _polygonal(opened.intersection(left))
+    if simplify_m > 0 and not left.is_empty:
+        left = _polygonal(left.simplify(simplify_m, preserve_topology=True).intersection(scan_en))
+    parts = [g for g in shapely.get_parts(left) if g.area >= max(1.0, 0.25 * min_width_m**2)]
+    return unary_union(parts) if parts else Polygon()
+
+
+def _passes_until(route: Route, until_s: float) -> list[np.ndarray]:
+    """Polylines (ENU) of the scanning segments flown by ``until_s`` (seconds, route clock)."""
+    lines: list[np.ndarray] = []
+    run: list[np.ndarray] = []
+    pts = route.points_en
+    for i in range(route.segment_count):
+        t0, t1 = float(route.t_start_s[i]), float(route.t_end_s[i])
+        if not route.scanning[i] or t0 >= until_s:
+            if len(run) >= 2:
+                lines.append(np.array(run))
+            run = []
+            if t0 >= until_s:
+                break
+            continue
+        a, b = pts[i], pts[i + 1]
+        if t1 > until_s:
+            b = a + (b - a) * (until_s - t0) / max(t1 - t0, 1e-9)
+        if not run:
+            run = [a]
+        run.append(b)
+    if len(run) >= 2:
+        lines.append(np.array(run))
+    return lines
+
+
+def swept_footprint(route: Route, width_m: float, until_s: float = math.inf) -> BaseGeometry:
+    """The ground a route's scanning segments sweep by ``until_s`` (seconds on the route's
+    clock): each segment buffered by half the scan width (metres) with flat ends, ENU."""
+    segs = []
+    for line in _passes_until(route, until_s):
+        for a, b in itertools.pairwise(line):
+            if np.linalg.norm(b - a) > 1e-9:
+                segs.append(LineString([a, b]))
+    if not segs:
+        return Polygon()
+    return unary_union(shapely.buffer(segs, width_m / 2.0, cap_style="flat"))
+
+
+def position_at(route: Route, t_s: float) -> np.ndarray:
+    """Where the route is at ``t_s`` (seconds on its clock), ENU metres, shape (2,)."""
+    pts = route.points_en
+    if route.segment_count == 0:
+        return np.asarray(pts[0], float) if len(pts) else np.zeros(2)
+    if t_s <= route.t_start_s[0]:
+        return np.asarray(pts[0], float)
+    i = int(np.searchsorted(route.t_end_s, t_s))
+    if i >= route.segment_count:
+        return np.asarray(pts[-1], float)
+    t0, t1 = float(route.t_start_s[i]), float(route.t_end_s[i])
+    f = (t_s - t0) / max(t1 - t0, 1e-9)
+    return pts[i] + (pts[i + 1] - pts[i]) * min(max(f, 0.0), 1.0)
+
+
+def route_prefix(route: Route, until_s: float) -> Route:
+    """The part of ``route`` flown by ``until_s`` (seconds on its clock), cut mid-segment."""
+    if route.segment_count == 0 or until_s <= route.t_start_s[0]:
+        p = route.points_en[:1] if len(route.points_en) else np.zeros((1, 2))
+        return Route(p, (), np.zeros(0, bool), np.zeros(0, int), np.zeros(0), np.zeros(0))
+    k = min(int(np.searchsorted(route.t_end_s, until_s)) + 1, route.segment_count)
+    pts = route.points_en[: k + 1].copy()
+    t_end = route.t_end_s[:k].copy()
+    if until_s < t_end[-1]:
+        pts[-1] = position_at(route, until_s)
+        t_end[-1] = until_s
+    speeds = None if route.speeds_mps is None else route.speeds_mps[:k]
+    return Route(
+        pts,
+        route.kinds[:k],
+        route.scanning[:k].copy(),
+        route.strip_index[:k].copy(),
+        route.t_start_s[:k].copy(),
+        t_end,
+        speeds,
+    )
+
+
+def progress_at(plan_: Plan, t_s: float) -> tuple[BaseGeometry, dict[str, np.ndarray]]:
+    """A mission flying ``plan_`` exactly as predicted, ``t_s`` seconds after launch: the
+    covered geometry (ENU) and each vehicle's position (ENU m). For rehearsals and tests."""
+    covered = unary_union(
+        [swept_footprint(vp.route, vp.vehicle.scan_width_m, t_s) for vp in plan_.vehicles]
+    )
+    positions = {vp.vehicle.id: position_at(vp.route, t_s) for vp in plan_.vehicles}
+    return _polygonal(covered), positions
+
+
+def _lane_angle(plan_: Plan) -> float | None:
+    for vp in plan_.vehicles:
+        r = vp.route
+        for i in range(r.segment_count):
+            if r.kinds[i] == LegKind.LANE:
+                d = r.points_en[i + 1] - r.points_en[i]
+                return math.atan2(d[1], d[0]) % math.pi
+    return None
+
+
+def state_from_plan(
+    plan_: Plan,
+    covered_en: BaseGeometry,
+    positions_en: Mapping[str, np.ndarray],
+    now_s: float,
+) -> MissionState:
+    """The state of a mission flying ``plan_``: its vehicles with the plan's strips as their
+    assignments, current positions (ENU m; vehicles missing here are not active) and scan
+    ends from the plan, the covered geometry (ENU) and the mission clock ``now_s`` (s)."""
+    vehicles = []
+    for vp in plan_.vehicles:
+        if vp.vehicle.id not in positions_en:
+            continue
+        vehicles.append(
+            VehicleState(
+                spec=vp.vehicle,
+                position_en=np.asarray(positions_en[vp.vehicle.id], float),
+                assigned_en=unary_union(vp.strips) if vp.strips else Polygon(),
+                scan_end_at_s=float(vp.scan_end_s),
+            )
+        )
+    return MissionState(
+        area=plan_.area,
+        fleet=plan_.fleet,
+        covered_en=covered_en,
+        now_s=float(now_s),
+        vehicles=tuple(vehicles),
+        target_coverage=plan_.coverage.target_coverage,
+        lane_angle_rad=_lane_angle(plan_),
+    )
+
+
+# ---------------------------------------------------------------------------- planning
+
+
+@dataclass
+class _Work:
+    """The fast planner's output for a set of vehicles."""
+
+    routes: list[Route]
+    claims: list[BaseGeometry]
+    scan_end_s: list[float]
+    angle: float
+
+
+def _scan_end(route: Route) -> float:
+    idx = np.flatnonzero(route.scanning)
+    return float(route.t_end_s[idx[-1]]) if len(idx) else 0.0
+
+
+def _angles(work: BaseGeometry, preferred: float | None, count: int) -> list[float]:
+    rect = np.asarray(work.minimum_rotated_rectangle.exterior.coords)
+    edges = np.diff(rect[:3], axis=0)
+    k = int(np.argmax(np.linalg.norm(edges, axis=1)))
+    long_side = math.atan2(edges[k, 1], edges[k, 0]) % math.pi
+    out = [] if preferred is None else [preferred % math.pi]
+    for a in (long_side, long_side + math.pi / 2):
+        if all(abs((a - b + math.pi / 2) % math.pi - math.pi / 2) > 1e-3 for b in out):
+            out.append(a % math.pi)
+    return out[: max(count, 1)]
+
+
+def _home_route(
+    spec: VehicleSpec,
+    pos: np.ndarray,
+    home: np.ndarray,
+    outside: FreeSpace,
+    no_fly: BaseGeometry,
+    t0: float,
+) -> Route:
+    """From ``pos`` (out of a no-fly zone first, if caught in one) back above home."""
+    draft = RouteDraft([], [], [], [])
+    draft.add(_exit_path(pos, no_fly), LegKind.TRANSIT, False, -1)
+    start = draft.points[-1] if draft.points else pos
+    path = outside.path(start, home)
+    if len(draft.points) == 0:
+        draft.add(path if len(path) >= 2 else np.array([pos, pos]), LegKind.TRANSIT, False, -1)
+    else:
+        draft.add(path, LegKind.TRANSIT, False, -1)
+    if not draft.kinds:
+        draft.points = [pos, pos]
+        draft.kinds, draft.scanning, draft.piece = [LegKind.TRANSIT], [False], [-1]
+    return _finish_route(draft, spec, t0)
+
+
+def _exit_path(pos: np.ndarray, no_fly: BaseGeometry) -> np.ndarray:
+    """From inside a no-fly zone, the shortest way out (a vehicle caught by a new zone must
+    leave it); elsewhere just the position."""
+    if no_fly.is_empty or not no_fly.buffer(-1e-3).contains(Point(pos)):
+        return np.array([pos])
+    ring = no_fly.buffer(_CLEARANCE_M, join_style="mitre")
+    out = nearest_points(ring.boundary, Point(pos))[0]
+    return np.array([pos, [out.x, out.y]])
+
+
+def _sweep(work: BaseGeometry, angle: float):
+    frame = SweepFrame(angle)
+    return frame, decompose(frame.geometry_to_sweep(work))
+
+
+def _draft_end_time(draft: RouteDraft, spec: VehicleSpec, t0: float) -> float:
+    if len(draft.points) < 2:
+        return t0
+    pts = np.array(draft.points)
+    return t0 + float(segment_times(pts, spec, _speeds(draft.kinds, spec)).sum())
+
+
+def _plan_vehicles(
+    own_work: Sequence[BaseGeometry],
+    shared: BaseGeometry,
+    vehicles: Sequence[VehicleState],
+    state: MissionState,
+    opts: ReplanOptions,
+    inside: FreeSpace,
+    outside: FreeSpace,
+) -> _Work:
+    """Routes (ENU m, seconds from now) for ``vehicles``: each first sweeps its own remaining
+    work (``own_work[i]``), then a time-balanced share of ``shared``, and flies home.
+
+    Own work keeps each vehicle on the contiguous region it was already sweeping; the shared
+    work (an orphaned region, a new part of the area) is filled from where and when each
+    vehicle finishes its own (``VehicleStart``), so that they all finish together.
+    """
+    fleet = state.fleet
+    home = state.home_en
+    sidelap = fleet.sidelap if opts.sidelap is None else opts.sidelap
+    specs = [v.spec for v in vehicles]
+    n = len(vehicles)
+    no_fly = state.area.no_fly_en
+    drafts, t_free, pos_en, counts, claims = [], [], [], [], []
+    angle_used = state.lane_angle_rad or 0.0
+    for i, v in enumerate(vehicles):
+        climb = 0.0 if v.airborne else vertical_time(v.spec.altitude_or(fleet.altitude_m), v.spec)
+        draft = RouteDraft([], [], [], [])
+        # A vehicle inside a (new) no-fly zone leaves it first, then starts from there.
+        exit_path = _exit_path(np.asarray(v.position_en, float), no_fly)
+        if len(exit_path) > 1:
+            draft.add(exit_path, LegKind.TRANSIT, False, -1)
+        pos = exit_path[-1]
+        work = own_work[i]
+        count = 0
+        claim: BaseGeometry = Polygon()
+        if not work.is_empty:
+            angle = _angles(work, state.lane_angle_rad, 1)[0]
+            frame, cells = _sweep(work, angle)
+            if cells:
+                start_sw = frame.to_sweep(pos[None])[0]
+                order = _cell_order(cells, start_sw)
+                pieces, _, _ = fill(
+                    cells, order, [v.spec], [0], [VehicleStart(start_sw, 0.0, v.airborne)],
+                    np.array([math.inf]), sidelap=sidelap, inset_m=opts.inset_m,
+                )  # fmt: skip
+                own = orient_pieces(pieces[0], start_sw)
+                if own:
+                    build_route(
+                        own, cells, frame, pos, None, inside, outside,
+                        inset_m=opts.inset_m, draft=draft,
+                    )  # fmt: skip
+                    count = len(own)
+                    claim = work
+        drafts.append(draft)
+        counts.append(count)
+        claims.append(claim)
+        pos_en.append(np.asarray(draft.points[-1] if draft.points else pos, float))
+        t_free.append(_draft_end_time(draft, v.spec, climb))
+    climbs = [
+        0.0 if v.airborne else vertical_time(v.spec.altitude_or(fleet.altitude_m), v.spec)
+        for v in vehicles
+    ]
+    if not shared.is_empty and n:
+        best = None
+        for angle in _angles(shared, state.lane_angle_rad, opts.angles):
+            frame, cells = _sweep(shared, angle)
+            if not cells:
+                continue
+            pos_sw = [frame.to_sweep(p[None])[0] for p in pos_en]
+            vorder = sorted(range(n), key=lambda i: (pos_sw[i][1], pos_sw[i][0]))
+            order = _cell_order(cells, pos_sw[vorder[0]])
+            moving = [counts[i] > 0 or vehicles[i].airborne for i in range(n)]
+            starts = [VehicleStart(pos_sw[i], t_free[i], moving[i]) for i in range(n)]
+            pieces, _, t = balanced_fill(
+                cells, order, specs, vorder, starts, sidelap=sidelap, inset_m=opts.inset_m
+            )
+            if best is None or t < best[0]:
+                best = (t, angle, frame, cells, pieces)
+        if best is not None:
+            _, angle_used, frame, cells, pieces = best
+            for i in range(n):
+                if not pieces[i]:
+                    continue
+                start = pos_en[i]
+                extra = orient_pieces(pieces[i], frame.to_sweep(start[None])[0])
+                if not drafts[i].points:
+                    drafts[i].add(np.array([start]), LegKind.TRANSIT, False, -1)
+                build_route(
+                    extra, cells, frame, start, None, inside, outside,
+                    inset_m=opts.inset_m, draft=drafts[i], piece_offset=counts[i],
+                )  # fmt: skip
+                foot = pieces_footprint(extra, cells, frame, opts.inset_m)
+                if foot:
+                    claims[i] = unary_union([claims[i], *foot]).intersection(
+                        unary_union([shared, own_work[i]])
+                    )
+    routes, ends = [], []
+    for i, v in enumerate(vehicles):
+        draft = drafts[i]
+        here = np.asarray(draft.points[-1] if draft.points else v.position_en, float)
+        if not draft.points:
+            draft.add(np.array([here]), LegKind.TRANSIT, False, -1)
+        draft.add(outside.path(here, home), LegKind.TRANSIT, False, -1)
+        if not draft.kinds:  # already above home with nothing to do
+            draft.add(np.array([here, here + np.array([1e-3, 0.0])]), LegKind.TRANSIT, False, -1)
+        route = _finish_route(draft, v.spec, climbs[i])
+        routes.append(route)
+        ends.append(_scan_end(route))
+    return _Work(routes, [_polygonal(c) for c in claims], ends, angle_used)
+
+
+def _estimate_end(v: VehicleState, remaining: BaseGeometry, now_s: float) -> float:
+    """Seconds from now until ``v`` finishes its current work."""
+    if v.scan_end_at_s is not None:
+        return max(v.scan_end_at_s - now_s, 0.0)
+    left = v.assigned_en.intersection(remaining).area if not v.assigned_en.is_empty else 0.0
+    return left / (v.spec.scan_width_m * v.spec.speed_mps)
+
+
+def _neighbours(
+    state: MissionState,
+    focus: BaseGeometry | np.ndarray,
+    candidates: Sequence[VehicleState],
+    remaining: BaseGeometry,
+    k: int,
+) -> list[VehicleState]:
+    """The ``k`` candidates nearest ``focus`` (a geometry or a point, ENU): by the distance
+    from their remaining work (or position, when they have none) to it."""
+    target = Point(focus) if isinstance(focus, np.ndarray) else focus
+    if target.is_empty:
+        return list(candidates[:k])
+
+    def dist(v: VehicleState) -> float:
+        own = v.assigned_en.intersection(remaining) if not v.assigned_en.is_empty else Polygon()
+        where = own if not own.is_empty else Point(v.position_en)
+        return float(where.distance(target))
+
+    return sorted(candidates, key=dist)[:k]
+
+
+def _widths(vehicles: Sequence[VehicleState]) -> float:
+    return min((v.spec.scan_width_m for v in vehicles), default=10.0)
+
+
+def _remaining(state: MissionState, opts: ReplanOptions, vehicles: Sequence[VehicleState]):
+    return remaining_geometry(
+        state.area.scan_en,
+        state.covered_en,
+        state.area.no_fly_en,
+        min_width_m=opts.sliver_fraction * _widths(vehicles),
+        simplify_m=opts.simplify_m,
+    )
+
+
+def _with_area(state: MissionState, boundary: BaseGeometry, no_fly: BaseGeometry) -> MissionState:
+    """The state with a new drawn area and no-fly zones (ENU): the scan zone recomputed."""
+    boundary = _polygonal(boundary.buffer(0))
+    no_fly = _polygonal(no_fly)
+    scan = _polygonal(boundary.difference(no_fly)) if not no_fly.is_empty else boundary
+    if scan.is_empty:
+        raise PlanError("nothing left to scan: the no-fly zones cover the whole area")
+    nf = (
+        no_fly
+        if isinstance(no_fly, MultiPolygon)
+        else MultiPolygon([no_fly] if not no_fly.is_empty else [])
+    )
+    area = replace(state.area, boundary_en=boundary, no_fly_en=nf, scan_en=scan)
+    return replace(state, area=area)
+
+
+def replan(state: MissionState, event: Event, options: ReplanOptions | None = None) -> ReplanResult:
+    """New missions for the vehicles ``event`` affects (pure; see the module doc).
+
+    Raises PlanError (one line) for an event about an unknown vehicle or an area with
+    nothing left to scan.
+    """
+    t0 = time.perf_counter()
+    opts = options or ReplanOptions()
+    notes: list[str] = []
+    scope: Literal["local", "global"] = "local"
+    homing: dict[str, Route] = {}
+    active = list(state.vehicles)
+    if isinstance(event, (VehicleLost, LowBattery)):
+        gone = state.vehicle(event.vehicle_id)
+        active = [v for v in active if v.spec.id != gone.spec.id]
+        state = replace(state, vehicles=tuple(active))
+        if isinstance(event, LowBattery):
+            outside = FreeSpace(None, _forbidden(state))
+            homing[gone.spec.id] = _home_route(
+                gone.spec,
+                np.asarray(gone.position_en, float),
+                state.home_en,
+                outside,
+                state.area.no_fly_en,
+                0.0,
+            )
+        remaining = _remaining(state, opts, active or [gone])
+        orphan = (
+            gone.assigned_en.intersection(remaining) if not gone.assigned_en.is_empty else Polygon()
+        )
+        group = _neighbours(state, orphan, active, remaining, opts.neighbours)
+        notes.append(
+            f"{gone.spec.id}: {orphan.area:.0f} m² left, shared by "
+            f"{', '.join(v.spec.id for v in group) or 'nobody'}"
+        )
+        extra = orphan
+        pool_all = opts.local_mode == "pool"
+    elif isinstance(event, VehicleJoined):
+        pos = np.asarray(event.position_en, float)
+        newcomer = VehicleState(spec=event.spec, position_en=pos, airborne=event.airborne)
+        if any(v.spec.id == event.spec.id for v in active):
+            raise PlanError(f"vehicle {event.spec.id!r} is already active; give it a new id")
+        remaining = _remaining(state, opts, [*active, newcomer])
+        group = _neighbours(state, pos, active, remaining, max(opts.neighbours - 1, 1))
+        # Work nobody holds (e.g. grown area) goes to the newcomer's group too.
+        held = unary_union([v.assigned_en for v in active]) if active else Polygon()
+        extra = remaining.difference(held) if not held.is_empty else remaining
+        group = [*group, newcomer]
+        pool_all = True
+        active = [*active, newcomer]
+        state = replace(state, vehicles=tuple(active))
+    else:
+        scope = "global"
+        if isinstance(event, NoFlyZoneAdded):
+            zone = _polygonal(event.polygon_en)
+            no_fly = unary_union([state.area.no_fly_en, zone])
+            state = _with_area(state, state.area.boundary_en, no_fly)
+        elif isinstance(event, NoFlyZoneRemoved):
+            no_fly = state.area.no_fly_en.difference(_polygonal(event.polygon_en))
+            state = _with_area(state, state.area.boundary_en, no_fly)
+        elif isinstance(event, AreaChanged):
+            state = _with_area(state, event.boundary_en, state.area.no_fly_en)
+        else:
+            raise PlanError(f"unknown re-plan event {type(event).__name__}")
+        remaining = _remaining(state, opts, active)
+        group = list(active)
+        extra = remaining
+        pool_all = False
+    inside = FreeSpace(state.area.scan_en)
+    outside = FreeSpace(None, _forbidden(state))
+    own = [_polygonal(v.assigned_en.intersection(remaining)) for v in group]
+    held = unary_union(own) if own else Polygon()
+    if pool_all:
+        # Re-partition: the group's remaining work and the extra work, shared from scratch.
+        shared = _polygonal(unary_union([held, extra]).intersection(remaining))
+        result = _plan_vehicles(
+            [Polygon()] * len(group), shared, group, state, opts, inside, outside
+        )
+    else:
+        # Everyone finishes what it holds; the rest (orphaned, new or unheld work) is
+        # shared so that they finish together. Global events also try the re-partition.
+        shared = _polygonal(extra.intersection(remaining).difference(held))
+        result = _plan_vehicles(own, shared, group, state, opts, inside, outside)
+        if scope == "global" or opts.local_mode == "best":
+            pooled = remaining if scope == "global" else unary_union([held, shared])
+            fresh = _plan_vehicles(
+                [Polygon()] * len(group), _polygonal(pooled), group, state, opts, inside, outside
+            )
+            if max(fresh.scan_end_s, default=0.0) < max(result.scan_end_s, default=0.0):
+                result = fresh
+                notes.append("global: the remainder re-partitioned from scratch")
+            else:
+                notes.append("global: every vehicle keeps its work; the rest shared")
+    routes = dict(homing)
+    new_vehicles = []
+    ids = {v.spec.id: k for k, v in enumerate(group)}
+    ends = []
+    for v in active:
+        if v.spec.id in ids:
+            k = ids[v.spec.id]
+            routes[v.spec.id] = result.routes[k]
+            end = result.scan_end_s[k]
+            ends.append(end)
+            new_vehicles.append(
+                replace(v, assigned_en=result.claims[k], scan_end_at_s=state.now_s + end)
+            )
+        else:
+            ends.append(_estimate_end(v, remaining, state.now_s))
+            new_vehicles.append(v)
+    unchanged = tuple(v.spec.id for v in active if v.spec.id not in ids)
+    new_state = replace(state, vehicles=tuple(new_vehicles), lane_angle_rad=result.angle)
+    return ReplanResult(
+        routes=routes,
+        unchanged=unchanged,
+        scope=scope,
+        predicted_finish_s=max(ends, default=0.0),
+        remaining_en=remaining,
+        state=new_state,
+        planning_time_s=time.perf_counter() - t0,
+        notes=tuple(notes),
+    )
+
+
+def _forbidden(state: MissionState) -> BaseGeometry | None:
+    nf = state.area.no_fly_en
+    return None if nf.is_empty else nf

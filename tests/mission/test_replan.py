@@ -1,0 +1,339 @@
+"""Re-planning in flight (mission.replan): remaining work, events, routes from where drones are.
+
+One real plan (the pentagon, about 1 km², with the heterogeneous five) is flown as predicted to
+30 % of its scanning time; events are applied to that state and the new routes are checked
+through the public functions: where they start and end, what they avoid, what they cover
+(rastered by ``evaluate_coverage``), and that covered ground is not swept again.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from shapely.geometry import Point, Polygon, box
+from shapely.ops import unary_union
+
+from mission.area import build_area, parse_geojson_polygons
+from mission.coverage import evaluate_coverage
+from mission.errors import PlanError
+from mission.model import Route
+from mission.plan import plan
+from mission.recipes import parse_fleet
+from mission.replan import (
+    AreaChanged,
+    LowBattery,
+    NoFlyZoneAdded,
+    NoFlyZoneRemoved,
+    ReplanOptions,
+    VehicleJoined,
+    VehicleLost,
+    position_at,
+    progress_at,
+    remaining_geometry,
+    replan,
+    route_prefix,
+    state_from_plan,
+    swept_footprint,
+)
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+PROGRESS = 0.3
+
+
+@pytest.fixture(scope="module")
+def mission():
+    fleet = parse_fleet((CONFIGS / "fleet_heterogeneous5.yaml").read_text(), "fleet")
+    area_ll = parse_geojson_polygons((CONFIGS / "pentagon.geojson").read_text(), "pentagon")
+    area = build_area(area_ll, source="pentagon", reference_lonlat=fleet.home_lonlat)
+    p = plan(area, fleet)
+    now = PROGRESS * p.scan_complete_s
+    covered, positions = progress_at(p, now)
+    return p, now, covered, state_from_plan(p, covered, positions, now)
+
+
+def _shift(route: Route, dt: float) -> Route:
+    return Route(
+        route.points_en, route.kinds, route.scanning, route.strip_index,
+        route.t_start_s + dt, route.t_end_s + dt, route.speeds_mps,
+    )  # fmt: skip
+
+
+def _flown_and_new(p, now, routes, keep_rest=()):
+    """(route, width) of what was flown until now, the new routes, and the original rest of
+    the vehicles in ``keep_rest`` (unchanged missions)."""
+    out = []
+    for vp in p.vehicles:
+        w = vp.vehicle.scan_width_m
+        vid = vp.vehicle.id
+        if vid in keep_rest:
+            out.append((vp.route, w))
+            continue
+        out.append((route_prefix(vp.route, now), w))
+        if vid in routes:
+            out.append((_shift(routes[vid], now), w))
+    return out
+
+
+def _ideal_s(remaining, specs) -> float:
+    return remaining.area / sum(s.scan_width_m * s.speed_mps for s in specs)
+
+
+def _check_routes(result, state, home):
+    for vid, r in result.routes.items():
+        assert np.allclose(r.points_en[-1], home, atol=1e-6), vid
+        assert r.t_start_s[0] >= 0.0
+        assert np.all(np.diff(r.t_end_s) >= -1e-9)
+    for v in state.vehicles:
+        if v.spec.id in result.routes:
+            start = result.routes[v.spec.id].points_en[0]
+            assert np.allclose(start, v.position_en, atol=1e-6), v.spec.id
+
+
+# ------------------------------------------------------------------------- bookkeeping
+
+
+def test_route_helpers_cut_and_sweep_a_known_route():
+    pts = np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 50.0]])
+    route = Route(
+        pts, ("lane", "transit"), np.array([True, False]), np.array([0, -1]),
+        np.array([0.0, 10.0]), np.array([10.0, 15.0]),
+    )  # fmt: skip
+    assert np.allclose(position_at(route, 5.0), [50.0, 0.0])
+    assert np.allclose(position_at(route, 12.5), [100.0, 25.0])
+    assert np.allclose(position_at(route, 99.0), [100.0, 50.0])
+    assert swept_footprint(route, 20.0, 5.0).area == pytest.approx(50.0 * 20.0)
+    assert swept_footprint(route, 20.0).area == pytest.approx(100.0 * 20.0)
+    prefix = route_prefix(route, 12.5)
+    assert prefix.segment_count == 2
+    assert np.allclose(prefix.points_en[-1], [100.0, 25.0])
+    assert prefix.t_end_s[-1] == pytest.approx(12.5)
+
+
+boxes = st.lists(
+    st.tuples(st.floats(-300, 300), st.floats(-300, 300), st.floats(1, 200), st.floats(1, 200)),
+    max_size=6,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(boxes, st.floats(-300, 300), st.floats(-300, 300), st.floats(0, 120), st.floats(5, 60))
+def test_remaining_is_area_minus_covered_minus_no_fly_less_only_slivers(
+    rects, nx, ny, nr, min_width
+):
+    scan = Polygon([(-400, -400), (400, -350), (350, 420), (-380, 380)])
+    covered = unary_union([box(x, y, x + w, y + h) for x, y, w, h in rects])
+    no_fly = Point(nx, ny).buffer(nr) if nr > 0 else Polygon()
+    rem = remaining_geometry(scan, covered, no_fly, min_width_m=min_width)
+    assert rem.difference(scan).area < 1e-6
+    assert rem.intersection(covered).area < 1e-6
+    assert rem.intersection(no_fly).area < 1e-6
+    # remaining ∪ covered ⊇ scan − no-fly, except slivers narrower than min_width and
+    # fragments smaller than a quarter of min_width²:
+    dropped = scan.difference(no_fly).difference(covered).difference(rem)
+    for part in shapely.get_parts(dropped):
+        wide = part.buffer(-min_width / 2 * 1.02, join_style="mitre")
+        assert wide.is_empty or part.area <= 0.25 * min_width**2 + 1e-6
+
+
+def test_progress_matches_the_plan(mission):
+    p, _now, covered, state = mission
+    share = covered.intersection(p.area.scan_en).area / p.area.scan_en.area
+    assert 0.15 < share < 0.35
+    assert {v.spec.id for v in state.vehicles} == {vp.vehicle.id for vp in p.vehicles}
+
+
+# ---------------------------------------------------------------------------- scenarios
+
+
+def test_lose_one_of_five_locally_the_others_keep_their_missions(mission):
+    p, now, _covered, state = mission
+    result = replan(state, VehicleLost("uav3"), ReplanOptions(neighbours=2))
+    assert result.scope == "local"
+    assert len(result.routes) == 2
+    assert "uav3" not in result.routes
+    assert set(result.unchanged) | set(result.routes) == {"uav1", "uav2", "uav4", "uav5"}
+    _check_routes(result, state, state.home_en)
+    cov = evaluate_coverage(
+        p.area.scan_en,
+        _flown_and_new(p, now, result.routes, keep_rest=result.unchanged),
+        target_coverage=0.95,
+    )
+    assert cov.coverage >= 0.95
+
+
+def test_lose_two_of_five_the_survivors_cover_the_rest(mission):
+    p, now, _covered, state = mission
+    first = replan(state, VehicleLost("uav3"))
+    second = replan(first.state, VehicleLost("uav5"))
+    routes = {**first.routes, **second.routes}
+    routes = {k: v for k, v in routes.items() if k not in ("uav3", "uav5")}
+    assert set(second.routes) == {"uav1", "uav2", "uav4"}
+    _check_routes(second, first.state, state.home_en)
+    # The remaining work itself is covered by the new routes...
+    rem = evaluate_coverage(
+        second.remaining_en,
+        [(r, state.vehicle(k).spec.scan_width_m) for k, r in second.routes.items()],
+        target_coverage=0.95,
+    )
+    assert rem.coverage >= 0.97
+    # ... and so the whole area, counting what was flown before.
+    total = evaluate_coverage(
+        p.area.scan_en, _flown_and_new(p, now, second.routes), target_coverage=0.95
+    )
+    assert total.coverage >= 0.95
+    survivors = [state.vehicle(k).spec for k in ("uav1", "uav2", "uav4")]
+    ratio = second.predicted_finish_s / _ideal_s(second.remaining_en, survivors)
+    assert 1.0 < ratio < 1.8  # bench/replan_bench.py reports it against the 1.2 target
+
+
+def test_covered_ground_is_not_swept_again_beyond_sidelap(mission):
+    _p, _now, covered, state = mission
+    result = replan(state, VehicleLost("uav2"))
+    new = unary_union(
+        [swept_footprint(r, state.vehicle(k).spec.scan_width_m) for k, r in result.routes.items()]
+    )
+    # Lanes next to covered ground share up to one scan width's sidelap with it and the last
+    # lane of a band overshoots; the bulk of the new sweep is new ground.
+    again = new.intersection(covered.buffer(-1.0)).area
+    assert again / new.area < 0.15
+
+
+def test_no_fly_zone_over_work_in_progress_is_avoided_and_the_rest_covered(mission):
+    p, now, _covered, state = mission
+    # A zone ahead of uav1 on its work, not containing anyone.
+    vp = next(v for v in p.vehicles if v.vehicle.id == "uav1")
+    ahead = position_at(vp.route, now + 60.0)
+    zone = Point(ahead).buffer(80.0)
+    assert all(not zone.contains(Point(v.position_en)) for v in state.vehicles)
+    result = replan(state, NoFlyZoneAdded(zone))
+    assert result.scope == "global"
+    assert set(result.routes) == {v.spec.id for v in state.vehicles}
+    _check_routes(result, state, state.home_en)
+    inner = zone.buffer(-0.01)
+    for r in result.routes.values():
+        assert r.line().intersection(inner).length == pytest.approx(0.0, abs=1e-6)
+    allowed = p.area.scan_en.difference(zone)
+    cov = evaluate_coverage(allowed, _flown_and_new(p, now, result.routes), target_coverage=0.95)
+    assert cov.coverage >= 0.95
+    assert result.remaining_en.intersection(zone).area < 1e-6
+    # Lifting the zone again makes its inside work once more.
+    lifted = replan(result.state, NoFlyZoneRemoved(zone))
+    assert lifted.remaining_en.intersection(zone).area > 0.5 * zone.area
+
+
+def test_a_vehicle_caught_in_a_new_zone_leaves_it_by_the_shortest_way(mission):
+    _p, _now, _covered, state = mission
+    here = state.vehicle("uav4").position_en
+    zone = Point(here).buffer(40.0)
+    result = replan(state, NoFlyZoneAdded(zone))
+    route = result.routes["uav4"]
+    first_out = route.points_en[1]
+    assert not zone.buffer(-0.01).contains(Point(first_out))
+    assert np.linalg.norm(first_out - here) <= 40.0 + 2.0 + 1e-6
+    # After the exit leg it never enters again.
+    rest = shapely.LineString(route.points_en[1:])
+    assert rest.intersection(zone.buffer(-0.01)).length == pytest.approx(0.0, abs=1e-6)
+
+
+def test_area_grows_the_new_part_is_covered(mission):
+    p, _now, _covered, state = mission
+    grown = p.area.boundary_en.union(
+        box(*p.area.boundary_en.bounds[:2], p.area.boundary_en.bounds[2], -300.0)
+    ).convex_hull
+    result = replan(state, AreaChanged(grown))
+    assert result.scope == "global"
+    new_part = grown.difference(p.area.boundary_en)
+    assert new_part.area > 50_000
+    routes = [(r, state.vehicle(k).spec.scan_width_m) for k, r in result.routes.items()]
+    cov = evaluate_coverage(new_part, routes, target_coverage=0.95)
+    assert cov.coverage >= 0.95
+
+
+def test_area_shrinks_nobody_scans_what_was_removed(mission):
+    p, now, _covered, state = mission
+    x0, y0, x1, y1 = p.area.boundary_en.bounds
+    kept = p.area.boundary_en.intersection(box(x0, y0, x1, 0.5 * (y0 + y1)))
+    result = replan(state, AreaChanged(kept))
+    assert result.remaining_en.difference(kept).area < 1e-6
+    removed = p.area.boundary_en.difference(kept).buffer(-1.0)
+    for r in result.routes.values():
+        scan_segments = [
+            shapely.LineString(r.points_en[i : i + 2])
+            for i in range(r.segment_count)
+            if r.scanning[i]
+        ]
+        scanning = unary_union(scan_segments) if scan_segments else Polygon()
+        assert scanning.intersection(removed).length == pytest.approx(0.0, abs=1e-6)
+    cov = evaluate_coverage(kept, _flown_and_new(p, now, result.routes), target_coverage=0.95)
+    assert cov.coverage >= 0.95
+
+
+def test_low_battery_goes_home_and_its_work_is_finished_by_others(mission):
+    _p, _now, _covered, state = mission
+    result = replan(state, LowBattery("uav1"))
+    home_route = result.routes["uav1"]
+    assert not home_route.scanning.any()
+    assert np.allclose(home_route.points_en[0], state.vehicle("uav1").position_en)
+    assert np.allclose(home_route.points_en[-1], state.home_en)
+    assert "uav1" not in {v.spec.id for v in result.state.vehicles}
+    others = {k: r for k, r in result.routes.items() if k != "uav1"}
+    uav1_left = state.vehicle("uav1").assigned_en.intersection(result.remaining_en)
+    cov = evaluate_coverage(
+        uav1_left,
+        [(r, state.vehicle(k).spec.scan_width_m) for k, r in others.items()],
+        target_coverage=0.95,
+    )
+    assert cov.coverage >= 0.95
+
+
+def test_a_joining_vehicle_takes_a_share(mission):
+    _p, _now, _covered, state = mission
+    spec = state.vehicle("uav2").spec.with_params(id="uav9")
+    result = replan(state, VehicleJoined(spec, tuple(state.home_en), airborne=False))
+    assert result.scope == "local"
+    assert result.routes["uav9"].scanning.any()
+    assert result.routes["uav9"].t_start_s[0] > 0.0  # climbs first
+    assert len(result.state.vehicles) == 6
+
+
+def test_unknown_vehicle_is_a_one_line_error(mission):
+    _, _, _, state = mission
+    with pytest.raises(PlanError, match="no active vehicle 'uav42'"):
+        replan(state, VehicleLost("uav42"))
+
+
+# ------------------------------------------------------------------------ properties
+
+
+@settings(
+    max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    st.floats(-500, 500), st.floats(-500, 500), st.floats(20, 150),
+    st.sampled_from(["uav1", "uav2", "uav3", "uav4", "uav5"]),
+)  # fmt: skip
+def test_routes_stay_in_the_area_and_out_of_no_fly_zones(mission, zx, zy, zr, lost):
+    p, _now, _covered, state = mission
+    zone = Point(zx, zy).buffer(zr)
+    if any(zone.buffer(3.0).contains(Point(v.position_en)) for v in state.vehicles):
+        return  # vehicles caught inside leave it first (tested above)
+    if zone.buffer(3.0).contains(Point(state.home_en)):
+        return
+    after = replan(state, NoFlyZoneAdded(zone)).state
+    result = replan(after, VehicleLost(lost))
+    inner = zone.buffer(-0.01)
+    fence = p.area.boundary_en.buffer(0.01)
+    for vid, r in result.routes.items():
+        assert r.line().intersection(inner).length == pytest.approx(0.0, abs=1e-6), vid
+        work = [i for i in range(r.segment_count) if r.kinds[i] != "transit"]
+        for i in work:
+            seg = shapely.LineString(r.points_en[i : i + 2])
+            assert seg.difference(fence).length < 1e-6, vid
+    assert result.remaining_en.intersection(inner).area < 1e-6
+    assert math.isfinite(result.predicted_finish_s)
