@@ -34,11 +34,11 @@ from typing import Literal
 
 import numpy as np
 import shapely
-from shapely.geometry import LineString, MultiPolygon, Point, Polygon
+from shapely.geometry import LineString, MultiPolygon, Point, Polygon, box
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import nearest_points, unary_union
 
-from mission.allocate import VehicleStart, balanced_fill, fill
+from mission.allocate import LanePiece, VehicleStart, balanced_fill, fill
 from mission.area import Area, check_home_clear
 from mission.cells import SweepFrame, decompose
 from mission.errors import PlanError
@@ -91,7 +91,7 @@ class ReplanOptions:
     """Drop remaining parts narrower than this × the narrowest active scan width."""
     neighbours: int = 4
     """How many nearest vehicles share a lost (or joining) vehicle's work in a local re-plan."""
-    local_mode: Literal["pool", "share", "best"] = "pool"
+    local_mode: Literal["pool", "share", "best"] = "best"
     """Local re-plans: "pool" re-partitions the group's remaining work with the orphaned
     work from scratch; "share" lets each finish its own and shares only the orphaned work;
     "best" plans both and keeps the faster (twice the time). Global re-plans always try
@@ -100,6 +100,10 @@ class ReplanOptions:
     """Tolerance (metres) for simplifying the remaining work before it is decomposed (the
     covered geometry from telemetry has many vertices)."""
     angles: int = 1
+    full_global_max: int = 10
+    """Global events re-plan every vehicle in fleets up to this size; larger fleets re-plan
+    the vehicles the change touches (their work changed, or their route crosses a new no-fly
+    zone or leaves the new area) with their nearest neighbours, the rest keep their missions."""
     """Lane directions tried per re-plan (the long side of the work's rotated bounding box,
     its perpendicular, the area's original lane direction if known); the fastest is kept."""
 
@@ -124,6 +128,11 @@ class VehicleState:
     assigned_en: BaseGeometry = field(default_factory=Polygon)
     scan_end_at_s: float | None = None
     airborne: bool = True
+    route: Route | None = None
+    """Its current route (ENU metres), None if unknown; with ``route_t0_s``, the mission clock
+    (seconds) at which that route's time 0 was: a global event leaves a vehicle of a large
+    fleet its mission only when this route (from now on) stays clear of what changed."""
+    route_t0_s: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -401,6 +410,7 @@ def state_from_plan(
                 position_en=np.asarray(positions_en[vp.vehicle.id], float),
                 assigned_en=unary_union(vp.strips) if vp.strips else Polygon(),
                 scan_end_at_s=float(vp.scan_end_s),
+                route=vp.route,
             )
         )
     return MissionState(
@@ -489,6 +499,58 @@ def _draft_end_time(draft: RouteDraft, spec: VehicleSpec, t0: float) -> float:
     return t0 + float(segment_times(pts, spec, _speeds(draft.kinds, spec)).sum())
 
 
+def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePiece]]:
+    """Drop lanes whose band (what they are responsible for, sweep frame) the other lanes'
+    footprints already cover but for slivers narrower than ``min_gap_m`` (metres): the work
+    is cut into many cells by what is covered, and a cell's thin leftover band would
+    otherwise get a whole lane of its own. Thinnest bands first; every vehicle's list keeps
+    its order."""
+    flat = [(i, k, pc) for i, own in enumerate(pieces) for k, pc in enumerate(own)]
+    if len(flat) < 2:
+        return pieces
+
+    def strip(pc: LanePiece) -> Polygon:
+        lo, hi = min(pc.xa, pc.xb), max(pc.xa, pc.xb)
+        return box(lo, pc.y - pc.width_m / 2, hi, pc.y + pc.width_m / 2)
+
+    strips = [strip(pc) for _, _, pc in flat]
+    tree = shapely.STRtree(strips)
+    alive = np.ones(len(flat), dtype=bool)
+    thin = sorted(
+        (j for j, (_, _, pc) in enumerate(flat) if pc.band[1] - pc.band[0] < pc.width_m),
+        key=lambda j: flat[j][2].band[1] - flat[j][2].band[0],
+    )
+    for j in thin:
+        pc = flat[j][2]
+        lo, hi = min(pc.xa, pc.xb), max(pc.xa, pc.xb)
+        band = box(lo, pc.band[0], hi, pc.band[1])
+        near = [m for m in tree.query(band) if m != j and alive[m]]
+        if not near:
+            continue
+        left = band.difference(unary_union([strips[m] for m in near]))
+        if left.is_empty or left.buffer(-min_gap_m / 2, join_style="mitre").is_empty:
+            alive[j] = False
+    out: list[list[LanePiece]] = [[] for _ in pieces]
+    for j, (i, _, pc) in enumerate(flat):
+        if alive[j]:
+            out[i].append(pc)
+    return out
+
+
+def _chain(pieces: list[LanePiece], start_sw: np.ndarray) -> list[LanePiece]:
+    """The pieces in the same order, each flown from the end nearer to where the previous one
+    ended (sweep frame): lanes of different cells (the remaining work is cut into many by
+    what is covered) then zigzag too, instead of all running one way with a transit back."""
+    out: list[LanePiece] = []
+    here = np.asarray(start_sw, float)
+    for pc in orient_pieces(pieces, start_sw):
+        if np.linalg.norm(pc.end - here) < np.linalg.norm(pc.start - here) - 1e-6:
+            pc = LanePiece(pc.cell, pc.y, pc.xb, pc.xa, pc.width_m, pc.band)
+        out.append(pc)
+        here = pc.end
+    return out
+
+
 def _plan_vehicles(
     own_work: Sequence[BaseGeometry],
     shared: BaseGeometry,
@@ -511,6 +573,7 @@ def _plan_vehicles(
     specs = [v.spec for v in vehicles]
     n = len(vehicles)
     no_fly = state.area.no_fly_en
+    min_gap = opts.sliver_fraction * min((s.scan_width_m for s in specs), default=10.0)
     drafts, t_free, pos_en, counts, claims = [], [], [], [], []
     angle_used = state.lane_angle_rad or 0.0
     for i, v in enumerate(vehicles):
@@ -534,7 +597,7 @@ def _plan_vehicles(
                     cells, order, [v.spec], [0], [VehicleStart(start_sw, 0.0, v.airborne)],
                     np.array([math.inf]), sidelap=sidelap, inset_m=opts.inset_m,
                 )  # fmt: skip
-                own = orient_pieces(pieces[0], start_sw)
+                own = _chain(_prune(pieces, min_gap)[0], start_sw)
                 if own:
                     build_route(
                         own, cells, frame, pos, None, inside, outside,
@@ -569,11 +632,12 @@ def _plan_vehicles(
                 best = (t, angle, frame, cells, pieces)
         if best is not None:
             _, angle_used, frame, cells, pieces = best
+            pieces = _prune(pieces, min_gap)
             for i in range(n):
                 if not pieces[i]:
                     continue
                 start = pos_en[i]
-                extra = orient_pieces(pieces[i], frame.to_sweep(start[None])[0])
+                extra = _chain(pieces[i], frame.to_sweep(start[None])[0])
                 if not drafts[i].points:
                     drafts[i].add(np.array([start]), LegKind.TRANSIT, False, -1)
                 build_route(
@@ -712,6 +776,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         state = replace(state, vehicles=tuple(active))
     else:
         scope = "global"
+        before = state
         if isinstance(event, NoFlyZoneAdded):
             zone = _polygonal(event.polygon_en)
             no_fly = unary_union([state.area.no_fly_en, zone])
@@ -723,10 +788,13 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             state = _with_area(state, event.boundary_en, state.area.no_fly_en)
         else:
             raise PlanError(f"unknown re-plan event {type(event).__name__}")
+        old_remaining = _remaining(before, opts, active)
         remaining = _remaining(state, opts, active)
         group = list(active)
         extra = remaining
         pool_all = False
+        if len(active) > opts.full_global_max:
+            group, extra = _touched(before, state, old_remaining, remaining, opts)
     inside = FreeSpace(state.area.scan_en)
     outside = FreeSpace(None, _forbidden(state))
     own = [_polygonal(v.assigned_en.intersection(remaining)) for v in group]
@@ -749,9 +817,9 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             )
             if max(fresh.scan_end_s, default=0.0) < max(result.scan_end_s, default=0.0):
                 result = fresh
-                notes.append("global: the remainder re-partitioned from scratch")
+                notes.append(f"{scope}: the group's remaining work re-partitioned")
             else:
-                notes.append("global: every vehicle keeps its work; the rest shared")
+                notes.append(f"{scope}: every vehicle finishes its own work; the rest shared")
     routes = dict(homing)
     new_vehicles = []
     ids = {v.spec.id: k for k, v in enumerate(group)}
@@ -763,7 +831,13 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             end = result.scan_end_s[k]
             ends.append(end)
             new_vehicles.append(
-                replace(v, assigned_en=result.claims[k], scan_end_at_s=state.now_s + end)
+                replace(
+                    v,
+                    assigned_en=result.claims[k],
+                    scan_end_at_s=state.now_s + end,
+                    route=result.routes[k],
+                    route_t0_s=state.now_s,
+                )
             )
         else:
             ends.append(_estimate_end(v, remaining, state.now_s))
@@ -780,6 +854,54 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         planning_time_s=time.perf_counter() - t0,
         notes=tuple(notes),
     )
+
+
+def _route_ahead(v: VehicleState, now_s: float) -> BaseGeometry | None:
+    """The rest of a vehicle's current route from now (ENU line), None if unknown."""
+    if v.route is None or v.route.segment_count == 0:
+        return None
+    t = now_s - v.route_t0_s
+    keep = v.route.t_end_s >= t
+    if not keep.any():
+        return Point(v.position_en)
+    k = int(np.argmax(keep))
+    pts = np.vstack([np.asarray(v.position_en, float)[None], v.route.points_en[k + 1 :]])
+    return LineString(pts) if len(pts) >= 2 else Point(pts[0])
+
+
+def _touched(
+    before: MissionState,
+    after: MissionState,
+    old_remaining: BaseGeometry,
+    remaining: BaseGeometry,
+    opts: ReplanOptions,
+) -> tuple[list[VehicleState], BaseGeometry]:
+    """For a large fleet after a global event: the vehicles to re-plan and the extra work
+    nobody unchanged holds. A vehicle is touched when its remaining work changed, or its
+    route from now on (unknown routes count as touched) enters a no-fly zone or scans
+    outside the new area; the nearest neighbours of the work nobody holds join them."""
+    zones = after.area.no_fly_en.buffer(-1e-3)
+    fence = after.area.boundary_en.buffer(1e-3)
+    width = opts.sliver_fraction * _widths(after.vehicles)
+    touched, kept = [], []
+    for v in after.vehicles:
+        old = v.assigned_en.intersection(old_remaining)
+        new = v.assigned_en.intersection(remaining)
+        changed = old.symmetric_difference(new).area > width * width
+        ahead = _route_ahead(v, after.now_s)
+        crosses = (
+            ahead is None
+            or (not zones.is_empty and ahead.intersects(zones))
+            or (not old.difference(fence).is_empty and old.difference(fence).area > 1.0)
+        )
+        (touched if changed or crosses else kept).append(v)
+    held = unary_union([v.assigned_en for v in kept]) if kept else Polygon()
+    extra = _polygonal(remaining.difference(held)) if not held.is_empty else remaining
+    if not extra.is_empty:
+        free = [v for v in kept]
+        near = _neighbours(after, extra, free, remaining, opts.neighbours)
+        touched += [v for v in near if v not in touched]
+    return touched, extra
 
 
 def _forbidden(state: MissionState) -> BaseGeometry | None:
