@@ -36,7 +36,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, MultiPolygon, Point, Polygon, box
 from shapely.geometry.base import BaseGeometry
-from shapely.ops import nearest_points, unary_union
+from shapely.ops import nearest_points
 
 from mission.allocate import LanePiece, VehicleStart, balanced_fill, fill
 from mission.area import Area, check_home_clear
@@ -45,11 +45,12 @@ from mission.errors import PlanError
 from mission.model import LegKind, Plan, Route
 from mission.plan import _cell_order, _finish_route, _speeds
 from mission.recipes import Fleet, VehicleSpec
-from mission.sweep import RouteDraft, build_route, orient_pieces, pieces_footprint
+from mission.sweep import RouteDraft, build_route, pieces_footprint
 from mission.timing import segment_times, vertical_time
 from mission.transit import FreeSpace
 
 __all__ = [
+    "GRID_M",
     "AreaChanged",
     "Event",
     "LowBattery",
@@ -69,6 +70,10 @@ __all__ = [
     "state_from_plan",
     "swept_footprint",
 ]
+
+GRID_M = 1e-3
+"""Overlay operations snap to this grid (metres): the covered geometry, assignments and
+remaining work share nearly coincident edges, where unsnapped overlays can go wrong."""
 
 SLIVER_FRACTION = 0.25
 """Remaining parts narrower than this fraction of the narrowest scan width are dropped."""
@@ -91,11 +96,12 @@ class ReplanOptions:
     """Drop remaining parts narrower than this × the narrowest active scan width."""
     neighbours: int = 4
     """How many nearest vehicles share a lost (or joining) vehicle's work in a local re-plan."""
-    local_mode: Literal["pool", "share", "best"] = "best"
+    local_mode: Literal["auto", "pool", "share", "best"] = "auto"
     """Local re-plans: "pool" re-partitions the group's remaining work with the orphaned
     work from scratch; "share" lets each finish its own and shares only the orphaned work;
-    "best" plans both and keeps the faster (twice the time). Global re-plans always try
-    both."""
+    "best" plans both and keeps the faster (twice the time); "auto" pools when the group is
+    every active vehicle (a small fleet) and shares otherwise (a neighbourhood of a large
+    fleet keeps the partition's structure). Global re-plans always try both."""
     simplify_m: float = 0.5
     """Tolerance (metres) for simplifying the remaining work before it is decomposed (the
     covered geometry from telemetry has many vertices)."""
@@ -257,6 +263,32 @@ class ReplanResult:
 # ------------------------------------------------------------------------ bookkeeping
 
 
+def unary_union(geoms: Sequence[BaseGeometry] | BaseGeometry) -> BaseGeometry:
+    """Union of ``geoms`` snapped to ``GRID_M``."""
+    if isinstance(geoms, BaseGeometry):
+        geoms = [geoms]
+    geoms = list(geoms) if not isinstance(geoms, np.ndarray) else geoms
+    if len(geoms) == 0:
+        return Polygon()
+    return shapely.union_all(geoms, grid_size=GRID_M)
+
+
+def _areal(g: BaseGeometry) -> BaseGeometry:
+    """``g`` with only its polygon parts if it is a mixed collection (overlays need one
+    dimension)."""
+    return _polygonal(g) if g.geom_type == "GeometryCollection" else g
+
+
+def _inter(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
+    """a ∩ b snapped to ``GRID_M`` (polygonal inputs)."""
+    return shapely.intersection(_areal(a), _areal(b), grid_size=GRID_M)
+
+
+def _diff(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
+    """a − b snapped to ``GRID_M`` (polygonal inputs)."""
+    return shapely.difference(_areal(a), _areal(b), grid_size=GRID_M)
+
+
 def _polygonal(geom: BaseGeometry) -> BaseGeometry:
     """Only the polygon parts of ``geom`` (an empty Polygon if none)."""
     parts = [g for g in shapely.get_parts(geom) if g.geom_type in ("Polygon", "MultiPolygon")]
@@ -279,18 +311,18 @@ def remaining_geometry(
     the result. Returns a (possibly empty) Polygon or MultiPolygon."""
     left = scan_en
     if no_fly_en is not None and not no_fly_en.is_empty:
-        left = left.difference(no_fly_en)
+        left = _diff(left, no_fly_en)
     if covered_en is not None and not covered_en.is_empty:
-        left = left.difference(covered_en)
+        left = _diff(left, covered_en)
     left = _polygonal(left)
     if left.is_empty:
         return Polygon()
     if min_width_m > 0:
         r = min_width_m / 2.0
         opened = left.buffer(-r, join_style="mitre").buffer(r, join_style="mitre")
-        left = _polygonal(opened.intersection(left))
+        left = _polygonal(_inter(opened, left))
     if simplify_m > 0 and not left.is_empty:
-        left = _polygonal(left.simplify(simplify_m, preserve_topology=True).intersection(scan_en))
+        left = _polygonal(_inter(left.simplify(simplify_m, preserve_topology=True), scan_en))
     parts = [g for g in shapely.get_parts(left) if g.area >= max(1.0, 0.25 * min_width_m**2)]
     return unary_union(parts) if parts else Polygon()
 
@@ -501,10 +533,10 @@ def _draft_end_time(draft: RouteDraft, spec: VehicleSpec, t0: float) -> float:
 
 def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePiece]]:
     """Drop lanes whose band (what they are responsible for, sweep frame) the other lanes'
-    footprints already cover but for slivers narrower than ``min_gap_m`` (metres): the work
-    is cut into many cells by what is covered, and a cell's thin leftover band would
-    otherwise get a whole lane of its own. Thinnest bands first; every vehicle's list keeps
-    its order."""
+    footprints already cover but for slivers narrower than ``min_gap_m`` (metres) or corners
+    smaller than half a footprint square (w² / 2): the work is cut into many cells by what
+    is covered, and a cell's thin leftover band would otherwise get a whole lane, or a
+    corner a long detour, of its own. Thinnest bands first; each list keeps its order."""
     flat = [(i, k, pc) for i, own in enumerate(pieces) for k, pc in enumerate(own)]
     if len(flat) < 2:
         return pieces
@@ -527,8 +559,12 @@ def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePie
         near = [m for m in tree.query(band) if m != j and alive[m]]
         if not near:
             continue
-        left = band.difference(unary_union([strips[m] for m in near]))
-        if left.is_empty or left.buffer(-min_gap_m / 2, join_style="mitre").is_empty:
+        left = _diff(band, unary_union([strips[m] for m in near]))
+        if (
+            left.is_empty
+            or left.area < 0.5 * pc.width_m**2
+            or left.buffer(-min_gap_m / 2, join_style="mitre").is_empty
+        ):
             alive[j] = False
     out: list[list[LanePiece]] = [[] for _ in pieces]
     for j, (i, _, pc) in enumerate(flat):
@@ -537,15 +573,64 @@ def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePie
     return out
 
 
-def _chain(pieces: list[LanePiece], start_sw: np.ndarray) -> list[LanePiece]:
-    """The pieces in the same order, each flown from the end nearer to where the previous one
-    ended (sweep frame): lanes of different cells (the remaining work is cut into many by
-    what is covered) then zigzag too, instead of all running one way with a transit back."""
+def _flipped(pc: LanePiece) -> LanePiece:
+    return LanePiece(pc.cell, pc.y, pc.xb, pc.xa, pc.width_m, pc.band)
+
+
+def _gaps(pieces: list[LanePiece], start_sw: np.ndarray) -> float:
+    """Straight-line length (m) of the moves between the pieces, from ``start_sw``."""
+    if not pieces:
+        return 0.0
+    heads = np.array([pc.start for pc in pieces])
+    tails = np.vstack([np.asarray(start_sw, float)[None], [pc.end for pc in pieces[:-1]]])
+    return float(np.linalg.norm(heads - tails, axis=1).sum())
+
+
+def _in_order(pieces: list[LanePiece], start_sw: np.ndarray) -> list[LanePiece]:
+    """The pieces in the given order, each flown from the end nearer the previous one."""
     out: list[LanePiece] = []
     here = np.asarray(start_sw, float)
-    for pc in orient_pieces(pieces, start_sw):
+    for pc in pieces:
         if np.linalg.norm(pc.end - here) < np.linalg.norm(pc.start - here) - 1e-6:
-            pc = LanePiece(pc.cell, pc.y, pc.xb, pc.xa, pc.width_m, pc.band)
+            pc = _flipped(pc)
+        out.append(pc)
+        here = pc.end
+    return out
+
+
+def _chain(pieces: list[LanePiece], start_sw: np.ndarray) -> list[LanePiece]:
+    """The pieces in flight order (sweep frame), fewest metres between them of: the fill's
+    order and its reverse (each piece flown from its nearer end), and the greedy nearest
+    piece from ``start_sw``. The remaining work is cut into many cells by what is covered;
+    the fill's cell-by-cell order can run lanes one way with transits back, the greedy one
+    leave a corner for a long detour at the end."""
+    if len(pieces) < 2:
+        return list(pieces)
+    options = [
+        _in_order(pieces, start_sw),
+        _in_order(pieces[::-1], start_sw),
+        _nearest_first(pieces, start_sw),
+    ]
+    return min(options, key=lambda o: _gaps(o, start_sw))
+
+
+def _nearest_first(pieces: list[LanePiece], start_sw: np.ndarray) -> list[LanePiece]:
+    """From ``start_sw``, always the piece whose nearer end is nearest, from that end."""
+    starts = np.array([pc.start for pc in pieces])
+    ends = np.array([pc.end for pc in pieces])
+    left = np.ones(len(pieces), dtype=bool)
+    here = np.asarray(start_sw, float)
+    out: list[LanePiece] = []
+    for _ in range(len(pieces)):
+        d_start = np.where(left, np.linalg.norm(starts - here, axis=1), np.inf)
+        d_end = np.where(left, np.linalg.norm(ends - here, axis=1), np.inf)
+        k_s, k_e = int(np.argmin(d_start)), int(np.argmin(d_end))
+        if d_end[k_e] < d_start[k_s] - 1e-6:
+            pc = _flipped(pieces[k_e])
+            left[k_e] = False
+        else:
+            pc = pieces[k_s]
+            left[k_s] = False
         out.append(pc)
         here = pc.end
     return out
@@ -646,8 +731,8 @@ def _plan_vehicles(
                 )  # fmt: skip
                 foot = pieces_footprint(extra, cells, frame, opts.inset_m)
                 if foot:
-                    claims[i] = unary_union([claims[i], *foot]).intersection(
-                        unary_union([shared, own_work[i]])
+                    claims[i] = _inter(
+                        unary_union([claims[i], *foot]), unary_union([shared, own_work[i]])
                     )
     routes, ends = [], []
     for i, v in enumerate(vehicles):
@@ -661,14 +746,45 @@ def _plan_vehicles(
         route = _finish_route(draft, v.spec, climbs[i])
         routes.append(route)
         ends.append(_scan_end(route))
-    return _Work(routes, [_polygonal(c) for c in claims], ends, angle_used)
+    total = _polygonal(unary_union([*own_work, shared]))
+    return _Work(routes, _partition(claims, total, pos_en), ends, angle_used)
+
+
+def _partition(
+    claims: list[BaseGeometry], total: BaseGeometry, pos_en: list[np.ndarray]
+) -> list[BaseGeometry]:
+    """The claims made disjoint (earlier ones keep overlaps) and complete: parts of
+    ``total`` nobody claims (bands of pruned lanes, slivers) go to the nearest claim (or
+    vehicle position), so that the next event's bookkeeping loses no work. ENU metres."""
+    out: list[BaseGeometry] = []
+    taken: BaseGeometry = Polygon()
+    for c in claims:
+        c = _polygonal(_diff(_inter(c, total), taken)) if not c.is_empty else c
+        out.append(c)
+        taken = unary_union([taken, c]) if not c.is_empty else taken
+    if total.is_empty or not out:
+        return [_polygonal(c) for c in out]
+    left = _polygonal(_diff(total, taken))
+    extra: list[list[BaseGeometry]] = [[] for _ in out]
+    for part in shapely.get_parts(left):
+        if part.area < 1e-6:
+            continue
+        dist = [
+            c.distance(part) if not c.is_empty else Point(p).distance(part) + 1e9
+            for c, p in zip(out, pos_en, strict=True)
+        ]
+        extra[int(np.argmin(dist))].append(part)
+    return [
+        _polygonal(unary_union([c, *e])) if e else _polygonal(c)
+        for c, e in zip(out, extra, strict=True)
+    ]
 
 
 def _estimate_end(v: VehicleState, remaining: BaseGeometry, now_s: float) -> float:
     """Seconds from now until ``v`` finishes its current work."""
     if v.scan_end_at_s is not None:
         return max(v.scan_end_at_s - now_s, 0.0)
-    left = v.assigned_en.intersection(remaining).area if not v.assigned_en.is_empty else 0.0
+    left = _inter(v.assigned_en, remaining).area if not v.assigned_en.is_empty else 0.0
     return left / (v.spec.scan_width_m * v.spec.speed_mps)
 
 
@@ -686,7 +802,7 @@ def _neighbours(
         return list(candidates[:k])
 
     def dist(v: VehicleState) -> float:
-        own = v.assigned_en.intersection(remaining) if not v.assigned_en.is_empty else Polygon()
+        own = _inter(v.assigned_en, remaining) if not v.assigned_en.is_empty else Polygon()
         where = own if not own.is_empty else Point(v.position_en)
         return float(where.distance(target))
 
@@ -711,7 +827,7 @@ def _with_area(state: MissionState, boundary: BaseGeometry, no_fly: BaseGeometry
     """The state with a new drawn area and no-fly zones (ENU): the scan zone recomputed."""
     boundary = _polygonal(boundary.buffer(0))
     no_fly = _polygonal(no_fly)
-    scan = _polygonal(boundary.difference(no_fly)) if not no_fly.is_empty else boundary
+    scan = _polygonal(_diff(boundary, no_fly)) if not no_fly.is_empty else boundary
     if scan.is_empty:
         raise PlanError("nothing left to scan: the no-fly zones cover the whole area")
     nf = (
@@ -750,16 +866,15 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
                 0.0,
             )
         remaining = _remaining(state, opts, active or [gone])
-        orphan = (
-            gone.assigned_en.intersection(remaining) if not gone.assigned_en.is_empty else Polygon()
-        )
+        orphan = _inter(gone.assigned_en, remaining) if not gone.assigned_en.is_empty else Polygon()
         group = _neighbours(state, orphan, active, remaining, opts.neighbours)
         notes.append(
             f"{gone.spec.id}: {orphan.area:.0f} m² left, shared by "
             f"{', '.join(v.spec.id for v in group) or 'nobody'}"
         )
         extra = orphan
-        pool_all = opts.local_mode == "pool"
+        everyone = len(group) == len(active)
+        pool_all = opts.local_mode == "pool" or (opts.local_mode == "auto" and everyone)
     elif isinstance(event, VehicleJoined):
         pos = np.asarray(event.position_en, float)
         newcomer = VehicleState(spec=event.spec, position_en=pos, airborne=event.airborne)
@@ -769,7 +884,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         group = _neighbours(state, pos, active, remaining, max(opts.neighbours - 1, 1))
         # Work nobody holds (e.g. grown area) goes to the newcomer's group too.
         held = unary_union([v.assigned_en for v in active]) if active else Polygon()
-        extra = remaining.difference(held) if not held.is_empty else remaining
+        extra = _diff(remaining, held) if not held.is_empty else remaining
         group = [*group, newcomer]
         pool_all = True
         active = [*active, newcomer]
@@ -782,7 +897,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             no_fly = unary_union([state.area.no_fly_en, zone])
             state = _with_area(state, state.area.boundary_en, no_fly)
         elif isinstance(event, NoFlyZoneRemoved):
-            no_fly = state.area.no_fly_en.difference(_polygonal(event.polygon_en))
+            no_fly = _diff(state.area.no_fly_en, _polygonal(event.polygon_en))
             state = _with_area(state, state.area.boundary_en, no_fly)
         elif isinstance(event, AreaChanged):
             state = _with_area(state, event.boundary_en, state.area.no_fly_en)
@@ -797,18 +912,18 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             group, extra = _touched(before, state, old_remaining, remaining, opts)
     inside = FreeSpace(state.area.scan_en)
     outside = FreeSpace(None, _forbidden(state))
-    own = [_polygonal(v.assigned_en.intersection(remaining)) for v in group]
+    own = [_polygonal(_inter(v.assigned_en, remaining)) for v in group]
     held = unary_union(own) if own else Polygon()
     if pool_all:
         # Re-partition: the group's remaining work and the extra work, shared from scratch.
-        shared = _polygonal(unary_union([held, extra]).intersection(remaining))
+        shared = _polygonal(_inter(unary_union([held, extra]), remaining))
         result = _plan_vehicles(
             [Polygon()] * len(group), shared, group, state, opts, inside, outside
         )
     else:
         # Everyone finishes what it holds; the rest (orphaned, new or unheld work) is
         # shared so that they finish together. Global events also try the re-partition.
-        shared = _polygonal(extra.intersection(remaining).difference(held))
+        shared = _polygonal(_diff(_inter(extra, remaining), held))
         result = _plan_vehicles(own, shared, group, state, opts, inside, outside)
         if scope == "global" or opts.local_mode == "best":
             pooled = remaining if scope == "global" else unary_union([held, shared])
@@ -885,18 +1000,18 @@ def _touched(
     width = opts.sliver_fraction * _widths(after.vehicles)
     touched, kept = [], []
     for v in after.vehicles:
-        old = v.assigned_en.intersection(old_remaining)
-        new = v.assigned_en.intersection(remaining)
-        changed = old.symmetric_difference(new).area > width * width
+        old = _inter(v.assigned_en, old_remaining)
+        new = _inter(v.assigned_en, remaining)
+        changed = shapely.symmetric_difference(old, new, grid_size=GRID_M).area > width * width
         ahead = _route_ahead(v, after.now_s)
         crosses = (
             ahead is None
             or (not zones.is_empty and ahead.intersects(zones))
-            or (not old.difference(fence).is_empty and old.difference(fence).area > 1.0)
+            or (not _diff(old, fence).is_empty and _diff(old, fence).area > 1.0)
         )
         (touched if changed or crosses else kept).append(v)
     held = unary_union([v.assigned_en for v in kept]) if kept else Polygon()
-    extra = _polygonal(remaining.difference(held)) if not held.is_empty else remaining
+    extra = _polygonal(_diff(remaining, held)) if not held.is_empty else remaining
     if not extra.is_empty:
         free = [v for v in kept]
         near = _neighbours(after, extra, free, remaining, opts.neighbours)
