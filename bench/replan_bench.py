@@ -208,7 +208,9 @@ def main(argv: list[str] | None = None) -> int:
     lat5 = latency(p5, args.repeat)
     console.print(_table("re-plan latency, 5 drones, pentagon 1.0 km²", lat5))
     figures["latency_5_ms"] = _summary(lat5, "latency_ms")
-    checks.append(("5 drones: worst re-plan ≤ 200 ms", figures["latency_5_ms"]["worst"], 200.0))
+    checks.append(
+        ("5 drones: worst re-plan ≤ 200 ms", figures["latency_5_ms"]["worst"], 200.0, "<=")
+    )
     for k in (1, 2):
         rows = loss_cost(p5, k)
         console.print(_table(f"losing {k} of 5 at {PROGRESS:.0%} of the scan", rows))
@@ -219,14 +221,10 @@ def main(argv: list[str] | None = None) -> int:
             "coverage_min": min(r["coverage"] for r in rows),
         }
         if k == 2:
-            checks.append(
-                (
-                    "lose 2 of 5: worst cost ≤ 1.2 × ideal",
-                    _summary(rows, "cost")["worst"],
-                    TARGET_COST,
-                )
-            )
-            checks.append(("lose 2 of 5: min coverage ≥ 95 %", figures["lose_2_of_5"]["coverage_min"], -TARGET_COVERAGE))  # fmt: skip
+            worst_cost = _summary(rows, "cost")["worst"]
+            checks.append(("lose 2 of 5: worst cost ≤ 1.2 × ideal", worst_cost, TARGET_COST, "<="))
+            worst_cov = figures["lose_2_of_5"]["coverage_min"]
+            checks.append(("lose 2 of 5: min coverage ≥ 95 %", worst_cov, TARGET_COVERAGE, ">="))
 
     if not args.quick:
         area, fleet = load("district_25km2.geojson", "fleet_50.yaml")
@@ -234,16 +232,18 @@ def main(argv: list[str] | None = None) -> int:
         p50 = plan(area, fleet, PlanOptions(strategy="regions"))
         figures["plan_50_s"] = round(time.perf_counter() - t0, 1)
         lat50 = latency(p50, max(1, args.repeat - 1))
-        console.print(_table(f"re-plan latency, 50 drones, district {area.area_m2 / 1e6:.1f} km²", lat50))  # fmt: skip
+        title = f"re-plan latency, 50 drones, district {area.area_m2 / 1e6:.1f} km²"
+        console.print(_table(title, lat50))
         figures["latency_50_ms"] = _summary(lat50, "latency_ms")
-        checks.append(("50 drones: worst re-plan ≤ 1 s", figures["latency_50_ms"]["worst"], 1000.0))  # fmt: skip
+        worst = figures["latency_50_ms"]["worst"]
+        checks.append(("50 drones: worst re-plan ≤ 1 s", worst, 1000.0, "<="))
 
     results = []
     t = Table(title="targets", box=box.SIMPLE)
     for col in ("target", "value", "pass"):
         t.add_column(col)
-    for name, value, limit in checks:
-        ok = value >= -limit if limit < 0 else value <= limit
+    for name, value, limit, sense in checks:
+        ok = value >= limit if sense == ">=" else value <= limit
         results.append({"target": name, "value": value, "pass": ok})
         t.add_row(name, str(value), "yes" if ok else "NO")
     console.print(t)

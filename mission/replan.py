@@ -1002,7 +1002,10 @@ def _touched(
     for v in after.vehicles:
         old = _inter(v.assigned_en, old_remaining)
         new = _inter(v.assigned_en, remaining)
-        changed = shapely.symmetric_difference(old, new, grid_size=GRID_M).area > width * width
+        changed = (
+            shapely.symmetric_difference(_areal(old), _areal(new), grid_size=GRID_M).area
+            > width * width
+        )
         ahead = _route_ahead(v, after.now_s)
         crosses = (
             ahead is None

@@ -230,6 +230,39 @@ def test_no_fly_zone_over_work_in_progress_is_avoided_and_the_rest_covered(missi
     assert lifted.remaining_en.intersection(zone).area > 0.5 * zone.area
 
 
+def test_large_fleets_replan_only_the_vehicles_a_zone_touches(mission):
+    p, now, _covered, state = mission
+    vp = next(v for v in p.vehicles if v.vehicle.id == "uav1")
+    zone = Point(position_at(vp.route, now + 60.0)).buffer(60.0)
+    # As if the fleet were large: only touched vehicles and neighbours get new routes.
+    result = replan(state, NoFlyZoneAdded(zone), ReplanOptions(full_global_max=2, neighbours=1))
+    assert result.scope == "global"
+    assert "uav1" in result.routes
+    assert result.unchanged
+    for vid in result.unchanged:
+        route = state.vehicle(vid).route
+        first = int(np.argmax(route.t_end_s >= now))
+        ahead = shapely.LineString(route.points_en[first:])
+        assert not ahead.intersects(zone.buffer(-0.01)), vid
+    for r in result.routes.values():
+        assert r.line().intersection(zone.buffer(-0.01)).length == pytest.approx(0.0, abs=1e-6)
+    kept = [
+        (vp.route, vp.vehicle.scan_width_m)
+        for vp in p.vehicles
+        if vp.vehicle.id in result.unchanged
+    ]
+    new = [(_shift(r, now), state.vehicle(k).spec.scan_width_m) for k, r in result.routes.items()]
+    prefix = [
+        (route_prefix(vp.route, now), vp.vehicle.scan_width_m)
+        for vp in p.vehicles
+        if vp.vehicle.id not in result.unchanged
+    ]
+    cov = evaluate_coverage(
+        p.area.scan_en.difference(zone), kept + new + prefix, target_coverage=0.95
+    )
+    assert cov.coverage >= 0.95
+
+
 def test_a_vehicle_caught_in_a_new_zone_leaves_it_by_the_shortest_way(mission):
     _p, _now, _covered, state = mission
     here = state.vehicle("uav4").position_en
