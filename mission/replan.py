@@ -14,13 +14,25 @@ Events: ``VehicleLost`` and ``LowBattery`` hand the vehicle's remaining work to 
 neighbours (a *local* re-plan: only those vehicles get new routes; a low-battery vehicle also
 gets its route home). ``VehicleJoined`` takes work from the newcomer's nearest neighbours
 (local). ``NoFlyZoneAdded``, ``NoFlyZoneRemoved`` and ``AreaChanged`` change the area's
-topology: the whole remainder is re-partitioned among every active vehicle (*global*).
+topology (*global*): in fleets up to ``ReplanOptions.full_global_max`` every vehicle is
+re-planned (each finishing its own work with the rest shared, or the whole remainder
+re-partitioned, whichever finishes first); larger fleets re-plan only the vehicles the change
+touches (their work changed, or their route crosses a new zone) with the nearest neighbours
+of the work nobody else holds, so the others keep flying.
 
-The fast path reuses the planner's stages with one lane direction per candidate (two or
-three candidates, no screening): boustrophedon cells of the work (``mission.cells``), the
-time-balanced lane fill from the vehicles' current positions (``mission.allocate``,
-``VehicleStart``) and the exact routes (``mission.sweep``), starting where each vehicle is and
-ending above home, transits around the no-fly zones.
+The fast path reuses the planner's stages with one lane direction (the original plan's),
+no screening: boustrophedon cells of the work (``mission.cells``), the time-balanced lane
+fill from the vehicles' current positions and times (``mission.allocate``, ``VehicleStart``),
+then lanes whose band the neighbouring lanes already sweep are dropped, each vehicle's lanes
+are chained by the shortest of three orders, and the exact routes are built
+(``mission.sweep``): from where each vehicle is (out of a new no-fly zone first, if caught in
+one) to above home, transits around the no-fly zones. Overlays snap to a millimetre grid
+(``GRID_M``).
+
+Runner use: ``state = state_from_plan(plan, covered_en, positions_en, now_s)``, then
+``result = await asyncio.to_thread(replan, state, event)``; upload ``result.routes``
+(times from now) and keep ``result.state``, brought up to date with
+``result.state.advanced(covered_en, positions_en, now_s)`` before the next event.
 """
 
 from __future__ import annotations
@@ -802,8 +814,7 @@ def _neighbours(
         return list(candidates[:k])
 
     def dist(v: VehicleState) -> float:
-        own = _inter(v.assigned_en, remaining) if not v.assigned_en.is_empty else Polygon()
-        where = own if not own.is_empty else Point(v.position_en)
+        where = v.assigned_en if not v.assigned_en.is_empty else Point(v.position_en)
         return float(where.distance(target))
 
     return sorted(candidates, key=dist)[:k]
@@ -903,13 +914,12 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             state = _with_area(state, event.boundary_en, state.area.no_fly_en)
         else:
             raise PlanError(f"unknown re-plan event {type(event).__name__}")
-        old_remaining = _remaining(before, opts, active)
         remaining = _remaining(state, opts, active)
         group = list(active)
         extra = remaining
         pool_all = False
         if len(active) > opts.full_global_max:
-            group, extra = _touched(before, state, old_remaining, remaining, opts)
+            group, extra = _touched(before, state, remaining, opts)
     inside = FreeSpace(state.area.scan_en)
     outside = FreeSpace(None, _forbidden(state))
     own = [_polygonal(_inter(v.assigned_en, remaining)) for v in group]
@@ -925,8 +935,9 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         # shared so that they finish together. Global events also try the re-partition.
         shared = _polygonal(_diff(_inter(extra, remaining), held))
         result = _plan_vehicles(own, shared, group, state, opts, inside, outside)
-        if scope == "global" or opts.local_mode == "best":
-            pooled = remaining if scope == "global" else unary_union([held, shared])
+        small = len(active) <= opts.full_global_max
+        if (scope == "global" and small) or opts.local_mode == "best":
+            pooled = unary_union([held, shared])
             fresh = _plan_vehicles(
                 [Polygon()] * len(group), _polygonal(pooled), group, state, opts, inside, outside
             )
@@ -987,37 +998,35 @@ def _route_ahead(v: VehicleState, now_s: float) -> BaseGeometry | None:
 def _touched(
     before: MissionState,
     after: MissionState,
-    old_remaining: BaseGeometry,
     remaining: BaseGeometry,
     opts: ReplanOptions,
 ) -> tuple[list[VehicleState], BaseGeometry]:
     """For a large fleet after a global event: the vehicles to re-plan and the extra work
-    nobody unchanged holds. A vehicle is touched when its remaining work changed, or its
-    route from now on (unknown routes count as touched) enters a no-fly zone or scans
-    outside the new area; the nearest neighbours of the work nobody holds join them."""
+    nobody unchanged holds. A vehicle is touched when its assignment meets the part of the
+    scan zone that changed (added or removed), or its route from now on (unknown routes
+    count as touched) enters a no-fly zone; the nearest neighbours of the work nobody else
+    holds join them."""
+    delta = _polygonal(
+        shapely.symmetric_difference(
+            _areal(before.area.scan_en), _areal(after.area.scan_en), grid_size=GRID_M
+        )
+    )
+    delta = delta.buffer(-1e-2) if not delta.is_empty else delta
     zones = after.area.no_fly_en.buffer(-1e-3)
-    fence = after.area.boundary_en.buffer(1e-3)
-    width = opts.sliver_fraction * _widths(after.vehicles)
+    shapely.prepare(delta)
     touched, kept = [], []
     for v in after.vehicles:
-        old = _inter(v.assigned_en, old_remaining)
-        new = _inter(v.assigned_en, remaining)
-        changed = (
-            shapely.symmetric_difference(_areal(old), _areal(new), grid_size=GRID_M).area
-            > width * width
-        )
+        changed = not delta.is_empty and v.assigned_en.intersects(delta)
         ahead = _route_ahead(v, after.now_s)
-        crosses = (
-            ahead is None
-            or (not zones.is_empty and ahead.intersects(zones))
-            or (not _diff(old, fence).is_empty and _diff(old, fence).area > 1.0)
-        )
+        crosses = ahead is None or (not zones.is_empty and ahead.intersects(zones))
         (touched if changed or crosses else kept).append(v)
     held = unary_union([v.assigned_en for v in kept]) if kept else Polygon()
     extra = _polygonal(_diff(remaining, held)) if not held.is_empty else remaining
     if not extra.is_empty:
-        free = [v for v in kept]
-        near = _neighbours(after, extra, free, remaining, opts.neighbours)
+        # Enough helpers that none takes on much more than half again its share.
+        share = extra.area / max(remaining.area, 1.0)
+        k = min(max(opts.neighbours, math.ceil(1.5 * share * len(after.vehicles))), len(kept))
+        near = _neighbours(after, extra, kept, remaining, k)
         touched += [v for v in near if v not in touched]
     return touched, extra
 
