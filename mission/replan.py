@@ -275,7 +275,7 @@ class ReplanResult:
 # ------------------------------------------------------------------------ bookkeeping
 
 
-def unary_union(geoms: Sequence[BaseGeometry] | BaseGeometry) -> BaseGeometry:
+def _union(geoms: Sequence[BaseGeometry] | BaseGeometry) -> BaseGeometry:
     """Union of ``geoms`` snapped to ``GRID_M``."""
     if isinstance(geoms, BaseGeometry):
         geoms = [geoms]
@@ -306,7 +306,7 @@ def _polygonal(geom: BaseGeometry) -> BaseGeometry:
     parts = [g for g in shapely.get_parts(geom) if g.geom_type in ("Polygon", "MultiPolygon")]
     if not parts:
         return Polygon()
-    return unary_union(parts)
+    return _union(parts)
 
 
 def remaining_geometry(
@@ -336,7 +336,7 @@ def remaining_geometry(
     if simplify_m > 0 and not left.is_empty:
         left = _polygonal(_inter(left.simplify(simplify_m, preserve_topology=True), scan_en))
     parts = [g for g in shapely.get_parts(left) if g.area >= max(1.0, 0.25 * min_width_m**2)]
-    return unary_union(parts) if parts else Polygon()
+    return _union(parts) if parts else Polygon()
 
 
 def _passes_until(route: Route, until_s: float) -> list[np.ndarray]:
@@ -374,7 +374,7 @@ def swept_footprint(route: Route, width_m: float, until_s: float = math.inf) -> 
                 segs.append(LineString([a, b]))
     if not segs:
         return Polygon()
-    return unary_union(shapely.buffer(segs, width_m / 2.0, cap_style="flat"))
+    return _union(shapely.buffer(segs, width_m / 2.0, cap_style="flat"))
 
 
 def position_at(route: Route, t_s: float) -> np.ndarray:
@@ -418,7 +418,7 @@ def route_prefix(route: Route, until_s: float) -> Route:
 def progress_at(plan_: Plan, t_s: float) -> tuple[BaseGeometry, dict[str, np.ndarray]]:
     """A mission flying ``plan_`` exactly as predicted, ``t_s`` seconds after launch: the
     covered geometry (ENU) and each vehicle's position (ENU m). For rehearsals and tests."""
-    covered = unary_union(
+    covered = _union(
         [swept_footprint(vp.route, vp.vehicle.scan_width_m, t_s) for vp in plan_.vehicles]
     )
     positions = {vp.vehicle.id: position_at(vp.route, t_s) for vp in plan_.vehicles}
@@ -452,7 +452,7 @@ def state_from_plan(
             VehicleState(
                 spec=vp.vehicle,
                 position_en=np.asarray(positions_en[vp.vehicle.id], float),
-                assigned_en=unary_union(vp.strips) if vp.strips else Polygon(),
+                assigned_en=_union(vp.strips) if vp.strips else Polygon(),
                 scan_end_at_s=float(vp.scan_end_s),
                 route=vp.route,
             )
@@ -571,7 +571,7 @@ def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePie
         near = [m for m in tree.query(band) if m != j and alive[m]]
         if not near:
             continue
-        left = _diff(band, unary_union([strips[m] for m in near]))
+        left = _diff(band, _union([strips[m] for m in near]))
         if (
             left.is_empty
             or left.area < 0.5 * pc.width_m**2
@@ -743,9 +743,7 @@ def _plan_vehicles(
                 )  # fmt: skip
                 foot = pieces_footprint(extra, cells, frame, opts.inset_m)
                 if foot:
-                    claims[i] = _inter(
-                        unary_union([claims[i], *foot]), unary_union([shared, own_work[i]])
-                    )
+                    claims[i] = _inter(_union([claims[i], *foot]), _union([shared, own_work[i]]))
     routes, ends = [], []
     for i, v in enumerate(vehicles):
         draft = drafts[i]
@@ -758,7 +756,7 @@ def _plan_vehicles(
         route = _finish_route(draft, v.spec, climbs[i])
         routes.append(route)
         ends.append(_scan_end(route))
-    total = _polygonal(unary_union([*own_work, shared]))
+    total = _polygonal(_union([*own_work, shared]))
     return _Work(routes, _partition(claims, total, pos_en), ends, angle_used)
 
 
@@ -773,7 +771,7 @@ def _partition(
     for c in claims:
         c = _polygonal(_diff(_inter(c, total), taken)) if not c.is_empty else c
         out.append(c)
-        taken = unary_union([taken, c]) if not c.is_empty else taken
+        taken = _union([taken, c]) if not c.is_empty else taken
     if total.is_empty or not out:
         return [_polygonal(c) for c in out]
     left = _polygonal(_diff(total, taken))
@@ -787,8 +785,7 @@ def _partition(
         ]
         extra[int(np.argmin(dist))].append(part)
     return [
-        _polygonal(unary_union([c, *e])) if e else _polygonal(c)
-        for c, e in zip(out, extra, strict=True)
+        _polygonal(_union([c, *e])) if e else _polygonal(c) for c, e in zip(out, extra, strict=True)
     ]
 
 
@@ -894,7 +891,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         remaining = _remaining(state, opts, [*active, newcomer])
         group = _neighbours(state, pos, active, remaining, max(opts.neighbours - 1, 1))
         # Work nobody holds (e.g. grown area) goes to the newcomer's group too.
-        held = unary_union([v.assigned_en for v in active]) if active else Polygon()
+        held = _union([v.assigned_en for v in active]) if active else Polygon()
         extra = _diff(remaining, held) if not held.is_empty else remaining
         group = [*group, newcomer]
         pool_all = True
@@ -905,7 +902,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         before = state
         if isinstance(event, NoFlyZoneAdded):
             zone = _polygonal(event.polygon_en)
-            no_fly = unary_union([state.area.no_fly_en, zone])
+            no_fly = _union([state.area.no_fly_en, zone])
             state = _with_area(state, state.area.boundary_en, no_fly)
         elif isinstance(event, NoFlyZoneRemoved):
             no_fly = _diff(state.area.no_fly_en, _polygonal(event.polygon_en))
@@ -923,10 +920,10 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
     inside = FreeSpace(state.area.scan_en)
     outside = FreeSpace(None, _forbidden(state))
     own = [_polygonal(_inter(v.assigned_en, remaining)) for v in group]
-    held = unary_union(own) if own else Polygon()
+    held = _union(own) if own else Polygon()
     if pool_all:
         # Re-partition: the group's remaining work and the extra work, shared from scratch.
-        shared = _polygonal(_inter(unary_union([held, extra]), remaining))
+        shared = _polygonal(_inter(_union([held, extra]), remaining))
         result = _plan_vehicles(
             [Polygon()] * len(group), shared, group, state, opts, inside, outside
         )
@@ -937,7 +934,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         result = _plan_vehicles(own, shared, group, state, opts, inside, outside)
         small = len(active) <= opts.full_global_max
         if (scope == "global" and small) or opts.local_mode == "best":
-            pooled = unary_union([held, shared])
+            pooled = _union([held, shared])
             fresh = _plan_vehicles(
                 [Polygon()] * len(group), _polygonal(pooled), group, state, opts, inside, outside
             )
@@ -1020,7 +1017,7 @@ def _touched(
         ahead = _route_ahead(v, after.now_s)
         crosses = ahead is None or (not zones.is_empty and ahead.intersects(zones))
         (touched if changed or crosses else kept).append(v)
-    held = unary_union([v.assigned_en for v in kept]) if kept else Polygon()
+    held = _union([v.assigned_en for v in kept]) if kept else Polygon()
     extra = _polygonal(_diff(remaining, held)) if not held.is_empty else remaining
     if not extra.is_empty:
         # Enough helpers that none takes on much more than half again its share.
