@@ -344,6 +344,13 @@ def mission_fly(
     comm_range: Annotated[
         float, typer.Option("--comm-range", help="Chemistry: link range, metres.")
     ] = 1500.0,
+    replan: Annotated[
+        bool,
+        typer.Option(
+            "--replan/--no-replan",
+            help="Hand a lost or low-battery vehicle's remaining work to the others in flight.",
+        ),
+    ] = True,
     sim_fault: Annotated[
         list[str] | None,
         typer.Option(
@@ -451,6 +458,7 @@ def mission_fly(
             sim_flags=("--loss", str(sim_loss)) if sim_loss else (),
             chemistry=chem if chemistry else None,
             sim_faults=faults,
+            replanning=replan,
         )
     )
     raise typer.Exit(code)

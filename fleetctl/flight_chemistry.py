@@ -58,7 +58,7 @@ from fleetctl.corrections import (
 from fleetctl.vehicle import Vehicle
 from mission.chemistry import Kinetics, swarm_acceleration
 from mission.geofence import Geofence
-from mission.model import Plan
+from mission.model import Plan, VehiclePlan
 
 if TYPE_CHECKING:
     from fleetctl.runner import VehicleFlight
@@ -269,6 +269,47 @@ class ChemistryPilot:
         # slow link) would leave the vehicle in guided, or in PX4's Hold after the stream
         # stopped; it is sent back to its mission then. index -> (seq, wall time given up)
         self._abandoned: dict[int, tuple[int, float]] = {}
+        self.held: set[int] = set()  # vehicles whose mission is being replaced: not corrected
+
+    # ------------------------------------------------------------------------- re-plans
+    def hand_over(self, vid: str) -> None:
+        """Let go of ``vid`` while its mission is replaced: a correction in progress ends
+        without resuming the old mission, and none starts until ``take_over``."""
+        if vid not in self.ids:
+            return
+        i = self.ids.index(vid)
+        self.held.add(i)
+        act = self.active.pop(i, None)
+        if act is not None:
+            if act.task is not None and not act.task.done():
+                act.task.cancel()
+            act.log.ended = "re-planned"
+            last = act.last_vt if math.isfinite(act.last_vt) else act.start_vt
+            act.log.duration_s = last - act.start_vt
+        self._late = [a for a in self._late if a.index != i]
+        self._abandoned.pop(i, None)
+
+    def _release_orphans(self) -> None:
+        """A vehicle the runner found lost or short of battery is never corrected again, and
+        a correction in progress ends without resuming its mission: a low-battery one is sent
+        home again (the correction's guided mode had replaced the runner's RTL)."""
+        for i, vid in enumerate(self.ids):
+            record = self.records[vid]
+            if i in self.held or not (record.lost or record.low_battery):
+                continue
+            interrupted = i in self.active or any(a.index == i for a in self._late)
+            self.hand_over(vid)
+            if interrupted and record.low_battery and not record.lost:
+                vehicle = self.vehicles[i]
+                _spawn(vehicle.return_to_launch(), f"rtl-{vid}")
+                record.event("chemistry: correction ended (low battery); sent RTL again")
+
+    def take_over(self, vid: str, vp: VehiclePlan) -> None:
+        """``vid`` flies ``vp`` now (its new mission): correct it along that route again."""
+        if vid not in self.ids or self.records[vid].lost or self.records[vid].low_battery:
+            return
+        self.vplans[vid] = vp
+        self.held.discard(self.ids.index(vid))
 
     # ------------------------------------------------------------------------- lifecycle
     def stop(self) -> None:
@@ -329,7 +370,9 @@ class ChemistryPilot:
         in_mission = np.array([r == MISSION for r in role], dtype=bool)
         managed = np.zeros(n, dtype=bool)
         managed[list(self.active)] = True
-        correctable = valid & ((in_mission & on_waypoint) | managed)
+        held = np.zeros(n, dtype=bool)
+        held[list(self.held)] = True
+        correctable = valid & ~held & ((in_mission & on_waypoint) | managed)
         return {
             "pos": pos,
             "vel": vel,
@@ -346,6 +389,7 @@ class ChemistryPilot:
         n = len(self.vehicles)
         if n == 0:
             return
+        self._release_orphans()
         cfg = self.config
         for act in list(self._late):
             state = self.vehicles[act.index].state

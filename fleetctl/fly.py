@@ -36,6 +36,7 @@ from fleetctl.link import LinkError, MavNetwork
 from fleetctl.live_coverage import measured_coverage
 from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
 from fleetctl.prompt import ask
+from fleetctl.replanning import ReplanLog
 from fleetctl.runner import ArmRefused, FlightControl, VehicleFlight, fly, remaining_scan_s
 from fleetctl.sim import SimError, SimFleet
 from fleetctl.sim_faults import FaultInjector, FaultTarget, SimFault
@@ -171,6 +172,7 @@ def _write_report(
     status: str,
     excluded: dict[str, str] | None = None,
     chemistry: ChemistryLog | None = None,
+    replans: ReplanLog | None = None,
 ) -> dict[str, Any]:
     measured = measured_coverage(plan, flights, target)
     if status == "completed" and measured.coverage < target and any(f.lost for f in flights):
@@ -187,6 +189,7 @@ def _write_report(
         "retransmissions": sum(f.retransmissions for f in flights),
         "excluded_vehicles": dict(excluded or {}),
         "chemistry": chemistry.as_dict() if chemistry is not None else {"enabled": False},
+        "replans": replans.as_dict() if replans is not None else None,
         "vehicles": [_vehicle_report(f, vp) for f, vp in zip(flights, plan.vehicles, strict=True)],
     }
     if chemistry is not None:
@@ -368,6 +371,7 @@ async def fly_mission(
     sim_per_vehicle: dict[str, dict[str, Any]] | None = None,
     chemistry: ChemistryConfig | None = None,
     sim_faults: Sequence[SimFault] = (),
+    replanning: bool = True,
 ) -> int:
     """Fly ``plan``; the exit code: 0 done, 3 preflight refused or arming refused and aborted,
     4 a vehicle failed (or was lost before the target coverage), 130 interrupted (SIGINT/SIGTERM).
@@ -379,7 +383,9 @@ async def fly_mission(
     pass fakevehicle flags (e.g. ``--loss 0.1``) and per-vehicle config keys under ``sim``.
     ``chemistry``: run the in-flight chemistry with these settings (None: off); its
     corrections are in ``report.json`` under ``chemistry``. ``sim_faults``: faults of the
-    simulated vehicles, fired as the measured coverage grows (``fleetctl.sim_faults``)."""
+    simulated vehicles, fired as the measured coverage grows (``fleetctl.sim_faults``).
+    ``replanning``: a lost or low-battery vehicle's remaining work goes to the others in
+    flight (``fleetctl.replanning``); the re-plans are in ``report.json`` under ``replans``."""
     fleet = plan.fleet
     sim_fleet: SimFleet | None = None
     network = MavNetwork()
@@ -390,6 +396,7 @@ async def fly_mission(
     loop.add_signal_handler(signal.SIGTERM, operator.on_sigterm)
     excluded: dict[str, str] = {}
     chem_log = ChemistryLog(chemistry) if chemistry is not None else None
+    replan_log = ReplanLog() if replanning else None
     try:
         if sim:
             sim_fleet = await SimFleet.start(
@@ -449,6 +456,7 @@ async def fly_mission(
                     fence=fence,
                     chemistry=chemistry,
                     chemistry_log=chem_log,
+                    replan_log=replan_log,
                 )
             )
             await _monitor(
@@ -515,7 +523,14 @@ async def fly_mission(
         interrupted = operator.interrupted
         status = "interrupted" if interrupted else "failed" if failure else "completed"
         report = _write_report(
-            out, plan, flights, target_coverage, status, excluded, chemistry=chem_log
+            out,
+            plan,
+            flights,
+            target_coverage,
+            status,
+            excluded,
+            chemistry=chem_log,
+            replans=replan_log,
         )
         if emit:
             emit({"event": "report", **{k: v for k, v in report.items() if k != "vehicles"}})

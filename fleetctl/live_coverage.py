@@ -33,8 +33,14 @@ def flown_route(plan: Plan, flight: VehicleFlight) -> Route | None:
         np.array([p[2] for p in track]), np.array([p[1] for p in track])
     )
     points = np.column_stack([np.ravel(east), np.ravel(north)])
-    scanning = np.array([p[4] in flight.scan_seqs for p in track[1:]], dtype=bool)
-    planned = _planned_scan_legs(plan, flight.vehicle_id)
+    legs = flight.missions
+    if legs:  # each sample's seq refers to the mission current when it was taken
+        scanning = np.array(
+            [p[4] in legs[min(p[5], len(legs) - 1)].scan_seqs for p in track[1:]], dtype=bool
+        )
+    else:
+        scanning = np.array([p[4] in flight.scan_seqs for p in track[1:]], dtype=bool)
+    planned = _planned_scan_legs(plan, flight)
     if planned is not None:
         mid = (points[1:] + points[:-1]) / 2.0
         tolerance = max(2.0, flight.scan_width_m / 4.0)
@@ -52,13 +58,13 @@ def flown_route(plan: Plan, flight: VehicleFlight) -> Route | None:
     )
 
 
-def _planned_scan_legs(plan: Plan, vehicle_id: str) -> shapely.Geometry | None:
-    for vp in plan.vehicles:
-        if vp.vehicle.id == vehicle_id:
-            pts = vp.route.points_en
-            legs = [pts[i : i + 2] for i in range(vp.route.segment_count) if vp.route.scanning[i]]
-            return shapely.multilinestrings(legs) if legs else None
-    return None
+def _planned_scan_legs(plan: Plan, flight: VehicleFlight) -> shapely.Geometry | None:
+    """The scanning legs of every route the vehicle was given (the plan's, then re-plans')."""
+    routes = [leg.route for leg in flight.missions]
+    if not routes:
+        routes = [vp.route for vp in plan.vehicles if vp.vehicle.id == flight.vehicle_id]
+    legs = [r.points_en[i : i + 2] for r in routes for i in range(r.segment_count) if r.scanning[i]]
+    return shapely.multilinestrings(legs) if legs else None
 
 
 def measured_coverage(

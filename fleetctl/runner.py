@@ -29,7 +29,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -52,9 +52,12 @@ from fleetctl.corrections import ChemistryConfig
 from fleetctl.flight_chemistry import ChemistryLog, ChemistryPilot
 from fleetctl.link import HEARTBEAT_TIMEOUT_S, LinkTimeout
 from fleetctl.mission_items import MissionItem, build_mission_items
+
+if TYPE_CHECKING:
+    from fleetctl.replanning import ReplanLog
 from fleetctl.vehicle import Vehicle
 from mission.geofence import Geofence
-from mission.model import Plan, VehiclePlan
+from mission.model import Plan, Route, VehiclePlan
 
 __all__ = [
     "ArmRefused",
@@ -71,7 +74,7 @@ _GEOD = Geod(ellps="WGS84")
 _WALL_MARGIN_S = 60.0  # wall seconds allowed beyond the plan's prediction
 _START_ATTEMPTS = 3  # arm + start tries when a vehicle disarms itself before taking off
 LOST_AFTER_S = 30.0  # vehicle seconds of silence in flight after which a vehicle is lost
-LOST_AFTER_MIN_WALL_S = 8.0  # ... but never fewer wall seconds (a busy machine, a slow radio)
+LOST_AFTER_MIN_WALL_S = 3.0  # ... but never fewer wall seconds (a busy machine, a slow radio)
 LOW_BATTERY_PCT = 15.0  # in flight below this the vehicle returns (preflight wants 20 % spare)
 
 
@@ -98,6 +101,18 @@ class FlightControl:
     abort_action: str = RTL
 
 
+@dataclass(frozen=True)
+class MissionLeg:
+    """One mission a vehicle flew (the plan's, then each re-plan's): its route and the seqs
+    that the flown track's samples refer to while it was current."""
+
+    route: Route
+    scan_seqs: frozenset[int]
+    seq_points: dict[int, int]
+    first_item_seq: int
+    items: int
+
+
 @dataclass
 class VehicleFlight:
     """What happened to one vehicle: events, track, items reached, times and energy."""
@@ -108,8 +123,8 @@ class VehicleFlight:
     first_item_seq: int = 0
     retransmissions: int = 0
     events: list[str] = field(default_factory=list)
-    track: list[tuple[float, float, float, float, int]] = field(default_factory=list)
-    # (vehicle time s, lat deg, lon deg, alt above home m, current mission seq)
+    track: list[tuple[float, float, float, float, int, int]] = field(default_factory=list)
+    # (vehicle time s, lat deg, lon deg, alt above home m, current mission seq, mission_no)
     armed_at_s: float | None = None
     landed_at_s: float | None = None
     battery_start_pct: float = math.nan
@@ -120,6 +135,10 @@ class VehicleFlight:
     altitude_m: float = math.nan  # mission altitude above home (its layer), m
     seq_points: dict[int, int] = field(default_factory=dict)  # waypoint seq -> route point
     reached: int = 0  # mission items the vehicle reported reached
+    vp: VehiclePlan | None = None  # the route it flies now (replaced by a re-plan)
+    mission_no: int = 0  # which of ``missions`` it flies (0: the plan's)
+    missions: list[MissionLeg] = field(default_factory=list)
+    deadline_wall: float = math.inf  # when its current mission must be done (monotonic s)
     lost: bool = False  # silent for good in flight (crashed or out of reach)
     low_battery: bool = False  # went under LOW_BATTERY_PCT in flight (sent home)
     lost_at_s: float = math.nan  # its vehicle time when last heard of, s
@@ -169,6 +188,7 @@ def scanning_seqs(items: list, vp: VehiclePlan, first_seq: int) -> frozenset[int
 def remaining_scan_s(vp: VehiclePlan, record: VehicleFlight, mission_seq: int) -> float:
     """Planned vehicle seconds from the waypoint the vehicle is flying to (``mission_seq``)
     until its last scanning leg ends (0 once past it; the whole scan before the first)."""
+    vp = record.vp or vp  # the route it flies now (a re-plan's), once assigned
     k = record.seq_points.get(mission_seq)
     if k is None:
         if record.seq_points and mission_seq > max(record.seq_points):
@@ -176,6 +196,22 @@ def remaining_scan_s(vp: VehiclePlan, record: VehicleFlight, mission_seq: int) -
         return vp.scan_end_s
     t_at = float(vp.route.t_end_s[k - 1]) if k - 1 < vp.route.segment_count else vp.scan_end_s
     return max(vp.scan_end_s - t_at, 0.0)
+
+
+def assign_mission(
+    record: VehicleFlight, vp: VehiclePlan, items: list[MissionItem], first_item_seq: int
+) -> None:
+    """Make ``vp`` (flown as ``items``, ArduPilot's home at seq 0 included) the vehicle's
+    current mission in ``record``: what its watch, the live coverage and the chemistry read."""
+    record.first_item_seq = first_item_seq
+    record.items = len(items)
+    record.scan_seqs = scanning_seqs(items, vp, first_item_seq)
+    record.seq_points = waypoint_points(items, first_item_seq)
+    record.vp = vp
+    record.missions.append(
+        MissionLeg(vp.route, record.scan_seqs, record.seq_points, first_item_seq, len(items))
+    )
+    record.mission_no = len(record.missions) - 1
 
 
 def _fence_items(fence: Geofence, plan: Plan) -> list[MissionItem]:
@@ -204,6 +240,7 @@ def _record_track(vehicle: Vehicle, record: VehicleFlight) -> Callable[[], None]
                 msg.lon / 1e7,
                 msg.relative_alt / 1000.0,
                 state.mission_seq,
+                record.mission_no,
             )
         )
 
@@ -225,9 +262,7 @@ async def _prepare(
             raise FlightError(f"{record.vehicle_id}: home unknown, cannot build its mission")
         items = with_home_seq0(items, *state.home)
         record.first_item_seq = 1
-    record.items = len(items)
-    record.scan_seqs = scanning_seqs(items, vp, record.first_item_seq)
-    record.seq_points = waypoint_points(items, record.first_item_seq)
+    assign_mission(record, vp, items, record.first_item_seq)
     record.scan_width_m = vp.vehicle.scan_width_m
     altitude_m = vp.vehicle.altitude_or(plan.fleet.altitude_m)
     record.altitude_m = altitude_m
@@ -270,7 +305,12 @@ async def _arm(vehicle: Vehicle, record: VehicleFlight) -> str | None:
 
 
 async def _fly_armed(
-    vp: VehiclePlan, vehicle: Vehicle, record: VehicleFlight, items: list, speedup: float
+    vp: VehiclePlan,
+    vehicle: Vehicle,
+    record: VehicleFlight,
+    items: list,
+    speedup: float,
+    notify: Notify | None = None,
 ) -> None:
     """Phase 3 for one vehicle: start the mission, wait for its end and the landing."""
     state = vehicle.state
@@ -292,25 +332,30 @@ async def _fly_armed(
             f"{record.vehicle_id}: disarmed itself {_START_ATTEMPTS} times before taking off"
         )
     record.event("mission started")
-    last_seq = len(items) - 1
-    budget_s = (vp.scan_end_s + vp.return_s) / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
+    record.deadline_wall = time.monotonic() + mission_budget_s(vp, speedup)
     lost_after_s = max(LOST_AFTER_S / max(speedup, 1e-3), LOST_AFTER_MIN_WALL_S)
+    # the last item of the mission it flies now: a re-plan may swap it (``assign_mission``)
     await _watch(
         vehicle,
         record,
-        lambda s: _at_last_item(s, last_seq) or (not s.armed and _items_done(s, record) > 0),
-        budget_s,
+        lambda s: (
+            _at_last_item(s, record.items - 1) or (not s.armed and _items_done(s, record) > 0)
+        ),
+        lambda: record.deadline_wall,
         "the mission's last item",
         lost_after_s,
+        notify,
     )
     if not record.lost:
+        landed_by = time.monotonic() + 120.0
         await _watch(
             vehicle,
             record,
             lambda s: not s.armed and not s.in_air,
-            120.0,
+            lambda: max(landed_by, record.deadline_wall),
             "landed",
             lost_after_s,
+            notify,
         )
     if record.lost:
         record.reached = _items_done(state, record)
@@ -318,62 +363,80 @@ async def _fly_armed(
     record.landed_at_s = state.vehicle_time_s
     record.battery_end_pct = state.battery_remaining_pct
     record.reached = _items_done(state, record)
-    record.completed = _at_last_item(state, last_seq)
+    record.completed = _at_last_item(state, record.items - 1)
     record.event("landed and disarmed" + ("" if record.completed else " before the end"))
+
+
+def mission_budget_s(vp: VehiclePlan, speedup: float) -> float:
+    """Wall seconds a vehicle may take to fly ``vp`` to its end: 1.5 × the plan, plus a margin."""
+    return (vp.scan_end_s + vp.return_s) / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
+
+
+Notify = Callable[[str, str], None]
+"""Called with (vehicle id, "lost" | "low_battery") when a watched vehicle's work is orphaned."""
 
 
 async def _watch(
     vehicle: Vehicle,
     record: VehicleFlight,
     predicate: Callable[[VehicleState], bool],
-    timeout_s: float,
+    deadline: Callable[[], float],
     what: str,
     lost_after_s: float,
+    notify: Notify | None = None,
 ) -> None:
-    """Wait (wall s) until ``predicate``, noting silences of the link in ``record``: silent for
-    ``HEARTBEAT_TIMEOUT_S`` is "link lost" (the autopilot flies on: it may come back), silent for
+    """Wait until ``predicate``, noting silences of the link in ``record``: silent for
+    ``HEARTBEAT_TIMEOUT_S`` (or half of ``lost_after_s``) is "link lost" (the autopilot flies
+    on: it may come back), silent for
     ``lost_after_s`` marks the vehicle lost (crashed, or out of reach for good) and returns, so
-    that the others fly on. LinkTimeout if ``what`` is not seen within ``timeout_s``."""
+    that the others fly on. LinkTimeout if ``what`` is not seen by ``deadline()`` (monotonic
+    wall s, read every poll: a re-plan can move it). ``notify`` hears of a lost vehicle and of
+    a low battery, so that their work can be handed to the others."""
     link = vehicle.link
-    deadline = time.monotonic() + timeout_s
     silent_since: float | None = None
+    started = time.monotonic()
     while not predicate(vehicle.state):
-        await _check_battery(vehicle, record)
+        if await _check_battery(vehicle, record) and notify is not None:
+            notify(record.vehicle_id, "low_battery")
         now = time.monotonic()
         heard = link.last_heard_wall if link.last_heard_wall is not None else now
-        if now - heard >= HEARTBEAT_TIMEOUT_S:
+        if now - heard >= min(HEARTBEAT_TIMEOUT_S, lost_after_s / 2.0):
             if silent_since is None:
                 silent_since = heard
                 record.event(f"link lost: nothing heard for {now - heard:.1f} wall s")
             if now - heard >= lost_after_s:
                 record.lost = True
                 record.lost_at_s = vehicle.state.vehicle_time_s
-                record.event(
-                    f"lost: nothing heard for {now - heard:.1f} wall s; its work is not done"
-                )
+                record.event(f"lost: nothing heard for {now - heard:.1f} wall s")
+                if notify is not None:
+                    notify(record.vehicle_id, "lost")
                 return
         elif silent_since is not None:
             record.event(f"link back after {heard - silent_since:.1f} wall s")
             silent_since = None
-        if now >= deadline:
-            raise LinkTimeout(f"vehicle {vehicle.sysid}: {what} not seen within {timeout_s:g} s")
+        if now >= deadline():
+            raise LinkTimeout(
+                f"vehicle {vehicle.sysid}: {what} not seen within {now - started:.0f} s"
+            )
         await asyncio.sleep(0.05)
 
 
-async def _check_battery(vehicle: Vehicle, record: VehicleFlight) -> None:
+async def _check_battery(vehicle: Vehicle, record: VehicleFlight) -> bool:
     """Under ``LOW_BATTERY_PCT`` in the air: note it once and make sure the vehicle returns
-    (the autopilot's own failsafe may already be landing it or bringing it home)."""
+    (the autopilot's own failsafe may already be landing it or bringing it home). True the
+    first time."""
     state = vehicle.state
     pct = state.battery_remaining_pct
     if record.low_battery or not (state.in_air and math.isfinite(pct) and pct < LOW_BATTERY_PCT):
-        return
+        return False
     record.low_battery = True
     if state.mode_role in (RTL, LAND):
         record.event(f"low battery ({pct:.0f} %): the autopilot's failsafe chose {state.mode}")
-        return
-    record.event(f"low battery ({pct:.0f} %): sent RTL; its remaining work is not done")
+        return True
+    record.event(f"low battery ({pct:.0f} %): sent RTL")
     with contextlib.suppress(CommandError, LinkTimeout):
         await vehicle.return_to_launch()
+    return True
 
 
 def _at_last_item(state: VehicleState, last_seq: int) -> bool:
@@ -423,13 +486,15 @@ async def fly(
     fence: Geofence | None = None,
     chemistry: ChemistryConfig | None = None,
     chemistry_log: ChemistryLog | None = None,
+    replan_log: ReplanLog | None = None,
 ) -> list[VehicleFlight]:
     """Fly ``plan``; one ``VehicleFlight`` per planned vehicle. Raises ``ArmRefused`` (all
     disarmed, nothing flown) or the first failure (after sending every vehicle in the air the
     abort action). Pass ``records`` to keep what was recorded when the flight is cancelled,
     ``fence`` to upload and enable a geofence on every vehicle, ``chemistry`` to run the
     in-flight chemistry (``fleetctl.flight_chemistry``) while the missions fly; its corrections
-    go to ``chemistry_log``."""
+    go to ``chemistry_log``. With ``replan_log``, a lost or low-battery vehicle's remaining
+    work is re-planned onto the others in flight (``fleetctl.replanning``), logged there."""
     if records is None:
         records = {}
     control = control or FlightControl()
@@ -458,18 +523,8 @@ async def fly(
             await asyncio.shield(_disarm_all(mine))
             raise ArmRefused(refused)
 
-        async def fly_all() -> None:
-            async with asyncio.TaskGroup() as group:
-                for vp in plan.vehicles:
-                    vid = vp.vehicle.id
-                    group.create_task(
-                        _fly_armed(vp, mine[vid], records[vid], prepared[vid].result(), speedup),
-                        name=f"fly-{vid}",
-                    )
-
-        if chemistry is None:
-            await fly_all()
-        else:
+        pilot = None
+        if chemistry is not None:
             pilot = ChemistryPilot(
                 plan,
                 mine,
@@ -479,18 +534,47 @@ async def fly(
                 speedup=speedup,
                 fence=fence,
             )
+        replanner = None
+        if replan_log is not None:
+            from fleetctl.replanning import InFlightReplanner
 
-            async def flights() -> None:
-                try:
-                    await fly_all()
-                finally:
+            replanner = InFlightReplanner(
+                plan,
+                mine,
+                records,
+                speedup,
+                replan_log,
+                on_swapped=pilot.take_over if pilot is not None else None,
+                hold=pilot.hand_over if pilot is not None else None,
+            )
+        notify = replanner.notify if replanner is not None else None
+
+        async def fly_all() -> None:
+            try:
+                async with asyncio.TaskGroup() as group:
+                    for vp in plan.vehicles:
+                        vid = vp.vehicle.id
+                        group.create_task(
+                            _fly_armed(
+                                vp, mine[vid], records[vid], prepared[vid].result(), speedup,
+                                notify,
+                            ),
+                            name=f"fly-{vid}",
+                        )  # fmt: skip
+            finally:
+                if pilot is not None:
                     pilot.stop()
+                if replanner is not None:
+                    replanner.stop()
 
-            # one task for the chemistry loop beside the flights; a failure of either
-            # cancels the other (and the abort below returns everyone)
-            async with asyncio.TaskGroup() as group:
+        # one task for the chemistry loop and one for the re-planner beside the flights; a
+        # failure of any cancels the others (and the abort below returns everyone)
+        async with asyncio.TaskGroup() as group:
+            if pilot is not None:
                 group.create_task(pilot.run(), name="chemistry")
-                group.create_task(flights(), name="flights")
+            if replanner is not None:
+                group.create_task(replanner.run(), name="replanner")
+            group.create_task(fly_all(), name="flights")
     except ArmRefused:
         raise
     except BaseException:

@@ -142,8 +142,10 @@ async def _send(port: int, request: dict[str, Any]) -> str | None:
         transport.sendto(json.dumps(request).encode("utf-8"))
         async with asyncio.timeout(_REPLY_TIMEOUT_S):
             reply = json.loads(await protocol.answer)
-    except (TimeoutError, ValueError, OSError) as exc:
-        return f"simulator control channel: {exc or 'no reply'}"
+    except TimeoutError:
+        return f"simulator control channel: no reply within {_REPLY_TIMEOUT_S:g} s"
+    except (ValueError, OSError) as exc:
+        return f"simulator control channel: {exc}"
     finally:
         transport.close()
     return None if reply.get("ok") else str(reply.get("error", "refused"))

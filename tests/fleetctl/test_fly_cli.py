@@ -35,7 +35,11 @@ def _small_area(path: Path) -> Path:
 
 
 def _fly(
-    tmp_path: Path, *extra: str, area: Path | None = None, fleet: Path = FLEET
+    tmp_path: Path,
+    *extra: str,
+    area: Path | None = None,
+    fleet: Path = FLEET,
+    speedup: float = 20.0,
 ) -> subprocess.Popen:
     if area is None:
         area = _small_area(tmp_path / "area.geojson")
@@ -48,7 +52,7 @@ def _fly(
             "fly",
             "--sim",
             "--speedup",
-            "20",
+            f"{speedup:g}",
             "--area",
             str(area),
             "--fleet",

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from fleetctl.sim_faults import SimFault, SimFaultError, parse_sim_fault
-from tests.fleetctl.test_fly_cli import FLEET, _fly, _small_area, _truth_rows
+from tests.fleetctl.test_fly_cli import FLEET, _fly, _small_area, _truth_coverage, _truth_rows
 
 IDS = ("uav1", "uav2", "uav3")
 
@@ -77,29 +77,46 @@ def test_bad_sim_fault_is_one_line_exit_2(tmp_path: Path, args: tuple, reason: s
 
 
 @pytest.mark.slow
-def test_crash_and_battery_at_progress_leave_the_others_flying(tmp_path: Path) -> None:
-    """uav3 crashes and uav2's battery fails at 30 % coverage: uav3 is lost, uav2 comes down
-    (the autopilot's critical-battery failsafe), the other three complete their missions."""
-    proc = _fly(tmp_path, "--json", "--sim-fault", "uav3:crash@0.3", "--sim-fault",
-                "uav2:battery@0.3")  # fmt: skip
+def test_crash_and_low_battery_are_replanned_in_flight(tmp_path: Path) -> None:
+    """uav3 crashes at 25 % coverage and uav2's battery fails at 45 %: each time the others get
+    new missions in the air, and the mission still covers the target (ground truth too). At
+    10x: the small area's scan lasts a minute and a half, and a crash is known 30 vehicle s
+    (3 wall s) after it."""
+    area = _small_area(tmp_path / "area.geojson")
+    proc = _fly(tmp_path, "--json", "--sim-fault", "uav3:crash@0.25", "--sim-fault",
+                "uav2:battery@0.45", area=area, speedup=10)  # fmt: skip
     stdout, err = proc.communicate(timeout=300)
     assert "Traceback" not in err
     out = tmp_path / "out"
     report = json.loads((out / "report.json").read_text())
     events = [json.loads(line) for line in stdout.splitlines() if line.startswith("{")]
     fired = sorted((e["fault"], e["error"]) for e in events if e["event"] == "sim_fault")
-    assert fired == [("uav2:battery@0.3", None), ("uav3:crash@0.3", None)]
-    assert all(0.3 <= e["coverage"] < 0.6 for e in events if e["event"] == "sim_fault")
+    assert fired == [("uav2:battery@0.45", None), ("uav3:crash@0.25", None)]
     by_id = {v["id"]: v for v in report["vehicles"]}
     assert by_id["uav3"]["lost"] and not by_id["uav3"]["completed"]
     assert any(e.startswith("lost: nothing heard") for e in by_id["uav3"]["events"])
     assert by_id["uav2"]["low_battery"] and not by_id["uav2"]["lost"]
-    assert not by_id["uav2"]["completed"]
     assert any(e.startswith("low battery (") for e in by_id["uav2"]["events"])
-    others = [v for k, v in by_id.items() if k not in ("uav2", "uav3")]
-    assert all(v["completed"] and not v["lost"] and not v["low_battery"] for v in others)
-    # without re-planning (yet) their remaining lanes stay unscanned: short of the target
-    assert report["status"] == "incomplete" and proc.returncode == 4, err[-2000:]
+    # two re-plans, each flown by some of the others (new missions swapped in the air)
+    causes = sorted(r["cause"] for r in report["replans"])
+    assert causes == ["uav2 low battery", "uav3 lost"], report["replans"]
+    for replan in report["replans"]:
+        assert replan["error"] is None, replan
+        # a vehicle that crashed a moment before may be given work: its swap fails, and its
+        # work goes on to the others in the next re-plan
+        flown = set(replan["vehicles"]) - set(replan["failed"])
+        assert flown and not flown & {"uav2", "uav3"}, replan
+        assert set(replan["failed"]) <= {"uav3"}, replan
+    assert not by_id["uav2"]["completed"]  # sent home with its work left to the others
+
+    def flew_new_mission(v: dict) -> bool:
+        return any(e.startswith("new mission after") and "not flown" not in e for e in v["events"])
+
+    swapped = [k for k, v in by_id.items() if flew_new_mission(v)]
+    assert swapped and all(by_id[k]["completed"] for k in swapped), swapped
+    assert report["status"] == "completed" and proc.returncode == 0, err[-2000:]
+    assert report["coverage"] >= 0.95
+    assert _truth_coverage(out, area, FLEET) >= 0.95
     rows = _truth_rows(out)
     assert rows[3][-1]["crashed"] == "1"
     assert all(r[-1]["armed"] == "0" for sysid, r in rows.items() if sysid != 3)
