@@ -489,6 +489,14 @@ def mission_optimize(
     print_summary(summary)
 
 
+# -------------------------------------------------------------------- mission watch and cmd
+
+from fleetctl.watch_cmd import cmd_app, mission_watch  # noqa: E402 (light: typer only)
+
+mission_app.command("watch")(mission_watch)
+mission_app.add_typer(cmd_app, name="cmd")
+
+
 # ------------------------------------------------------------------------------ fleet status
 
 
