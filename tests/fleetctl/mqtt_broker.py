@@ -36,6 +36,63 @@ def _binary(name: str) -> str | None:
     )
 
 
+def _make_certificates(workdir: Path) -> tuple[Path, Path, Path]:
+    """A throw-away CA and a server certificate for 127.0.0.1 (openssl, EC P-256, 2 days)."""
+    openssl = _binary("openssl")
+    if openssl is None:
+        pytest.fail("openssl is not installed (Debian's openssl package)")
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    ca_key, ca, key, csr, cert = (
+        workdir / n for n in ("ca.key", "ca.crt", "server.key", "server.csr", "server.crt")
+    )
+    ext = workdir / "server.ext"
+    ext.write_text("subjectAltName=IP:127.0.0.1\n")
+    run = {"check": True, "capture_output": True}
+    subprocess.run(
+        [
+            openssl,
+            "req",
+            "-x509",
+            *ec,
+            "-days",
+            "2",
+            "-subj",
+            "/CN=fleetctl test CA",
+            "-keyout",
+            str(ca_key),
+            "-out",
+            str(ca),
+        ],
+        **run,
+    )
+    subprocess.run(
+        [openssl, "req", *ec, "-subj", "/CN=127.0.0.1", "-keyout", str(key), "-out", str(csr)],
+        **run,
+    )
+    subprocess.run(
+        [
+            openssl,
+            "x509",
+            "-req",
+            "-in",
+            str(csr),
+            "-CA",
+            str(ca),
+            "-CAkey",
+            str(ca_key),
+            "-CAcreateserial",
+            "-days",
+            "2",
+            "-extfile",
+            str(ext),
+            "-out",
+            str(cert),
+        ],
+        **run,
+    )
+    return ca, cert, key
+
+
 def free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -49,7 +106,7 @@ def password(user: str) -> str:
 class Broker:
     """One mosquitto process; ``stop()`` and ``start()`` again on the same port."""
 
-    def __init__(self, workdir: Path) -> None:
+    def __init__(self, workdir: Path, *, tls: bool = False) -> None:
         mosquitto = _binary("mosquitto")
         passwd = _binary("mosquitto_passwd")
         if mosquitto is None or passwd is None:
@@ -73,6 +130,16 @@ class Broker:
             "persistence false",
             f"log_dest file {workdir / 'mosquitto.log'}",
         ]
+        self.tls_port: int | None = None
+        self.ca_file: Path | None = None
+        if tls:  # a second listener with a certificate for 127.0.0.1 from a test CA
+            self.tls_port = free_tcp_port()
+            self.ca_file, cert, key = _make_certificates(workdir)
+            lines += [
+                f"listener {self.tls_port} 127.0.0.1",
+                f"certfile {cert}",
+                f"keyfile {key}",
+            ]
         if os.geteuid() == 0:
             lines.append("user root")  # else it drops to user mosquitto, who cannot read tmp
         self.conf = workdir / "mosquitto.conf"
@@ -82,6 +149,10 @@ class Broker:
     @property
     def url(self) -> str:
         return f"mqtt://127.0.0.1:{self.port}"
+
+    @property
+    def tls_url(self) -> str:
+        return f"mqtts://127.0.0.1:{self.tls_port}"
 
     def start(self) -> None:
         self.process = subprocess.Popen(

@@ -220,6 +220,26 @@ async def test_last_will_says_offline_when_the_mission_dies(broker: Broker, tmp_
     assert late.of("status")[0]["status"] == "offline"
 
 
+@pytest.mark.asyncio
+async def test_tls_with_the_ca_file_or_insecure_and_not_without(tmp_path: Path) -> None:
+    own = Broker(tmp_path / "tls", tls=True)
+    own.start()
+    try:
+        base = {"broker": own.tls_url, "username": "mission", "password": password("mission")}
+        untrusted = MissionBus(BusConfig(**base), "m-tls", backoff_s=(0.1, 0.2))
+        async with untrusted:
+            assert not await untrusted.wait_connected(1.0)
+            assert "certificate" in (untrusted.last_error or "").lower()
+        for extra in ({"ca_file": own.ca_file}, {"insecure": True}):
+            async with MissionBus(BusConfig(**base, **extra), "m-tls") as bus:
+                assert await bus.wait_connected(5.0), (extra, bus.last_error)
+                async with listening(own, "fleetctl/m-tls/events") as (live, _):
+                    bus.publish_event({"event": "over tls"})
+                    await live.until(lambda s: s.of("events"))
+    finally:
+        own.stop()
+
+
 # --------------------------------------------------------------------------- commands
 
 
