@@ -141,3 +141,28 @@ def test_schema_names_every_command_and_is_written_on_request(tmp_path: Path) ->
     )
     assert result.returncode == 0, result.stderr
     assert json.loads(out.read_text()) == schema
+
+
+BAD_INPUT = [
+    (["cmd", "--broker", "http://x", "--mission", "m", "abort"], "is not an mqtt:// or mqtts://"),
+    (["cmd", "--broker", "mqtt://h", "--mission", "a/b", "abort"], "--mission 'a/b': use"),
+    (["cmd", "--mission", "m", "abort"], "no broker; give --broker"),
+    (["cmd", "--broker", "mqtt://h", "--mission", "m", "--timeout", "0", "abort"], "(0, 600]"),
+    (["cmd", "--broker", "mqtt://h", "--mission", "m", "rtl", "a b"], "rtl: vehicle: 'a b'"),
+    (["cmd", "--broker", "mqtt://h", "--mission", "m", "area-shrink", "/nonexist"], "no such"),
+    (["watch", "--broker", "mqtt://h:99999", "--mission", "m"], "has a bad port"),
+    (["watch", "--bus-config", "/nonexist", "--mission", "m"], "no such bus config file"),
+]
+
+
+def test_watch_and_cmd_bad_input_is_one_line_and_exit_2() -> None:
+    from typer.testing import CliRunner
+
+    from fleetctl.cli import app
+
+    runner = CliRunner()
+    for args, words in BAD_INPUT:
+        result = runner.invoke(app, ["mission", *args])
+        assert result.exit_code == 2, (args, result.output)
+        assert result.stderr.startswith("error: ") and words in result.stderr, (args, result.stderr)
+        assert result.stderr.count("\n") == 1
