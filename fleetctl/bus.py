@@ -79,6 +79,7 @@ PASSWORD_ENV = "FLEETCTL_MQTT_PASSWORD"
 TELEMETRY_HZ = 2.0
 """Most telemetry messages per second per vehicle."""
 
+_BATCH = 50  # queued messages sent between two looks at the telemetry
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 _PREFIX = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
 _LOG = logging.getLogger("fleetctl.bus")
@@ -423,6 +424,7 @@ class MissionBus:
         self._stopping = asyncio.Event()
         self._connected = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
+        self._stop_deadline = math.inf
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -437,6 +439,8 @@ class MissionBus:
         """Flush (bounded by ``close_timeout_s``), publish ``offline``, disconnect."""
         if self._task is None:
             return
+        # the sender publishes what it can until the deadline, then the offline status
+        self._stop_deadline = asyncio.get_running_loop().time() + 0.7 * self._close_timeout_s
         self._stopping.set()
         self._wake.set()
         task, self._task = self._task, None
@@ -652,7 +656,11 @@ class MissionBus:
                     self._retained_dirty.add(out.topic)
                     raise
                 self.stats.sent += 1
-            while self._outbox:
+            stopping = self._stopping.is_set()
+            batch = len(self._outbox) if stopping else min(len(self._outbox), _BATCH)
+            for _ in range(batch):  # in batches: a backlog does not hold telemetry back
+                if stopping and loop.time() > self._stop_deadline:
+                    break  # closing: what is left is dropped, the offline status is not
                 out = self._outbox.popleft()
                 try:
                     await client.publish(
@@ -676,7 +684,7 @@ class MissionBus:
                 )
                 self.stats.sent += 1
                 next_due = min(next_due, loop.time() + self._interval_s)
-            if self._stopping.is_set():
+            if stopping:
                 await client.publish(
                     self.topics.status,
                     self._status("offline", "mission ended"),
@@ -686,6 +694,8 @@ class MissionBus:
                 )
                 return
             wait = min(1.0, max(next_due - loop.time(), 0.0)) if self._telemetry else 1.0
+            if self._outbox or self._retained_dirty:
+                wait = 0.0
             waiter = asyncio.ensure_future(self._wake.wait())
             await asyncio.wait({waiter, receiver}, timeout=wait, return_when="FIRST_COMPLETED")
             waiter.cancel()

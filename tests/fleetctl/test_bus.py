@@ -153,6 +153,20 @@ async def test_round_trip_retained_plan_status_and_clean_offline(broker: Broker)
 
 
 @pytest.mark.asyncio
+async def test_closing_flushes_in_order_then_goes_offline(broker: Broker) -> None:
+    async with listening(broker, "fleetctl/m-flush/#") as (live, _):
+        async with _bus(broker, "m-flush") as bus:
+            assert await bus.wait_connected(5.0)
+            for i in range(300):
+                bus.publish_event({"event": "tick", "i": i})
+            bus.publish_report({"status": "completed"})
+        await live.until(lambda s: s.of("/status")[-1]["status"] == "offline")
+    kinds = [m[1].rsplit("/", 1)[-1] for m in live.messages if not m[3]]
+    assert kinds[-2:] == ["report", "status"] and kinds.count("events") == 300
+    assert [e["i"] for e in live.of("/events")] == list(range(300))
+
+
+@pytest.mark.asyncio
 async def test_telemetry_is_at_most_two_hz_per_vehicle_and_the_latest_wins(
     broker: Broker,
 ) -> None:
