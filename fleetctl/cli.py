@@ -1,7 +1,7 @@
 """The operator's command line: ``fleetctl <group> <command>``.
 
-Command groups are typer apps mounted on ``app``: ``mission`` (``plan`` and ``fly`` now;
-``optimize``, ``watch`` and ``cmd`` later) and ``fleet`` (``status`` now, ``keys`` later) — a
+Command groups are typer apps mounted on ``app``: ``mission`` (``plan``, ``fly``, ``optimize``,
+``watch`` and ``cmd``) and ``fleet`` (``status`` now, ``keys`` later) — a
 new group is one more ``typer.Typer()`` added with ``app.add_typer``.
 
 Errors the operator can fix (a ``mission.errors.MissionError``, or an ``OSError`` on an input

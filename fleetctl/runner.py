@@ -52,12 +52,12 @@ from fleetctl.corrections import ChemistryConfig
 from fleetctl.flight_chemistry import ChemistryLog, ChemistryPilot
 from fleetctl.link import HEARTBEAT_TIMEOUT_S, LinkTimeout
 from fleetctl.mission_items import MissionItem, build_mission_items
-
-if TYPE_CHECKING:
-    from fleetctl.replanning import ReplanLog
 from fleetctl.vehicle import Vehicle
 from mission.geofence import Geofence
 from mission.model import Plan, Route, VehiclePlan
+
+if TYPE_CHECKING:
+    from fleetctl.replanning import ReplanLog
 
 __all__ = [
     "ArmRefused",
@@ -308,7 +308,6 @@ async def _fly_armed(
     vp: VehiclePlan,
     vehicle: Vehicle,
     record: VehicleFlight,
-    items: list,
     speedup: float,
     notify: Notify | None = None,
 ) -> None:
@@ -507,14 +506,12 @@ async def fly(
     unsubscribers = [_record_track(mine[vid], records[vid]) for vid in mine]
     resent_before = {vid: v.retransmissions for vid, v in mine.items()}
     try:
-        async with asyncio.TaskGroup() as group:
-            prepared = {
-                vp.vehicle.id: group.create_task(
+        async with asyncio.TaskGroup() as group:  # every mission on board (assign_mission)
+            for vp in plan.vehicles:
+                group.create_task(
                     _prepare(plan, vp, mine[vp.vehicle.id], records[vp.vehicle.id], fence_items),
                     name=f"prepare-{vp.vehicle.id}",
                 )
-                for vp in plan.vehicles
-            }
         reasons = await asyncio.gather(*(_arm(mine[vid], records[vid]) for vid in mine))
         refused = {vid: r for vid, r in zip(mine, reasons, strict=True) if r is not None}
         if refused:
@@ -555,12 +552,9 @@ async def fly(
                     for vp in plan.vehicles:
                         vid = vp.vehicle.id
                         group.create_task(
-                            _fly_armed(
-                                vp, mine[vid], records[vid], prepared[vid].result(), speedup,
-                                notify,
-                            ),
+                            _fly_armed(vp, mine[vid], records[vid], speedup, notify),
                             name=f"fly-{vid}",
-                        )  # fmt: skip
+                        )
             finally:
                 if pilot is not None:
                     pilot.stop()
