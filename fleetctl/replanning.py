@@ -182,8 +182,13 @@ class InFlightReplanner:
                 state = state_from_plan(self.plan, covered, positions, record.at_s)
             else:  # the vehicles that landed meanwhile (their work done) are not active
                 state = self.state.advanced(covered, positions, record.at_s)
+                known = {v.spec.id for v in state.vehicles}
+                # one left out of an earlier re-plan (silent then) still holds its plan's work
+                missing = {vid: p for vid, p in positions.items() if vid not in known}
+                extra = state_from_plan(self.plan, covered, missing, record.at_s).vehicles
                 state = dataclasses.replace(
-                    state, vehicles=tuple(v for v in state.vehicles if v.spec.id in positions)
+                    state,
+                    vehicles=tuple(v for v in state.vehicles if v.spec.id in positions) + extra,
                 )
             event = VehicleLost(vehicle_id) if kind == "lost" else LowBattery(vehicle_id)
             started = time.monotonic()

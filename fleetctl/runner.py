@@ -74,7 +74,7 @@ _GEOD = Geod(ellps="WGS84")
 _WALL_MARGIN_S = 60.0  # wall seconds allowed beyond the plan's prediction
 _START_ATTEMPTS = 3  # arm + start tries when a vehicle disarms itself before taking off
 LOST_AFTER_S = 30.0  # vehicle seconds of silence in flight after which a vehicle is lost
-LOST_AFTER_MIN_WALL_S = 3.0  # ... but never fewer wall seconds (a busy machine, a slow radio)
+LOST_AFTER_MIN_WALL_S = 5.0  # ... but never fewer wall seconds (a busy machine, a slow radio)
 LOW_BATTERY_PCT = 15.0  # in flight below this the vehicle returns (preflight wants 20 % spare)
 
 

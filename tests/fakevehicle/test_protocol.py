@@ -329,7 +329,7 @@ def test_time_follows_speedup() -> None:
     with vehicle_and_gcs("--autopilot", "px4", "--speedup", "8") as (_, gcs, _):
         a = gcs.wait("SYSTEM_TIME")
         wall_a = time.monotonic()
-        time.sleep(1.5)
+        time.sleep(4.0)  # long enough to average out a busy machine's short stalls
         gcs.drain(0.05)  # skip what queued up while sleeping
         b = gcs.wait("SYSTEM_TIME")
         wall_b = time.monotonic()

@@ -162,6 +162,7 @@ def test_ctrl_c_at_a_terminal_asks_keep_then_land_all(tmp_path: Path) -> None:
         ]
     )
     term.wait_for("mission fly ·", 90)  # the live view: the flight has started
+    term.wait_for("MISS", 60)  # a mission mode in the table: the missions are flying
     term.read(2.0)  # in the air by now (40 simulated s), on the way to the area
     term.type(b"\x03")  # Ctrl-C: the terminal sends SIGINT to fleetctl
     term.wait_for("the vehicles are still flying", 10)
