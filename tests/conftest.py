@@ -31,9 +31,14 @@ HEAVY_FILES = frozenset(
 )
 
 
+# single tests that measure the simulator's pace against the wall clock: next to a fleet flight
+# the simulator is starved and its clock falls behind, so they run in the heavy group too
+HEAVY_TESTS = frozenset({"test_time_follows_speedup"})
+
+
 def pytest_collection_modifyitems(config, items) -> None:  # type: ignore[no-untyped-def]
     import pytest
 
     for item in items:
-        name = item.path.name
-        item.add_marker(pytest.mark.xdist_group("heavy" if name in HEAVY_FILES else str(item.path)))
+        heavy = item.path.name in HEAVY_FILES or item.originalname in HEAVY_TESTS
+        item.add_marker(pytest.mark.xdist_group("heavy" if heavy else str(item.path)))

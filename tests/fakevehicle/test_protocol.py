@@ -329,8 +329,7 @@ def test_time_follows_speedup() -> None:
     with vehicle_and_gcs("--autopilot", "px4", "--speedup", "8") as (_, gcs, _):
         a = gcs.wait("SYSTEM_TIME")
         wall_a = time.monotonic()
-        time.sleep(4.0)  # long enough to average out a busy machine's short stalls
-        gcs.drain(0.05)  # skip what queued up while sleeping
+        gcs.drain(4.0)  # read on for 4 s (averages out short stalls; nothing queues up stale)
         b = gcs.wait("SYSTEM_TIME")
         wall_b = time.monotonic()
         ratio = (b.time_boot_ms - a.time_boot_ms) / 1000.0 / (wall_b - wall_a)
