@@ -20,7 +20,7 @@ import math
 import sys
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, NoReturn
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import typer
 
@@ -360,6 +360,22 @@ def mission_fly(
             "uav3:crash@0.3.",
         ),
     ] = None,
+    broker: Annotated[
+        str | None,
+        typer.Option(
+            "--broker",
+            help="MQTT broker (mqtt://HOST[:PORT] or mqtts://...): publish the mission there "
+            "and take operator commands (see mission watch, mission cmd).",
+        ),
+    ] = None,
+    bus_config: Annotated[
+        Path | None,
+        typer.Option("--bus-config", help="YAML: broker, username, password, ca_file, ..."),
+    ] = None,
+    mission_id: Annotated[
+        str | None,
+        typer.Option("--mission", help="Mission id on the bus (default: the --out folder's name)."),
+    ] = None,
 ) -> None:
     """Plan, preflight and fly the mission; report measured coverage and times.
 
@@ -383,6 +399,20 @@ def mission_fly(
         _fail(str(exc))
     if sim_fault and not sim:
         _fail("--sim-fault needs --sim: it scripts faults of the simulated vehicles")
+    bus_settings = None
+    if broker is not None or bus_config is not None:
+        from fleetctl.bus import BusConfigError, check_name, load_bus_config
+
+        try:
+            bus_settings = load_bus_config(bus_config, broker=broker)
+        except BusConfigError as exc:
+            _fail(str(exc))
+        try:
+            mission_id = check_name(mission_id or out.resolve().name, "--mission")
+        except ValueError as exc:
+            _fail(f"{exc}; give --mission ID")
+    elif mission_id is not None:
+        _fail("--mission needs --broker or --bus-config: it names the mission on the bus")
     from fleetctl.sim_faults import SimFaultError, parse_sim_fault
 
     try:
@@ -423,6 +453,8 @@ def mission_fly(
     def emit(event: dict) -> None:
         typer.echo(json.dumps(event, default=str, allow_nan=False))
 
+    in_flight_replanning = replan  # the flag (the name is taken by the function below)
+
     def replan(excluded: frozenset[str]) -> Plan:
         """The same area and options, flown by the fleet without ``excluded`` vehicles."""
         import dataclasses
@@ -442,8 +474,19 @@ def mission_fly(
     from fleetctl.prompt import is_interactive
 
     console = Console(stderr=as_json, highlight=False)
-    code = asyncio.run(
-        fly_mission(
+
+    async def fly_with_bus() -> int:
+        if bus_settings is None:
+            return await flight(None)
+        from fleetctl.bus import MissionBus
+
+        assert mission_id is not None
+        console.print(f"bus: mission {mission_id} on {bus_settings.display()}")
+        async with MissionBus(bus_settings, mission_id) as bus:
+            return await flight(bus)
+
+    async def flight(bus: Any) -> int:
+        return await fly_mission(
             plan,
             out,
             sim=sim,
@@ -458,9 +501,11 @@ def mission_fly(
             sim_flags=("--loss", str(sim_loss)) if sim_loss else (),
             chemistry=chem if chemistry else None,
             sim_faults=faults,
-            replanning=replan,
+            replanning=in_flight_replanning,
+            bus=bus,
         )
-    )
+
+    code = asyncio.run(fly_with_bus())
     raise typer.Exit(code)
 
 

@@ -290,23 +290,24 @@ class ChemistryPilot:
         self._abandoned.pop(i, None)
 
     def _release_orphans(self) -> None:
-        """A vehicle the runner found lost or short of battery is never corrected again, and
-        a correction in progress ends without resuming its mission: a low-battery one is sent
-        home again (the correction's guided mode had replaced the runner's RTL)."""
+        """A vehicle the runner found lost, short of battery or recalled by the operator is
+        never corrected again, and a correction in progress ends without resuming its
+        mission: one sent home is sent home again (the correction's guided mode had replaced
+        the RTL)."""
         for i, vid in enumerate(self.ids):
             record = self.records[vid]
-            if i in self.held or not (record.lost or record.low_battery):
+            if i in self.held or not record.orphaned:
                 continue
             interrupted = i in self.active or any(a.index == i for a in self._late)
             self.hand_over(vid)
-            if interrupted and record.low_battery and not record.lost:
+            if interrupted and not record.lost:  # low battery or recalled
                 vehicle = self.vehicles[i]
                 _spawn(vehicle.return_to_launch(), f"rtl-{vid}")
-                record.event("chemistry: correction ended (low battery); sent RTL again")
+                record.event("chemistry: correction ended (sent home); sent RTL again")
 
     def take_over(self, vid: str, vp: VehiclePlan) -> None:
         """``vid`` flies ``vp`` now (its new mission): correct it along that route again."""
-        if vid not in self.ids or self.records[vid].lost or self.records[vid].low_battery:
+        if vid not in self.ids or self.records[vid].orphaned:
             return
         self.vplans[vid] = vp
         self.held.discard(self.ids.index(vid))

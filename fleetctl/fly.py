@@ -7,6 +7,12 @@ stopped only afterwards), writes the partial report and exits 130. Outputs in ``
 ``report.json`` (measured coverage, overlap and mission time in vehicle seconds, the plan's
 prediction, per vehicle distance, time, energy, items reached, retransmissions and events),
 ``heatmap.png`` (measured pass counts) and ``tlogs/<vehicle>.tlog`` (every message both ways).
+
+With a ``MissionBus`` (``fleetctl.bus``) the mission also goes out over MQTT: the plan (again
+after every re-plan, with the area as it is then), each vehicle's telemetry, the events (the
+JSON lines of ``--json``, each vehicle's event lines, the re-plans), the coverage progress and
+the report; operator commands from the bus are carried out (``fleetctl.mission_commands``).
+Coverage is measured against the area as it is (operator changes included).
 """
 
 from __future__ import annotations
@@ -27,16 +33,18 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 
 from fleetctl.autopilots.base import LAND, RTL
+from fleetctl.bus import MissionBus
 from fleetctl.connect import attach_links
 from fleetctl.corrections import ChemistryConfig
-from fleetctl.export import vehicle_file_stem
+from fleetctl.export import plan_geojson, vehicle_file_stem
 from fleetctl.flight_chemistry import ChemistryLog
 from fleetctl.heatmap import render_heatmap
 from fleetctl.link import LinkError, MavNetwork
 from fleetctl.live_coverage import measured_coverage
+from fleetctl.mission_commands import MissionCommands
 from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
 from fleetctl.prompt import ask
-from fleetctl.replanning import ReplanLog
+from fleetctl.replanning import ReplanLog, ReplanRecord
 from fleetctl.runner import ArmRefused, FlightControl, VehicleFlight, fly, remaining_scan_s
 from fleetctl.sim import SimError, SimFleet
 from fleetctl.sim_faults import FaultInjector, FaultTarget, SimFault
@@ -149,6 +157,8 @@ def _vehicle_report(flight: VehicleFlight, vp: Any) -> dict[str, Any]:
         "completed": flight.completed,
         "lost": flight.lost,
         "low_battery": flight.low_battery,
+        "recalled": flight.recalled,
+        "failsafe": flight.failsafe,
         "lost_at_s": None if math.isnan(flight.lost_at_s) else round(flight.lost_at_s, 1),
         "items": flight.items,
         "items_reached": flight.reached,
@@ -173,7 +183,9 @@ def _write_report(
     excluded: dict[str, str] | None = None,
     chemistry: ChemistryLog | None = None,
     replans: ReplanLog | None = None,
+    commands: MissionCommands | None = None,
 ) -> dict[str, Any]:
+    """``plan`` with the area as it is now (operator changes); its vehicles as planned."""
     measured = measured_coverage(plan, flights, target)
     if status == "completed" and measured.coverage < target and any(f.lost for f in flights):
         status = "incomplete"  # vehicles were lost before their work was done
@@ -190,6 +202,8 @@ def _write_report(
         "excluded_vehicles": dict(excluded or {}),
         "chemistry": chemistry.as_dict() if chemistry is not None else {"enabled": False},
         "replans": replans.as_dict() if replans is not None else None,
+        "operator_commands": commands.history if commands is not None else None,
+        "area_m2": round(plan.area.scan_en.area, 1),
         "vehicles": [_vehicle_report(f, vp) for f, vp in zip(flights, plan.vehicles, strict=True)],
     }
     if chemistry is not None:
@@ -280,12 +294,16 @@ async def _monitor(
     operator: _Operator,
     emit: Callable[[dict[str, Any]], None] | None,
     faults: FaultInjector | None = None,
+    feed: _BusFeed | None = None,
+    current_plan: Callable[[], Plan] | None = None,
 ) -> None:
     """The live view until the flight task ends; asks the operator after a first Ctrl-C.
-    Coverage is measured from the tracks so far every few seconds, in a worker thread; the
-    scripted simulation ``faults`` fire as it grows."""
+    Coverage is measured from the tracks so far every few seconds, in a worker thread,
+    against the area as it is (``current_plan()``); the scripted simulation ``faults`` fire as
+    it grows; ``feed`` takes the vehicles' states and event lines to the bus."""
     started = time.monotonic()
     coverage: float | None = None
+    area_plan = current_plan or (lambda: plan)
 
     def flown() -> list[VehicleFlight]:
         return [records[vp.vehicle.id] for vp in plan.vehicles if vp.vehicle.id in records]
@@ -306,8 +324,10 @@ async def _monitor(
     async def measure() -> None:
         nonlocal coverage
         while True:
-            report = await asyncio.to_thread(measured_coverage, plan, flown(), target)
+            report = await asyncio.to_thread(measured_coverage, area_plan(), flown(), target)
             coverage = report.coverage
+            if feed is not None:
+                feed.coverage(report.coverage, target)
             if faults is not None and faults.pending:
                 await fire_faults(coverage)
             pending = faults is not None and faults.pending
@@ -318,6 +338,8 @@ async def _monitor(
 
     def show() -> None:
         live.update(view())
+        if feed is not None:
+            feed.vehicles(vehicles, records)
         if emit:
             emit(
                 {
@@ -347,11 +369,47 @@ async def _monitor(
         # the last state: the whole flown tracks (a measurement in flight lags the end by up to
         # _COVERAGE_EVERY_S plus its own time, longer on a busy machine)
         measuring.cancel()
-        coverage = (await asyncio.to_thread(measured_coverage, plan, flown(), target)).coverage
+        final = await asyncio.to_thread(measured_coverage, area_plan(), flown(), target)
+        coverage = final.coverage
+        if feed is not None:
+            feed.coverage(coverage, target)
         show()
     finally:
         measuring.cancel()
         live.stop()
+
+
+class _BusFeed:
+    """What ``fly_mission`` puts on the bus besides the JSON events: the vehicles' telemetry,
+    their event lines, the coverage, the plan and the re-plans (each call returns at once)."""
+
+    def __init__(self, bus: MissionBus) -> None:
+        self.bus = bus
+        self._events_sent: dict[str, int] = {}
+
+    def event(self, data: dict[str, Any]) -> None:
+        if data.get("event") != "state":  # the state goes out as telemetry and coverage
+            self.bus.publish_event(data)
+
+    def vehicles(self, vehicles: dict[str, Vehicle], records: dict[str, VehicleFlight]) -> None:
+        for vid, v in vehicles.items():
+            self.bus.publish_telemetry(vid, {"vehicle": vid, **_state_event(v)})
+        for vid, record in records.items():
+            sent = self._events_sent.get(vid, 0)
+            for text in record.events[sent:]:
+                self.bus.publish_event({"event": "vehicle", "vehicle": vid, "text": text})
+            self._events_sent[vid] = len(record.events)
+
+    def coverage(self, coverage: float, target: float) -> None:
+        self.bus.publish_coverage({"coverage": round(coverage, 4), "target_coverage": target})
+
+    def plan(self, plan: Plan) -> None:
+        self.bus.publish_plan(plan_geojson(plan))
+
+    def replanned(self, record: ReplanRecord, plan: Plan) -> None:
+        self.bus.publish_event({"event": "replan", **record.as_dict()})
+        if record.error is None:
+            self.plan(plan)
 
 
 async def fly_mission(
@@ -372,6 +430,7 @@ async def fly_mission(
     chemistry: ChemistryConfig | None = None,
     sim_faults: Sequence[SimFault] = (),
     replanning: bool = True,
+    bus: MissionBus | None = None,
 ) -> int:
     """Fly ``plan``; the exit code: 0 done, 3 preflight refused or arming refused and aborted,
     4 a vehicle failed (or was lost before the target coverage), 130 interrupted (SIGINT/SIGTERM).
@@ -385,7 +444,8 @@ async def fly_mission(
     corrections are in ``report.json`` under ``chemistry``. ``sim_faults``: faults of the
     simulated vehicles, fired as the measured coverage grows (``fleetctl.sim_faults``).
     ``replanning``: a lost or low-battery vehicle's remaining work goes to the others in
-    flight (``fleetctl.replanning``); the re-plans are in ``report.json`` under ``replans``."""
+    flight (``fleetctl.replanning``); the re-plans are in ``report.json`` under ``replans``.
+    ``bus``: publish the mission on it and take operator commands from it (module doc)."""
     fleet = plan.fleet
     sim_fleet: SimFleet | None = None
     network = MavNetwork()
@@ -397,6 +457,31 @@ async def fly_mission(
     excluded: dict[str, str] = {}
     chem_log = ChemistryLog(chemistry) if chemistry is not None else None
     replan_log = ReplanLog() if replanning else None
+    feed = _BusFeed(bus) if bus is not None else None
+    json_lines = emit
+    commands: MissionCommands | None = None
+    commands_task: asyncio.Task | None = None
+
+    def publish(event: dict[str, Any]) -> None:
+        if json_lines is not None:
+            json_lines(event)
+        if feed is not None:
+            feed.event(event)
+
+    if feed is not None:
+        emit = publish
+        feed.plan(plan)
+
+    def current_plan() -> Plan:
+        """The plan with the area as it is now (operator changes made by the re-planner)."""
+        r = control.replanner
+        return plan if r is None or r.plan is not plan else dataclasses.replace(plan, area=r.area)
+
+    def replanned(record: ReplanRecord) -> None:
+        if feed is not None and control.replanner is not None:
+            feed.replanned(record, control.replanner.current_plan())
+
+    control.on_replanned = replanned
     try:
         if sim:
             sim_fleet = await SimFleet.start(
@@ -441,6 +526,9 @@ async def fly_mission(
             return EXIT_PREFLIGHT
         vehicles = {vp.vehicle.id: by_sysid[sysids[vp.vehicle.id]] for vp in plan.vehicles}
         records: dict[str, VehicleFlight] = {}
+        if bus is not None:
+            commands = MissionCommands(plan, vehicles, records, control, operator.stop_all)
+            commands_task = asyncio.create_task(commands.run(bus), name="operator-commands")
         flights: list[VehicleFlight] | None = None
         failure = None
         while True:
@@ -470,6 +558,8 @@ async def fly_mission(
                 operator,
                 emit,
                 injector,
+                feed,
+                current_plan,
             )
             if operator.flight_task.cancelled():
                 break
@@ -520,20 +610,26 @@ async def fly_mission(
         for decision_text in operator.decisions:
             for record in flights:
                 record.event(decision_text)
+        if commands_task is not None:  # commands still waiting are answered: mission over
+            commands_task.cancel()
+            await asyncio.wait({commands_task}, timeout=5.0)
         interrupted = operator.interrupted
         status = "interrupted" if interrupted else "failed" if failure else "completed"
         report = _write_report(
             out,
-            plan,
+            current_plan(),
             flights,
             target_coverage,
             status,
             excluded,
             chemistry=chem_log,
             replans=replan_log,
+            commands=commands,
         )
         if emit:
             emit({"event": "report", **{k: v for k, v in report.items() if k != "vehicles"}})
+        if bus is not None:
+            bus.publish_report(report)
         console.print(
             f"{status}: coverage {report['coverage']:.1%} (target {target_coverage:.0%}), "
             f"mission time {report['mission_time_s']} s (predicted "
@@ -551,6 +647,9 @@ async def fly_mission(
         console.print(f"error: {exc}")
         return 2
     finally:
+        if commands_task is not None and not commands_task.done():
+            commands_task.cancel()
+            await asyncio.wait({commands_task}, timeout=5.0)
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
         for link in network.vehicles.values():
@@ -588,6 +687,8 @@ def _state_event(v: Vehicle) -> dict[str, Any]:
         "rel_alt_m": s.rel_alt_m,
         "battery_pct": s.battery_remaining_pct,
         "reached": len(s.reached),
+        "mission_seq": s.mission_seq,
+        "vehicle_time_s": s.vehicle_time_s,
         "loss": round(v.link.loss_fraction(), 3),
     }
 

@@ -10,6 +10,15 @@ vehicle seconds since the first vehicle armed.
 
 A vehicle whose swap fails keeps holding where it is: it is sent RTL, and its work is orphaned
 in turn (one more re-plan). Events and timings go to each vehicle's record and to ``log``.
+
+Operator changes (a no-fly zone added or lifted, the area grown or shrunk: ``submit``) are
+*global* re-plans taken in the same queue, one at a time: the event is made from the area as
+it is then (after the changes before it), every vehicle flying its mission is re-planned, and
+the returned future resolves once the new missions fly. With a geofence, a fence that allows
+both the old and the new missions goes up first when the change widens what is allowed (a
+grown area, a lifted zone), and the new fence (new area and routes, new no-fly zones) after
+the swaps, on every vehicle that is already inside it (one still leaving a new zone keeps
+the wider fence: an autopilot would take a breach as a failsafe).
 """
 
 from __future__ import annotations
@@ -24,17 +33,37 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from shapely.geometry import LineString
 
 from fleetctl.autopilots.base import GUIDED, MISSION
 from fleetctl.client.command import CommandError
+from fleetctl.client.mission import MissionTransferError
+from fleetctl.client.params import ParamError
 from fleetctl.link import LinkTimeout
 from fleetctl.live_coverage import covered_geometry
 from fleetctl.mission_items import build_mission_items
 from fleetctl.mission_swap import SwapError, swap_mission
-from fleetctl.runner import VehicleFlight, assign_mission, mission_budget_s, remaining_scan_s
+from fleetctl.runner import (
+    VehicleFlight,
+    assign_mission,
+    fence_items,
+    mission_budget_s,
+    remaining_scan_s,
+    upload_fence,
+)
 from fleetctl.vehicle import Vehicle
+from mission.area import Area
+from mission.geofence import Geofence, area_geofence, fence_allows, widened_geofence
 from mission.model import Plan, Route, VehiclePlan
-from mission.replan import LowBattery, MissionState, VehicleLost, replan, state_from_plan
+from mission.replan import (
+    Event,
+    LowBattery,
+    MissionState,
+    VehicleLost,
+    replan,
+    route_home,
+    state_from_plan,
+)
 
 __all__ = ["InFlightReplanner", "ReplanLog"]
 
@@ -52,6 +81,7 @@ class ReplanRecord:
     failed: dict[str, str] = field(default_factory=dict)
     predicted_finish_s: float = math.nan
     error: str | None = None
+    notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         def num(x: float) -> float | None:
@@ -67,6 +97,7 @@ class ReplanRecord:
             "failed": self.failed,
             "predicted_finish_s": num(self.predicted_finish_s),
             "error": self.error,
+            "notes": self.notes,
         }
 
 
@@ -78,8 +109,29 @@ class ReplanLog:
         return [r.as_dict() for r in self.replans]
 
 
+_CAUSES = {
+    "lost": "lost",
+    "low_battery": "low battery",
+    "recalled": "recalled by the operator",
+    "failsafe": "left its mission (autopilot failsafe)",
+}
+
+
+@dataclass
+class _Job:
+    """One item of the re-planner's queue: an orphaned vehicle's work, or an operator change
+    (``make_event`` builds the event from the area as it is when the job's turn comes)."""
+
+    kind: str  # "lost" | "low_battery" | "recalled" | "change" | "stop"
+    vehicle_id: str = ""
+    cause: str = ""
+    make_event: Callable[[Area], Event] | None = None
+    done: asyncio.Future[ReplanRecord] | None = None
+
+
 class InFlightReplanner:
-    """Hands orphaned work to the vehicles still flying (see the module docstring)."""
+    """Hands orphaned work to the vehicles still flying, and re-plans everyone for operator
+    changes of the area (see the module docstring)."""
 
     def __init__(
         self,
@@ -90,6 +142,7 @@ class InFlightReplanner:
         log: ReplanLog,
         on_swapped: Callable[[str, VehiclePlan], None] | None = None,
         hold: Callable[[str], None] | None = None,
+        fence: Geofence | None = None,
     ) -> None:
         self.plan = plan
         self.vehicles = vehicles
@@ -98,29 +151,77 @@ class InFlightReplanner:
         self.log = log
         self.on_swapped = on_swapped  # e.g. the chemistry pilot takes the new route
         self.hold = hold  # e.g. the chemistry pilot lets go of a vehicle before its swap
+        self.fence = fence  # the fence on board (None: no geofence is flown)
         self.state: MissionState | None = None
-        self.queue: asyncio.Queue[tuple[str, str]] = asyncio.Queue()
+        self.queue: asyncio.Queue[_Job] = asyncio.Queue()
         self.handled: set[str] = set()
+        self.on_replanned: Callable[[ReplanRecord], None] | None = None  # e.g. the bus
         self._stopping = False
+
+    @property
+    def area(self) -> Area:
+        """The area as it is now (ENU metres): the plan's, changed by operator commands."""
+        return self.state.area if self.state is not None else self.plan.area
+
+    def current_plan(self) -> Plan:
+        """The plan with the current area and each vehicle's current route (after re-plans)."""
+        vehicles = tuple(
+            (self.records[vp.vehicle.id].vp or vp) if vp.vehicle.id in self.records else vp
+            for vp in self.plan.vehicles
+        )
+        changed = self.state is not None  # the plan's subregions are history then
+        return dataclasses.replace(
+            self.plan,
+            area=self.area,
+            vehicles=vehicles,
+            subregions=() if changed else self.plan.subregions,
+        )
 
     # ---------------------------------------------------------------------- interface
     def notify(self, vehicle_id: str, kind: str) -> None:
-        """A watch reports an orphaned mission ("lost" or "low_battery"); never blocks."""
+        """A watch (or the operator) reports an orphaned mission: ``kind`` "lost",
+        "low_battery" or "recalled" (sent home by the operator); never blocks."""
         if vehicle_id not in self.handled:
             self.handled.add(vehicle_id)
-            self.queue.put_nowait((vehicle_id, kind))
+            self.queue.put_nowait(_Job(kind, vehicle_id, f"{vehicle_id} {_CAUSES[kind]}"))
+
+    def submit(self, cause: str, make_event: Callable[[Area], Event]) -> asyncio.Future:
+        """Queue an operator change; ``make_event(current area)`` builds its event (it may
+        raise ValueError or PlanError: the change is refused). The future gives the
+        ``ReplanRecord`` once the new missions fly (``error`` set if it was not made)."""
+        done: asyncio.Future[ReplanRecord] = asyncio.get_running_loop().create_future()
+        if self._stopping:
+            done.set_result(ReplanRecord(cause, self._clock(), error="the missions are over"))
+        else:
+            self.queue.put_nowait(_Job("change", cause=cause, make_event=make_event, done=done))
+        return done
 
     def stop(self) -> None:
         self._stopping = True
-        self.queue.put_nowait(("", "stop"))
+        self.queue.put_nowait(_Job("stop"))
 
     async def run(self) -> None:
-        """Take the reports until ``stop()``."""
-        while True:
-            vehicle_id, kind = await self.queue.get()
-            if kind == "stop" or self._stopping:
-                return
-            await self._handle(vehicle_id, kind)
+        """Take the reports until ``stop()``; changes still queued then are refused."""
+        try:
+            while True:
+                job = await self.queue.get()
+                if job.kind == "stop" or self._stopping:
+                    return
+                if job.kind == "change":
+                    record = await self._change(job)
+                    if job.done is not None and not job.done.done():
+                        job.done.set_result(record)
+                else:
+                    record = await self._handle(job.vehicle_id, job.kind, job.cause)
+                if self.on_replanned is not None and record is not None:
+                    self.on_replanned(record)
+        finally:
+            while not self.queue.empty():
+                job = self.queue.get_nowait()
+                if job.done is not None and not job.done.done():
+                    job.done.set_result(
+                        ReplanRecord(job.cause, self._clock(), error="the missions are over")
+                    )
 
     # ---------------------------------------------------------------------- one event
     def _active(self, orphaned: str) -> list[str]:
@@ -138,7 +239,7 @@ class InFlightReplanner:
             if vid == orphaned:
                 out.append(vid)
                 continue
-            if vid in self.handled:
+            if vid in self.handled or record.paused_at_wall is not None:
                 continue
             working = (
                 state.armed
@@ -169,27 +270,30 @@ class InFlightReplanner:
                 out[vid] = np.array([float(np.ravel(e)[0]), float(np.ravel(n)[0])])
         return out
 
-    async def _handle(self, vehicle_id: str, kind: str) -> None:
-        cause = f"{vehicle_id} {'lost' if kind == 'lost' else 'low battery'}"
+    async def _mission_state(self, active: list[str], at_s: float) -> MissionState:
+        """The state now: covered geometry, the positions of ``active`` (ENU m), clock."""
+        flights = [self.records[vp.vehicle.id] for vp in self.plan.vehicles]
+        covered = await asyncio.to_thread(covered_geometry, self.plan, flights)
+        positions = self._positions(active)
+        if self.state is None:
+            return state_from_plan(self.plan, covered, positions, at_s)
+        # the vehicles that landed meanwhile (their work done) are not active
+        state = self.state.advanced(covered, positions, at_s)
+        known = {v.spec.id for v in state.vehicles}
+        # one left out of an earlier re-plan (silent then) still holds its plan's work
+        missing = {vid: p for vid, p in positions.items() if vid not in known}
+        extra = state_from_plan(self.plan, covered, missing, at_s).vehicles
+        return dataclasses.replace(
+            state,
+            vehicles=tuple(v for v in state.vehicles if v.spec.id in positions) + extra,
+        )
+
+    async def _handle(self, vehicle_id: str, kind: str, cause: str) -> ReplanRecord:
         record = ReplanRecord(cause=cause, at_s=self._clock())
         self.log.replans.append(record)
-        flights = [self.records[vp.vehicle.id] for vp in self.plan.vehicles]
         active = self._active(vehicle_id)
         try:
-            covered = await asyncio.to_thread(covered_geometry, self.plan, flights)
-            positions = self._positions(active)
-            if self.state is None:
-                state = state_from_plan(self.plan, covered, positions, record.at_s)
-            else:  # the vehicles that landed meanwhile (their work done) are not active
-                state = self.state.advanced(covered, positions, record.at_s)
-                known = {v.spec.id for v in state.vehicles}
-                # one left out of an earlier re-plan (silent then) still holds its plan's work
-                missing = {vid: p for vid, p in positions.items() if vid not in known}
-                extra = state_from_plan(self.plan, covered, missing, record.at_s).vehicles
-                state = dataclasses.replace(
-                    state,
-                    vehicles=tuple(v for v in state.vehicles if v.spec.id in positions) + extra,
-                )
+            state = await self._mission_state(active, record.at_s)
             event = VehicleLost(vehicle_id) if kind == "lost" else LowBattery(vehicle_id)
             started = time.monotonic()
             result = await asyncio.to_thread(replan, state, event)
@@ -197,7 +301,7 @@ class InFlightReplanner:
         except Exception as exc:  # a re-plan that cannot be made must not stop the flights
             record.error = f"{type(exc).__name__}: {exc}"
             self._note(vehicle_id, f"re-plan after {cause} failed: {record.error}")
-            return
+            return record
         self.state = result.state
         record.scope = result.scope
         record.predicted_finish_s = result.predicted_finish_s
@@ -206,20 +310,138 @@ class InFlightReplanner:
             for vid, route in result.routes.items()
             if vid != vehicle_id and vid in active and vid not in self.handled
         }
-        record.vehicles = sorted(jobs)
-        started = time.monotonic()
-        outcomes = await asyncio.gather(
-            *(self._swap(vid, route, cause) for vid, route in jobs.items())
-        )
-        record.swap_s = time.monotonic() - started
-        for vid, error in zip(jobs, outcomes, strict=True):
-            if error is not None:
-                record.failed[vid] = error
+        await self._swap_all(jobs, cause, record)
         self._note(
             vehicle_id,
             f"its work re-planned ({result.scope}, {record.planning_s:.2f} s) to "
             f"{', '.join(record.vehicles) or 'nobody'}",
         )
+        return record
+
+    async def _swap_all(self, jobs: dict[str, Route], cause: str, record: ReplanRecord) -> None:
+        record.vehicles = sorted(jobs)
+        started = time.monotonic()
+        outcomes = await asyncio.gather(*(self._swap(vid, r, cause) for vid, r in jobs.items()))
+        record.swap_s = time.monotonic() - started
+        for vid, error in zip(jobs, outcomes, strict=True):
+            if error is not None:
+                record.failed[vid] = error
+
+    async def _change(self, job: _Job) -> ReplanRecord:
+        """An operator change: a global re-plan of every vehicle flying its mission."""
+        assert job.make_event is not None
+        record = ReplanRecord(cause=job.cause, at_s=self._clock())
+        active = self._active("")
+        if not active:
+            record.error = "no vehicle is flying its mission (all returning, landed or paused)"
+            return record
+        try:
+            state = await self._mission_state(active, record.at_s)
+            event = job.make_event(state.area)
+            started = time.monotonic()
+            result = await asyncio.to_thread(replan, state, event)
+            record.planning_s = time.monotonic() - started
+        except Exception as exc:  # the change is refused; nothing changed
+            record.error = str(exc) or type(exc).__name__
+            return record
+        self.log.replans.append(record)
+        self.state = result.state
+        record.scope = result.scope
+        record.predicted_finish_s = result.predicted_finish_s
+        record.notes.extend(result.notes)
+        jobs = {vid: r for vid, r in result.routes.items() if vid in active}
+        jobs.update(self._detours(result.state, set(active)))
+        new_fence = None
+        if self.fence is not None:
+            routes = [r.points_en for r in jobs.values()] + [
+                rec.vp.route.points_en
+                for vid, rec in self.records.items()
+                if vid not in jobs and rec.vp is not None and self._airborne(vid)
+            ]
+            new_fence = area_geofence(result.state.area, routes)
+            wide = widened_geofence(self.fence, new_fence)
+            widens = not self.fence.inclusion_en.contains(new_fence.inclusion_en) or len(
+                wide.exclusions_en
+            ) < len(self.fence.exclusions_en)
+            if widens:  # before the new missions fly where the old fence forbids
+                await self._put_fence(wide, _anywhere, record)
+                self.fence = wide
+        await self._swap_all(jobs, job.cause, record)
+        if new_fence is not None:
+            await self._put_fence(new_fence, self._allowed_by(new_fence), record)
+            self.fence = new_fence
+        for vid in record.vehicles:
+            if vid not in record.failed:
+                self.records[vid].event(f"re-planned: {job.cause}")
+        return record
+
+    def _detours(self, state: MissionState, active: set[str]) -> dict[str, Route]:
+        """Routes home around the no-fly zones for the vehicles already on their way home
+        (no longer re-planned) whose way crosses one now."""
+        zones = state.area.no_fly_en
+        if zones.is_empty:
+            return {}
+        inner = zones.buffer(-1e-3)
+        home = state.home_en
+        out = {}
+        for vp in self.plan.vehicles:
+            vid = vp.vehicle.id
+            record = self.records.get(vid)
+            if (
+                vid in active
+                or record is None
+                or record.orphaned
+                or record.paused_at_wall is not None
+                or record.vp is None
+                or not self._airborne(vid)
+                or vid not in (pos := self._positions([vid]))
+            ):
+                continue
+            k = record.seq_points.get(self.vehicles[vid].state.mission_seq)
+            ahead = record.vp.route.points_en[k:] if k is not None else np.empty((0, 2))
+            way = LineString(np.vstack([pos[vid][None], ahead, home[None]]))
+            if way.intersects(inner):
+                out[vid] = route_home(state, vp.vehicle, pos[vid])
+        return out
+
+    def _airborne(self, vid: str) -> bool:
+        record, state = self.records.get(vid), self.vehicles[vid].state
+        return record is not None and not record.lost and state.armed and state.in_air
+
+    def _allowed_by(self, fence: Geofence) -> Callable[[str], bool]:
+        frame = self.plan.area.frame
+
+        def inside(vid: str) -> bool:
+            s = self.vehicles[vid].state
+            if not (math.isfinite(s.lat_deg) and math.isfinite(s.lon_deg)):
+                return False
+            e, n = frame.to_en(s.lon_deg, s.lat_deg)
+            return fence_allows(fence, float(np.ravel(e)[0]), float(np.ravel(n)[0]))
+
+        return inside
+
+    async def _put_fence(
+        self, fence: Geofence, ok_now: Callable[[str], bool], record: ReplanRecord
+    ) -> None:
+        """Upload ``fence`` to every vehicle in the air for which ``ok_now``; notes the rest."""
+        items = fence_items(fence, self.plan)
+        targets = [vid for vid in self.vehicles if self._airborne(vid)]
+
+        async def put(vid: str) -> bool:
+            if not ok_now(vid):
+                record.notes.append(f"{vid}: kept the wider fence (outside the new one now)")
+                return False
+            try:
+                self.records[vid].retransmissions += await upload_fence(self.vehicles[vid], items)
+            except (MissionTransferError, ParamError, CommandError, LinkTimeout) as exc:
+                record.notes.append(f"{vid}: fence upload failed: {exc}")
+                return False
+            return True
+
+        done = await asyncio.gather(*(put(vid) for vid in targets))
+        fenced = [vid for vid, ok in zip(targets, done, strict=True) if ok]
+        what = "the new fence" if ok_now is not _anywhere else "a fence allowing old and new"
+        record.notes.append(f"{what} ({len(items)} vertices) on {', '.join(fenced) or 'none'}")
 
     async def _swap(self, vid: str, route: Route, cause: str) -> str | None:
         vehicle, record = self.vehicles[vid], self.records[vid]
@@ -237,12 +459,15 @@ class InFlightReplanner:
         items = build_mission_items(self.plan, vp)
         if self.hold is not None:
             self.hold(vid)
+        record.swapping = True
         try:
             result = await swap_mission(vehicle, items)
         except (SwapError, ValueError) as exc:
             record.event(f"new mission after {cause} not flown: {exc}")
             await self._give_up(vid)  # at once: the others are swapped meanwhile
             return str(exc)
+        finally:
+            record.swapping = False
         state = vehicle.state
         if not (state.armed and state.in_air):
             record.event(f"new mission after {cause} not flown: it landed meanwhile")
@@ -285,6 +510,10 @@ def _fresh(vehicle: Vehicle) -> bool:
     wall second, so a longer silence is a vehicle that may have just crashed."""
     heard = vehicle.link.last_heard_wall
     return heard is not None and time.monotonic() - heard < _FRESH_S
+
+
+def _anywhere(_vehicle_id: str) -> bool:
+    return True
 
 
 def _scan_end(route: Route) -> float:

@@ -57,16 +57,18 @@ from mission.geofence import Geofence
 from mission.model import Plan, Route, VehiclePlan
 
 if TYPE_CHECKING:
-    from fleetctl.replanning import ReplanLog
+    from fleetctl.replanning import InFlightReplanner, ReplanLog, ReplanRecord
 
 __all__ = [
     "ArmRefused",
     "FlightControl",
     "FlightError",
     "VehicleFlight",
+    "fence_items",
     "fly",
     "remaining_scan_s",
     "scanning_seqs",
+    "upload_fence",
     "waypoint_points",
 ]
 
@@ -96,9 +98,15 @@ class ArmRefused(FlightError):
 @dataclass
 class FlightControl:
     """What the runner does when its flight is cancelled: RTL (default) or LAND every vehicle
-    still armed. The CLI sets it from the operator's answer to Ctrl-C."""
+    still armed (the CLI sets it from the operator's answer to Ctrl-C); and, while the
+    missions fly, the runner's in-flight helpers, for operator commands to reach: the
+    re-planner and the chemistry pilot (None when off or not flying yet; they stay after
+    the flight, stopped, so that the area as it ended can be read)."""
 
     abort_action: str = RTL
+    replanner: InFlightReplanner | None = None
+    pilot: ChemistryPilot | None = None
+    on_replanned: Callable[[ReplanRecord], None] | None = None  # told of each re-plan's end
 
 
 @dataclass(frozen=True)
@@ -141,10 +149,20 @@ class VehicleFlight:
     deadline_wall: float = math.inf  # when its current mission must be done (monotonic s)
     lost: bool = False  # silent for good in flight (crashed or out of reach)
     low_battery: bool = False  # went under LOW_BATTERY_PCT in flight (sent home)
+    recalled: bool = False  # the operator sent it home in flight (its work went to others)
+    failsafe: bool = False  # its autopilot left the mission by itself (RTL, LAND, a fence hold)
+    swapping: bool = False  # its mission is being replaced (it holds meanwhile)
+    paused_at_wall: float | None = None  # monotonic s when the operator paused it, if paused
     lost_at_s: float = math.nan  # its vehicle time when last heard of, s
 
     def event(self, text: str) -> None:
         self.events.append(text)
+
+    @property
+    def orphaned(self) -> bool:
+        """Lost, or sent home before the end (low battery, the operator): its remaining work
+        belongs to the others now."""
+        return self.lost or self.low_battery or self.recalled or self.failsafe
 
     @property
     def distance_m(self) -> float:
@@ -214,8 +232,9 @@ def assign_mission(
     record.mission_no = len(record.missions) - 1
 
 
-def _fence_items(fence: Geofence, plan: Plan) -> list[MissionItem]:
-    """FENCE plan items: the inclusion polygon, then each exclusion (lat/lon vertices)."""
+def fence_items(fence: Geofence, plan: Plan) -> list[MissionItem]:
+    """FENCE plan items: the inclusion polygon, then each exclusion (lat/lon vertices; the
+    fence's ENU metres are in the frame of ``plan``'s area)."""
     frame = plan.area.frame
     items: list[MissionItem] = []
     for polygon, inclusion in [(fence.inclusion_en, True)] + [
@@ -279,13 +298,19 @@ async def _prepare(
             f"mission of {len(items)} items uploaded and verified; RTL at {altitude_m:g} m"
         )
         if fence_items:
-            result = await upload(vehicle.link, fence_items, mission_type=FENCE)
-            record.retransmissions += result.retransmissions
-            await vehicle.autopilot.enable_fence(vehicle.params)
+            record.retransmissions += await upload_fence(vehicle, fence_items)
             record.event(f"geofence of {len(fence_items)} vertices uploaded and enabled")
     except (MissionTransferError, ParamError, CommandError, LinkTimeout) as exc:
         raise FlightError(f"{record.vehicle_id}: {exc}") from exc
     return items
+
+
+async def upload_fence(vehicle: Vehicle, items: list[MissionItem]) -> int:
+    """Put the FENCE items (``fence_items``) on board and enable the fence; the upload's
+    retransmissions. Raises MissionTransferError, ParamError, CommandError or LinkTimeout."""
+    result = await upload(vehicle.link, items, mission_type=FENCE)
+    await vehicle.autopilot.enable_fence(vehicle.params)
+    return result.retransmissions
 
 
 async def _arm(vehicle: Vehicle, record: VehicleFlight) -> str | None:
@@ -372,7 +397,12 @@ def mission_budget_s(vp: VehiclePlan, speedup: float) -> float:
 
 
 Notify = Callable[[str, str], None]
-"""Called with (vehicle id, "lost" | "low_battery") when a watched vehicle's work is orphaned."""
+"""Called with (vehicle id, "lost" | "low_battery" | "failsafe") when a watched vehicle's work
+is orphaned."""
+
+LEFT_MISSION_AFTER_S = 3.0
+"""Wall seconds in RTL, LAND or an unasked hold before the runner takes it that the autopilot
+left the mission by itself (a failsafe: a fence breach, a lost RC link, ...)."""
 
 
 async def _watch(
@@ -393,11 +423,20 @@ async def _watch(
     a low battery, so that their work can be handed to the others."""
     link = vehicle.link
     silent_since: float | None = None
+    left_since: float | None = None
     started = time.monotonic()
     while not predicate(vehicle.state):
         if await _check_battery(vehicle, record) and notify is not None:
             notify(record.vehicle_id, "low_battery")
         now = time.monotonic()
+        if _left_mission(vehicle.state, record):
+            left_since = left_since or now
+            if now - left_since >= LEFT_MISSION_AFTER_S:
+                await _failsafe(vehicle, record)
+                if notify is not None:
+                    notify(record.vehicle_id, "failsafe")
+        else:
+            left_since = None
         heard = link.last_heard_wall if link.last_heard_wall is not None else now
         if now - heard >= min(HEARTBEAT_TIMEOUT_S, lost_after_s / 2.0):
             if silent_since is None:
@@ -413,11 +452,37 @@ async def _watch(
         elif silent_since is not None:
             record.event(f"link back after {heard - silent_since:.1f} wall s")
             silent_since = None
-        if now >= deadline():
+        if record.paused_at_wall is None and now >= deadline():  # paused: no deadline
             raise LinkTimeout(
                 f"vehicle {vehicle.sysid}: {what} not seen within {now - started:.0f} s"
             )
         await asyncio.sleep(0.05)
+
+
+def _left_mission(state: VehicleState, record: VehicleFlight) -> bool:
+    """In the air in RTL, LAND or HOLD before its mission's end, though nobody asked."""
+    return (
+        state.armed
+        and state.in_air
+        and state.mode_role in (RTL, LAND, HOLD)
+        and not record.orphaned
+        and not record.swapping
+        and record.paused_at_wall is None
+        and record.items > 0
+        and not _at_last_item(state, record.items - 1)
+    )
+
+
+async def _failsafe(vehicle: Vehicle, record: VehicleFlight) -> None:
+    """The autopilot left the mission by itself: note it; one holding is sent home."""
+    record.failsafe = True
+    state = vehicle.state
+    warning = f" (its last warning: {state.warnings[-1]})" if state.warnings else ""
+    record.event(f"left its mission by itself: {state.mode}{warning}")
+    if state.mode_role == HOLD:
+        with contextlib.suppress(CommandError, LinkTimeout):
+            await vehicle.return_to_launch()
+        record.event("sent RTL: its work goes to the others")
 
 
 async def _check_battery(vehicle: Vehicle, record: VehicleFlight) -> bool:
@@ -500,7 +565,7 @@ async def fly(
     for vp in plan.vehicles:
         vid = vp.vehicle.id
         records.setdefault(vid, VehicleFlight(vid, vehicles[vid].sysid))
-    fence_items = _fence_items(fence, plan) if fence is not None else []
+    items_of_fence = fence_items(fence, plan) if fence is not None else []
     started = time.monotonic()
     mine = {vp.vehicle.id: vehicles[vp.vehicle.id] for vp in plan.vehicles}
     unsubscribers = [_record_track(mine[vid], records[vid]) for vid in mine]
@@ -509,7 +574,7 @@ async def fly(
         async with asyncio.TaskGroup() as group:  # every mission on board (assign_mission)
             for vp in plan.vehicles:
                 group.create_task(
-                    _prepare(plan, vp, mine[vp.vehicle.id], records[vp.vehicle.id], fence_items),
+                    _prepare(plan, vp, mine[vp.vehicle.id], records[vp.vehicle.id], items_of_fence),
                     name=f"prepare-{vp.vehicle.id}",
                 )
         reasons = await asyncio.gather(*(_arm(mine[vid], records[vid]) for vid in mine))
@@ -531,6 +596,7 @@ async def fly(
                 speedup=speedup,
                 fence=fence,
             )
+            control.pilot = pilot
         replanner = None
         if replan_log is not None:
             from fleetctl.replanning import InFlightReplanner
@@ -543,7 +609,10 @@ async def fly(
                 replan_log,
                 on_swapped=pilot.take_over if pilot is not None else None,
                 hold=pilot.hand_over if pilot is not None else None,
+                fence=fence,
             )
+            replanner.on_replanned = control.on_replanned
+            control.replanner = replanner
         notify = replanner.notify if replanner is not None else None
 
         async def fly_all() -> None:

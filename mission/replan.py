@@ -63,6 +63,7 @@ from mission.transit import FreeSpace
 
 __all__ = [
     "GRID_M",
+    "NO_FLY_MARGIN_M",
     "AreaChanged",
     "Event",
     "LowBattery",
@@ -78,6 +79,7 @@ __all__ = [
     "progress_at",
     "remaining_geometry",
     "replan",
+    "route_home",
     "route_prefix",
     "state_from_plan",
     "swept_footprint",
@@ -91,6 +93,11 @@ SLIVER_FRACTION = 0.25
 """Remaining parts narrower than this fraction of the narrowest scan width are dropped."""
 _CLEARANCE_M = 2.0
 """How far transits keep from no-fly zones (metres), as ``FreeSpace``'s default."""
+NO_FLY_MARGIN_M = 8.0
+"""Re-planned routes keep this far (metres) from the no-fly zones, beyond ``_CLEARANCE_M``:
+a flying vehicle overshoots lane ends and cuts corners by a few metres, and a fence around
+the zone would take that for a breach. The band is left out of the scan zone of a changed
+area (its ground is mostly under the footprints of the lanes beside it)."""
 
 
 # ------------------------------------------------------------------------------ options
@@ -521,6 +528,15 @@ def _home_route(
     return _finish_route(draft, spec, t0)
 
 
+def route_home(state: MissionState, spec: VehicleSpec, position_en: np.ndarray) -> Route:
+    """A route (ENU metres, times from now) from ``position_en`` back above home around the
+    state's no-fly zones (out of one first, if caught inside): for a vehicle already on its
+    way home whose straight way crosses a new zone."""
+    pos = np.asarray(position_en, float)
+    outside = FreeSpace(None, _forbidden(state))
+    return _home_route(spec, pos, state.home_en, outside, _keep_out(state), 0.0)
+
+
 def _exit_path(pos: np.ndarray, no_fly: BaseGeometry) -> np.ndarray:
     """From inside a no-fly zone, the shortest way out (a vehicle caught by a new zone must
     leave it); elsewhere just the position."""
@@ -669,7 +685,7 @@ def _plan_vehicles(
     sidelap = fleet.sidelap if opts.sidelap is None else opts.sidelap
     specs = [v.spec for v in vehicles]
     n = len(vehicles)
-    no_fly = state.area.no_fly_en
+    no_fly = _keep_out(state)
     min_gap = opts.sliver_fraction * min((s.scan_width_m for s in specs), default=10.0)
     drafts, t_free, pos_en, counts, claims = [], [], [], [], []
     angle_used = state.lane_angle_rad or 0.0
@@ -835,7 +851,8 @@ def _with_area(state: MissionState, boundary: BaseGeometry, no_fly: BaseGeometry
     """The state with a new drawn area and no-fly zones (ENU): the scan zone recomputed."""
     boundary = _polygonal(boundary.buffer(0))
     no_fly = _polygonal(no_fly)
-    scan = _polygonal(_diff(boundary, no_fly)) if not no_fly.is_empty else boundary
+    keep_out = no_fly.buffer(NO_FLY_MARGIN_M, join_style="mitre")
+    scan = _polygonal(_diff(boundary, keep_out)) if not no_fly.is_empty else boundary
     if scan.is_empty:
         raise PlanError("nothing left to scan: the no-fly zones cover the whole area")
     nf = (
@@ -870,7 +887,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
                 np.asarray(gone.position_en, float),
                 state.home_en,
                 outside,
-                state.area.no_fly_en,
+                _keep_out(state),
                 0.0,
             )
         remaining = _remaining(state, opts, active or [gone])
@@ -1003,13 +1020,16 @@ def _touched(
     scan zone that changed (added or removed), or its route from now on (unknown routes
     count as touched) enters a no-fly zone; the nearest neighbours of the work nobody else
     holds join them."""
+    # the scan zone before, by the same rule as after (no-fly margins), so that only the
+    # change itself differs
+    before_scan = _with_area(before, before.area.boundary_en, before.area.no_fly_en).area.scan_en
     delta = _polygonal(
         shapely.symmetric_difference(
-            _areal(before.area.scan_en), _areal(after.area.scan_en), grid_size=GRID_M
+            _areal(before_scan), _areal(after.area.scan_en), grid_size=GRID_M
         )
     )
     delta = delta.buffer(-1e-2) if not delta.is_empty else delta
-    zones = after.area.no_fly_en.buffer(-1e-3)
+    zones = _keep_out(after).buffer(-1e-3)
     shapely.prepare(delta)
     touched, kept = [], []
     for v in after.vehicles:
@@ -1028,6 +1048,13 @@ def _touched(
     return touched, extra
 
 
+def _keep_out(state: MissionState) -> BaseGeometry:
+    """The no-fly zones with their margin (empty if none)."""
+    forbidden = _forbidden(state)
+    return Polygon() if forbidden is None else forbidden
+
+
 def _forbidden(state: MissionState) -> BaseGeometry | None:
+    """Where re-planned routes must not go: the no-fly zones and their margin."""
     nf = state.area.no_fly_en
-    return None if nf.is_empty else nf
+    return None if nf.is_empty else nf.buffer(NO_FLY_MARGIN_M, join_style="mitre")

@@ -27,6 +27,7 @@ from mission.plan import plan
 from mission.recipes import parse_fleet
 from mission.replan import (
     GRID_M,
+    NO_FLY_MARGIN_M,
     AreaChanged,
     LowBattery,
     NoFlyZoneAdded,
@@ -233,7 +234,8 @@ def test_no_fly_zone_over_work_in_progress_is_avoided_and_the_rest_covered(missi
 def test_large_fleets_replan_only_the_vehicles_a_zone_touches(mission):
     p, now, _covered, state = mission
     vp = next(v for v in p.vehicles if v.vehicle.id == "uav1")
-    zone = Point(position_at(vp.route, now + 60.0)).buffer(60.0)
+    # (45 m: with the re-planner's margin it stays clear of uav3's share)
+    zone = Point(position_at(vp.route, now + 60.0)).buffer(45.0)
     # As if the fleet were large: only touched vehicles and neighbours get new routes.
     result = replan(state, NoFlyZoneAdded(zone), ReplanOptions(full_global_max=2, neighbours=1))
     assert result.scope == "global"
@@ -271,7 +273,7 @@ def test_a_vehicle_caught_in_a_new_zone_leaves_it_by_the_shortest_way(mission):
     route = result.routes["uav4"]
     first_out = route.points_en[1]
     assert not zone.buffer(-0.01).contains(Point(first_out))
-    assert np.linalg.norm(first_out - here) <= 40.0 + 2.0 + 1e-6
+    assert np.linalg.norm(first_out - here) <= 40.0 + NO_FLY_MARGIN_M + 2.0 + 1e-6
     # After the exit leg it never enters again.
     rest = shapely.LineString(route.points_en[1:])
     assert rest.intersection(zone.buffer(-0.01)).length == pytest.approx(0.0, abs=1e-6)
