@@ -9,8 +9,9 @@ or goes offline; if the mission is already offline when it starts, it shows the 
 state and ends (``--wait`` keeps waiting for the mission to come online). Ctrl-C: exit 130.
 
 ``mission cmd --broker URL --mission ID TYPE [ARGS]`` sends one operator command and waits
-(``--timeout``, default 10 s) for the mission's reply: exit 0 accepted, 1 rejected, 2 bad input,
-no reply, mission offline or broker unreachable (one line ``error: ...`` on stderr).
+(``--timeout``, default 30 s: a re-plan's reply comes once the new missions fly) for the
+mission's reply: exit 0 accepted, 1 rejected, 2 bad input, no reply, mission offline or broker
+unreachable (one line ``error: ...`` on stderr).
 ``mission cmd schema [FILE]`` prints or writes the commands' JSON Schema (no broker needed).
 
 Start-up stays light: aiomqtt, rich and shapely are imported inside the commands.
@@ -240,8 +241,13 @@ def _cmd_options(
         typer.Option("--bus-config", help="YAML: broker, username, password, ca_file, ..."),
     ] = None,
     timeout: Annotated[
-        float, typer.Option("--timeout", metavar="S", help="Seconds to wait for the reply.")
-    ] = 10.0,
+        float,
+        typer.Option(
+            "--timeout",
+            metavar="S",
+            help="Seconds to wait for the reply (a re-plan's comes once the new missions fly).",
+        ),
+    ] = 30.0,
     command_id: Annotated[
         str | None,
         typer.Option("--command-id", help="The command's id (default: a new random one)."),

@@ -14,7 +14,7 @@ import textwrap
 import time
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, cast
 
 import aiomqtt
 import pytest
@@ -32,6 +32,11 @@ def broker(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Broker]:
     b.start()
     yield b
     b.stop()
+
+
+def _pipe(stream: IO[str] | None) -> IO[str]:
+    """A subprocess's pipe (opened with PIPE, so never None; this tells the type checker)."""
+    return cast(IO[str], stream)
 
 
 def _config(broker: Broker, user: str = "mission", pw: str | None = None) -> BusConfig:
@@ -218,8 +223,7 @@ async def test_last_will_says_offline_when_the_mission_dies(broker: Broker, tmp_
             [sys.executable, str(script)], stdout=subprocess.PIPE, text=True, cwd=ROOT
         )
         try:
-            assert proc.stdout is not None
-            line = await asyncio.wait_for(asyncio.to_thread(proc.stdout.readline), 15)
+            line = await asyncio.wait_for(asyncio.to_thread(_pipe(proc.stdout).readline), 15)
             assert line.strip() == "online"
             await live.until(lambda s: s.of("status") and s.of("status")[-1]["status"] == "online")
             proc.send_signal(signal.SIGKILL)  # no DISCONNECT: the broker sends the will
@@ -526,8 +530,7 @@ async def test_mission_watch_follows_until_the_report(broker: Broker) -> None:
             for flags in (["--json"], [])
         ]
         for watch in watches:  # wait until each has subscribed
-            assert watch.stderr is not None
-            line = await asyncio.wait_for(asyncio.to_thread(watch.stderr.readline), 20)
+            line = await asyncio.wait_for(asyncio.to_thread(_pipe(watch.stderr).readline), 20)
             assert line.startswith("watching mission m-watch on mqtt://127.0.0.1:"), line
         for i in range(3):
             bus.publish_telemetry(
@@ -581,8 +584,7 @@ async def test_mission_watch_ends_on_offline_and_on_ctrl_c(broker: Broker) -> No
             env=env,
             cwd=ROOT,
         )
-        assert proc.stdout is not None
-        first = await asyncio.wait_for(asyncio.to_thread(proc.stdout.readline), 15)
+        first = await asyncio.wait_for(asyncio.to_thread(_pipe(proc.stdout).readline), 15)
         assert json.loads(first)["kind"] in ("status", "schema")
         proc.send_signal(signal.SIGINT)
         _, err = await asyncio.to_thread(proc.communicate, timeout=10)

@@ -80,11 +80,12 @@ def test_bad_sim_fault_is_one_line_exit_2(tmp_path: Path, args: tuple, reason: s
 def test_crash_and_low_battery_are_replanned_in_flight(tmp_path: Path) -> None:
     """uav3 crashes at 30 % coverage and uav2's battery fails at 60 %: each time the others get
     new missions in the air, and the mission still covers the target (ground truth too). At
-    10x: the small area's scan lasts a minute and a half, and a crash is known 50 vehicle s
-    (5 wall s) after it."""
+    5x: the small area's scan lasts a minute and a half (18 wall s: at 10x the faults, fired
+    from coverage measured every quarter second on a busy machine, came late, once the others
+    had landed), and a crash is known 30 vehicle s (6 wall s) after it."""
     area = _small_area(tmp_path / "area.geojson")
     proc = _fly(tmp_path, "--json", "--sim-fault", "uav3:crash@0.3", "--sim-fault",
-                "uav2:battery@0.6", area=area, speedup=10)  # fmt: skip
+                "uav2:battery@0.6", area=area, speedup=5)  # fmt: skip
     stdout, err = proc.communicate(timeout=300)
     assert "Traceback" not in err
     out = tmp_path / "out"
