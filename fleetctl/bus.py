@@ -604,6 +604,8 @@ class MissionBus:
         """One connection: status, schema and retained state, then send and receive until the
         bus stops (returns) or the connection fails (raises MqttError)."""
         timeout = self.config.timeout_s
+        # subscribed before "online": an operator who sees it may send a command at once
+        await client.subscribe(self.topics.cmd, qos=1, timeout=timeout)
         await client.publish(
             self.topics.status, self._status("online", ""), qos=1, retain=True, timeout=timeout
         )
@@ -619,7 +621,6 @@ class MissionBus:
                 await client.publish(topic, b"", qos=1, retain=True, timeout=timeout)
         if self.stats.connects:  # a reconnect: the broker may have lost them
             self._retained_dirty.update(self._retained)
-        await client.subscribe(self.topics.cmd, qos=1, timeout=timeout)
         self._connected.set()  # ready: commands sent from now on are received
         self.stats.connects += 1
         self.last_error = None

@@ -20,7 +20,8 @@ pause / resume      hold position (one vehicle or all) / continue the mission
 =================== ====================================================================
 
 Commands that change the missions are refused until the missions fly (after the uploads and
-the arming) and once they are over. Replies carry ``vehicle_time_s``: the vehicles' own clock
+the arming), once they are over, and while a vehicle is paused (it would fly its old mission
+on after the resume). Replies carry ``vehicle_time_s``: the vehicles' own clock
 (seconds since their boot, the newest heard) when the reply was made, to line the reply up
 with their logs. Frames: command polygons are WGS84 lon/lat, turned into the plan's ENU metres.
 """
@@ -209,6 +210,14 @@ class MissionCommands:
         vehicle, record = self._vehicle(vehicle_id)
         if record.orphaned:
             raise _Refused(f"{vehicle_id} is already on its way home")
+        replanner = self.control.replanner
+        if replanner is not None and replanner.home_blocked(vehicle_id):
+            # an RTL could take it through a no-fly zone: a mission home around them
+            record.recalled = True
+            record.paused_at_wall = None
+            record.event("sent home by the operator around the no-fly zones")
+            replanner.notify(vehicle_id, "recalled")
+            return {"action": f"{vehicle_id} sent home around the no-fly zones"}
         record.recalled = True  # first: its watch must not take the RTL for a failsafe
         try:
             await vehicle.return_to_launch()
@@ -217,7 +226,6 @@ class MissionCommands:
             raise _Refused(f"{vehicle_id} did not take RTL: {exc}") from None
         record.paused_at_wall = None
         record.event("sent RTL by the operator; its remaining work goes to the others")
-        replanner = self.control.replanner
         if replanner is not None and not record.completed:
             replanner.notify(vehicle_id, "recalled")
         return {"action": f"{vehicle_id} sent RTL"}

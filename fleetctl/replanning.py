@@ -33,9 +33,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from shapely.geometry import LineString
+from shapely.geometry import LineString, Point, Polygon
 
-from fleetctl.autopilots.base import GUIDED, MISSION
+from fleetctl.autopilots.base import GUIDED, LAND, MISSION, RTL
 from fleetctl.client.command import CommandError
 from fleetctl.client.mission import MissionTransferError
 from fleetctl.client.params import ParamError
@@ -52,7 +52,7 @@ from fleetctl.runner import (
     upload_fence,
 )
 from fleetctl.vehicle import Vehicle
-from mission.area import Area
+from mission.area import Area, check_home_clear
 from mission.geofence import Geofence, area_geofence, fence_allows, widened_geofence
 from mission.model import Plan, Route, VehiclePlan
 from mission.replan import (
@@ -156,6 +156,7 @@ class InFlightReplanner:
         self.queue: asyncio.Queue[_Job] = asyncio.Queue()
         self.handled: set[str] = set()
         self.on_replanned: Callable[[ReplanRecord], None] | None = None  # e.g. the bus
+        self._homing: set[str] = set()  # vehicles being given a way home
         self._stopping = False
 
     @property
@@ -180,7 +181,14 @@ class InFlightReplanner:
     # ---------------------------------------------------------------------- interface
     def notify(self, vehicle_id: str, kind: str) -> None:
         """A watch (or the operator) reports an orphaned mission: ``kind`` "lost",
-        "low_battery" or "recalled" (sent home by the operator); never blocks."""
+        "low_battery", "failsafe" or "recalled" (sent home by the operator); or "holding": one
+        on its way home holds (its fence stopped it): it gets a mission home around the
+        no-fly zones. Never blocks."""
+        if kind == "holding":
+            if vehicle_id not in self._homing:
+                self._homing.add(vehicle_id)
+                self.queue.put_nowait(_Job("home", vehicle_id, f"{vehicle_id} holding"))
+            return
         if vehicle_id not in self.handled:
             self.handled.add(vehicle_id)
             self.queue.put_nowait(_Job(kind, vehicle_id, f"{vehicle_id} {_CAUSES[kind]}"))
@@ -211,6 +219,9 @@ class InFlightReplanner:
                     record = await self._change(job)
                     if job.done is not None and not job.done.done():
                         job.done.set_result(record)
+                elif job.kind == "home":
+                    record = await self._send_home(job.vehicle_id, job.cause)
+                    self._homing.discard(job.vehicle_id)
                 else:
                     record = await self._handle(job.vehicle_id, job.kind, job.cause)
                 if self.on_replanned is not None and record is not None:
@@ -301,6 +312,9 @@ class InFlightReplanner:
         except Exception as exc:  # a re-plan that cannot be made must not stop the flights
             record.error = f"{type(exc).__name__}: {exc}"
             self._note(vehicle_id, f"re-plan after {cause} failed: {record.error}")
+            if kind == "recalled" and self.vehicles[vehicle_id].state.mode_role != RTL:
+                with contextlib.suppress(CommandError, LinkTimeout):  # it was to fly home
+                    await self.vehicles[vehicle_id].return_to_launch()
             return record
         self.state = result.state
         record.scope = result.scope
@@ -310,6 +324,15 @@ class InFlightReplanner:
             for vid, route in result.routes.items()
             if vid != vehicle_id and vid in active and vid not in self.handled
         }
+        homing = result.routes.get(vehicle_id)
+        state_after = result.state
+        if (
+            homing is not None
+            and kind != "lost"
+            and self._home_blocked(vehicle_id, state_after.area, state_after.home_en)
+        ):
+            # its RTL would fly straight home through a no-fly zone: a mission around it
+            jobs[vehicle_id] = homing
         await self._swap_all(jobs, cause, record)
         self._note(
             vehicle_id,
@@ -331,6 +354,14 @@ class InFlightReplanner:
         """An operator change: a global re-plan of every vehicle flying its mission."""
         assert job.make_event is not None
         record = ReplanRecord(cause=job.cause, at_s=self._clock())
+        paused = sorted(
+            vid
+            for vid, r in self.records.items()
+            if r.paused_at_wall is not None and not r.orphaned
+        )
+        if paused:  # it would fly its old mission on after the resume, through the change
+            record.error = f"{', '.join(paused)} paused; resume first, then send the change"
+            return record
         active = self._active("")
         if not active:
             record.error = "no vehicle is flying its mission (all returning, landed or paused)"
@@ -375,9 +406,27 @@ class InFlightReplanner:
                 self.records[vid].event(f"re-planned: {job.cause}")
         return record
 
+    async def _send_home(self, vid: str, cause: str) -> ReplanRecord | None:
+        """A mission home around the no-fly zones for ``vid`` (from where it holds)."""
+        pos = self._positions([vid]).get(vid)
+        if pos is None or not self._airborne(vid):
+            return None
+        record = ReplanRecord(cause=cause, at_s=self._clock(), scope="home")
+        self.log.replans.append(record)
+        state = self.state
+        if state is None:
+            state = state_from_plan(self.plan, Polygon(), {}, record.at_s)
+        spec = next(vp.vehicle for vp in self.plan.vehicles if vp.vehicle.id == vid)
+        started = time.monotonic()
+        route = await asyncio.to_thread(route_home, state, spec, pos)
+        record.planning_s = time.monotonic() - started
+        await self._swap_all({vid: route}, cause, record)
+        return record
+
     def _detours(self, state: MissionState, active: set[str]) -> dict[str, Route]:
-        """Routes home around the no-fly zones for the vehicles already on their way home
-        (no longer re-planned) whose way crosses one now."""
+        """Routes home around the no-fly zones for the vehicles on their way home (past their
+        last scanning leg, or sent home: not re-planned) whose way crosses one now: the rest
+        of their mission, or the straight line of an RTL."""
         zones = state.area.no_fly_en
         if zones.is_empty:
             return {}
@@ -390,19 +439,40 @@ class InFlightReplanner:
             if (
                 vid in active
                 or record is None
-                or record.orphaned
                 or record.paused_at_wall is not None
-                or record.vp is None
                 or not self._airborne(vid)
                 or vid not in (pos := self._positions([vid]))
             ):
                 continue
-            k = record.seq_points.get(self.vehicles[vid].state.mission_seq)
-            ahead = record.vp.route.points_en[k:] if k is not None else np.empty((0, 2))
+            vehicle_state = self.vehicles[vid].state
+            if vehicle_state.mode_role == LAND:
+                continue  # coming down where it is
+            ahead = np.empty((0, 2))
+            if vehicle_state.mode_role == MISSION and record.vp is not None:
+                k = record.seq_points.get(vehicle_state.mission_seq)
+                if k is not None:
+                    ahead = record.vp.route.points_en[k:]
             way = LineString(np.vstack([pos[vid][None], ahead, home[None]]))
             if way.intersects(inner):
                 out[vid] = route_home(state, vp.vehicle, pos[vid])
         return out
+
+    def home_blocked(self, vid: str) -> bool:
+        """Whether an RTL of ``vid`` now could take it into a no-fly zone (then it should fly
+        a mission home around them instead: ``notify(vid, "recalled")`` without the RTL)."""
+        home = check_home_clear(self.area, self.plan.fleet)
+        return self._home_blocked(vid, self.area, np.array([home.x, home.y]))
+
+    def _home_blocked(self, vid: str, area: Area, home_en: np.ndarray) -> bool:
+        """In the air, and its straight way home crosses a no-fly zone, or one is within
+        ``_OVERSHOOT_M`` (a vehicle turning for home overshoots in the way it was going)."""
+        zones = area.no_fly_en
+        pos = self._positions([vid]).get(vid)
+        if zones.is_empty or pos is None or not self._airborne(vid):
+            return False
+        inner = zones.buffer(-1e-3)
+        near = Point(pos).buffer(_OVERSHOOT_M)
+        return LineString([pos, home_en]).intersects(inner) or near.intersects(inner)
 
     def _airborne(self, vid: str) -> bool:
         record, state = self.records.get(vid), self.vehicles[vid].state
@@ -502,6 +572,7 @@ class InFlightReplanner:
             self.records[vehicle_id].event(text)
 
 
+_OVERSHOOT_M = 30.0  # how far a vehicle turning for home may go on the way it was going, m
 _FRESH_S = 1.0  # wall s: a vehicle silent longer may be gone (it is given no work)
 
 

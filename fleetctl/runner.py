@@ -398,7 +398,8 @@ def mission_budget_s(vp: VehiclePlan, speedup: float) -> float:
 
 Notify = Callable[[str, str], None]
 """Called with (vehicle id, "lost" | "low_battery" | "failsafe") when a watched vehicle's work
-is orphaned."""
+is orphaned, and with (vehicle id, "holding") when one on its way home holds unasked (e.g. its
+fence stopped it at a no-fly zone): it needs a way home around the zones."""
 
 LEFT_MISSION_AFTER_S = 3.0
 """Wall seconds in RTL, LAND or an unasked hold before the runner takes it that the autopilot
@@ -429,12 +430,21 @@ async def _watch(
         if await _check_battery(vehicle, record) and notify is not None:
             notify(record.vehicle_id, "low_battery")
         now = time.monotonic()
-        if _left_mission(vehicle.state, record):
+        if _left_mission(vehicle.state, record) or _holding_on_way_home(vehicle.state, record):
             left_since = left_since or now
             if now - left_since >= LEFT_MISSION_AFTER_S:
-                await _failsafe(vehicle, record)
-                if notify is not None:
-                    notify(record.vehicle_id, "failsafe")
+                left_since = None
+                if record.orphaned:  # on its way home already
+                    record.event("holding on its way home (stopped by its fence?)")
+                    if notify is not None:
+                        notify(record.vehicle_id, "holding")
+                    else:
+                        with contextlib.suppress(CommandError, LinkTimeout):
+                            await vehicle.return_to_launch()
+                else:
+                    await _failsafe(vehicle, record)
+                    if notify is not None:
+                        notify(record.vehicle_id, "failsafe")
         else:
             left_since = None
         heard = link.last_heard_wall if link.last_heard_wall is not None else now
@@ -470,6 +480,18 @@ def _left_mission(state: VehicleState, record: VehicleFlight) -> bool:
         and record.paused_at_wall is None
         and record.items > 0
         and not _at_last_item(state, record.items - 1)
+    )
+
+
+def _holding_on_way_home(state: VehicleState, record: VehicleFlight) -> bool:
+    """Sent home (or its work handed over) but holding in the air, though nobody asked."""
+    return (
+        state.armed
+        and state.in_air
+        and state.mode_role == HOLD
+        and record.orphaned
+        and not record.lost
+        and not record.swapping
     )
 
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import aiomqtt
 import pytest
-from shapely.geometry import LineString, Point, shape
+from shapely.geometry import LineString, Point, box, shape
 from shapely.ops import unary_union
 
 from mission.area import build_area, parse_geojson_polygons
@@ -215,9 +215,23 @@ async def test_operator_steers_a_flying_mission_over_mqtt(tmp_path: Path, broker
             await asyncio.sleep(2.0)
             again = await op.command(type="pause", vehicle=flying[0])
             assert not again["accepted"] and "already paused" in again["reason"], again
+            blocked = await op.command(type="shrink_area", polygon=_polygon(*grown))
+            assert not blocked["accepted"] and "paused; resume first" in blocked["reason"], blocked
             resumed = await op.command(type="resume", vehicle=flying[0])
             assert resumed["accepted"], resumed
-            sent_home = await op.command(type="rtl", vehicle=flying[-1])
+            # send home one whose straight way home crosses the zone, if one does (its RTL
+            # must become a mission around the zone)
+            zone_box = box(*zone)  # metres from home, as _en gives
+            home_en = (0.0, 0.0)
+
+            def blocked(vid: str) -> bool:
+                t = op.telemetry[vid]
+                way = LineString([_en(t["lon"], t["lat"]), home_en])
+                return way.intersects(zone_box)
+
+            recalled = next((v for v in flying[1:] if blocked(v)), flying[-1])
+            detour = blocked(recalled)
+            sent_home = await op.command(type="rtl", vehicle=recalled)
             assert sent_home["accepted"], sent_home
 
             stdout, stderr = await asyncio.wait_for(fly.communicate(), 300)
@@ -240,12 +254,13 @@ async def test_operator_steers_a_flying_mission_over_mqtt(tmp_path: Path, broker
     )
     frame = original.frame
     # the rejected commands changed nothing: one re-plan per accepted change, one for the RTL
-    causes = [r["cause"] for r in report["replans"]]
+    # (besides any way home around the zone for a vehicle its fence stopped: scope "home")
+    causes = [r["cause"] for r in report["replans"] if r["scope"] != "home"]
     assert causes == [
         "no-fly zone z1 added",
         "area expanded",
         "area shrunk",
-        f"{flying[-1]} recalled by the operator",
+        f"{recalled} recalled by the operator",
     ], causes
     # (the malformed one never reached the mission: the bus answered it)
     history = [(h["type"], h["accepted"]) for h in report["operator_commands"]]
@@ -258,6 +273,7 @@ async def test_operator_steers_a_flying_mission_over_mqtt(tmp_path: Path, broker
         ("shrink_area", True),
         ("pause", True),
         ("pause", False),
+        ("shrink_area", False),
         ("resume", True),
         ("rtl", True),
     ], history
@@ -297,7 +313,11 @@ async def test_operator_steers_a_flying_mission_over_mqtt(tmp_path: Path, broker
             local = frame.geometry_to_en(scanned)
             assert local.intersection(cut_inner).length < 1.0, props
     by_id = {v["id"]: v for v in report["vehicles"]}
-    assert by_id[flying[-1]]["recalled"] and not by_id[flying[-1]]["completed"]
+    assert by_id[recalled]["recalled"] and not by_id[recalled]["completed"]
+    if detour:
+        home_mission = f"new mission after {recalled} recalled"
+        events = by_id[recalled]["events"]
+        assert any(e.startswith(home_mission) for e in events), events
     assert by_id[flying[0]]["completed"], by_id[flying[0]]["events"]
     assert any("paused by the operator" in e for e in by_id[flying[0]]["events"])
     # the bus carried the mission: plans (one per change), events, the report
