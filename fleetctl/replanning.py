@@ -334,10 +334,12 @@ class InFlightReplanner:
             # its RTL would fly straight home through a no-fly zone: a mission around it
             jobs[vehicle_id] = homing
         await self._swap_all(jobs, cause, record)
+        takers = [vid for vid in record.vehicles if vid != vehicle_id]
         self._note(
             vehicle_id,
             f"its work re-planned ({result.scope}, {record.planning_s:.2f} s) to "
-            f"{', '.join(record.vehicles) or 'nobody'}",
+            f"{', '.join(takers) or 'nobody'}"
+            + ("; it flies home around the no-fly zones" if vehicle_id in jobs else ""),
         )
         return record
 

@@ -387,7 +387,8 @@ async def _fly_armed(
     record.landed_at_s = state.vehicle_time_s
     record.battery_end_pct = state.battery_remaining_pct
     record.reached = _items_done(state, record)
-    record.completed = _at_last_item(state, record.items - 1)
+    # the end of a mission home (sent home, its work handed over) is not its work done
+    record.completed = _at_last_item(state, record.items - 1) and not record.orphaned
     record.event("landed and disarmed" + ("" if record.completed else " before the end"))
 
 
