@@ -74,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="ArduPilot: start every stream group at this rate (as with SRn_* params set)",
     )
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument(
+        "--exit-with",
+        type=int,
+        metavar="PID",
+        help="stop once process PID is gone (the orchestrator that started the simulator)",
+    )
     return p
 
 
@@ -170,6 +176,7 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
         gps_lock_s=args.gps_lock_s,
         stream_rate_hz=args.stream_rate,
         duration_s=args.duration,
+        exit_with_pid=args.exit_with,
     )
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -60,6 +61,7 @@ class SimOptions:
     gps_lock_s: float = 3.0
     stream_rate_hz: float = 0.0
     duration_s: float | None = None
+    exit_with_pid: int | None = None  # stop once this process is gone (e.g. the orchestrator)
     tick_s: float = 0.02
 
 
@@ -181,10 +183,15 @@ class Simulation:
         """Run until ``stop`` is set (or ``duration_s`` simulated seconds have passed)."""
         o = self.options
         next_wall = time.monotonic()
+        next_parent_check = next_wall
         while not stop.is_set():
             self.step_to(self.clock.now_s())
             if o.duration_s is not None and self.t >= o.duration_s:
                 break
+            if o.exit_with_pid is not None and time.monotonic() >= next_parent_check:
+                next_parent_check = time.monotonic() + 1.0
+                if not _alive(o.exit_with_pid):
+                    break
             next_wall += o.tick_s
             delay = next_wall - time.monotonic()
             if delay < -1.0:  # far behind (overloaded): don't try to catch up in a burst
@@ -243,3 +250,14 @@ class Simulation:
             self._control_transport.close()
         if self.truth is not None:
             self.truth.close()
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (signal 0 checks without sending anything)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True

@@ -94,7 +94,7 @@ class MissionCommands:
             for k, zone in enumerate(shapely.get_parts(plan.area.no_fly_en), start=1)
             if not zone.is_empty
         }
-        self.history: list[dict[str, Any]] = []  # every command and its reply, in order
+        self.history: list[dict[str, Any]] = []  # every command as sent and its outcome
         self._tasks: set[asyncio.Task] = set()
 
     async def run(self, bus: MissionBus) -> None:
@@ -114,7 +114,12 @@ class MissionCommands:
 
     async def _answer(self, incoming: IncomingCommand) -> None:
         command = incoming.command
-        entry: dict[str, Any] = {"id": incoming.id, "type": incoming.type}
+        entry: dict[str, Any] = {
+            "id": incoming.id,
+            "type": incoming.type,
+            "received_at": round(incoming.received_at, 3),  # UNIX s
+            **command.model_dump(exclude={"id", "type"}),  # zone, polygon, vehicle as sent
+        }
         try:
             extra = await self.execute(command)
         except _Refused as exc:
@@ -212,8 +217,14 @@ class MissionCommands:
             raise _Refused(f"{vehicle_id} is already on its way home")
         replanner = self.control.replanner
         if replanner is not None and replanner.home_blocked(vehicle_id):
-            # an RTL could take it through a no-fly zone: a mission home around them
+            # an RTL could take it through a no-fly zone: it holds, then flies a mission home
+            # around them (the re-planner's; holding long, its watch asks again)
             record.recalled = True
+            try:
+                await vehicle.set_mode(HOLD)
+            except (CommandError, LinkTimeout) as exc:
+                record.recalled = False
+                raise _Refused(f"{vehicle_id} did not hold to be sent home: {exc}") from None
             record.paused_at_wall = None
             record.event("sent home by the operator around the no-fly zones")
             replanner.notify(vehicle_id, "recalled")

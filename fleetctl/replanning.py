@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from shapely.geometry import LineString, Point, Polygon
 
-from fleetctl.autopilots.base import GUIDED, LAND, MISSION, RTL
+from fleetctl.autopilots.base import GUIDED, HOLD, LAND, MISSION, RTL
 from fleetctl.client.command import CommandError
 from fleetctl.client.mission import MissionTransferError
 from fleetctl.client.params import ParamError
@@ -257,7 +257,10 @@ class InFlightReplanner:
                 and state.in_air
                 and _fresh(vehicle)
                 and state.mode_role in (MISSION, GUIDED)  # GUIDED: a chemistry correction
-                and remaining_scan_s(vp, record, state.mission_seq) > 0.0
+                and (
+                    remaining_scan_s(vp, record, state.mission_seq) > 0.0
+                    or state.mission_seq in record.scan_seqs  # on its last scanning leg
+                )
             )
             if working:
                 out.append(vid)
@@ -368,6 +371,10 @@ class InFlightReplanner:
         if not active:
             record.error = "no vehicle is flying its mission (all returning, landed or paused)"
             return record
+        # Everyone flying a mission holds first: planned from where they stop, the new routes
+        # start where the vehicles are (at 10 m/s a second of planning and upload is 10 m,
+        # more than the margin kept from a new no-fly zone), and nobody flies on into it.
+        held = await self._hold_still(active + self._on_missions_home(active))
         try:
             state = await self._mission_state(active, record.at_s)
             event = job.make_event(state.area)
@@ -376,6 +383,7 @@ class InFlightReplanner:
             record.planning_s = time.monotonic() - started
         except Exception as exc:  # the change is refused; nothing changed
             record.error = str(exc) or type(exc).__name__
+            await self._release(held)
             return record
         self.log.replans.append(record)
         self.state = result.state
@@ -384,6 +392,7 @@ class InFlightReplanner:
         record.notes.extend(result.notes)
         jobs = {vid: r for vid, r in result.routes.items() if vid in active}
         jobs.update(self._detours(result.state, set(active)))
+        await self._release([vid for vid in held if vid not in jobs])  # their missions go on
         new_fence = None
         if self.fence is not None:
             routes = [r.points_en for r in jobs.values()] + [
@@ -407,6 +416,63 @@ class InFlightReplanner:
             if vid not in record.failed:
                 self.records[vid].event(f"re-planned: {job.cause}")
         return record
+
+    def _on_missions_home(self, active: list[str]) -> list[str]:
+        """Vehicles in the air flying their missions home (not re-planned: past their last
+        scanning leg, or given a mission home)."""
+        return [
+            vid
+            for vid in self.vehicles
+            if vid not in active
+            and self._airborne(vid)
+            and self.vehicles[vid].state.mode_role == MISSION
+            and self.records[vid].paused_at_wall is None
+        ]
+
+    async def _hold_still(self, vids: list[str]) -> list[str]:
+        """Hold ``vids`` (the chemistry lets go of them) and wait until they have stopped
+        (under ``_STILL_MPS``, at most ``_SETTLE_VEHICLE_S`` vehicle s and at least
+        ``_SETTLE_MIN_WALL_S`` of wall time); the ones holding."""
+
+        async def hold(vid: str) -> bool:
+            record = self.records[vid]
+            if self.hold is not None:
+                self.hold(vid)
+            record.swapping = True  # its watch must not take this hold for a failsafe
+            try:
+                await self.vehicles[vid].set_mode(HOLD)
+            except (CommandError, LinkTimeout) as exc:
+                record.swapping = False
+                record.event(f"did not hold for a re-plan: {exc}")
+                if self.on_swapped is not None and record.vp is not None:
+                    self.on_swapped(vid, record.vp)
+                return False
+            return True
+
+        done = await asyncio.gather(*(hold(vid) for vid in vids))
+        held = [vid for vid, ok in zip(vids, done, strict=True) if ok]
+        deadline = time.monotonic() + max(_SETTLE_MIN_WALL_S, _SETTLE_VEHICLE_S / self.speedup)
+        while held and time.monotonic() < deadline:
+            if all(_ground_speed(self.vehicles[vid]) < _STILL_MPS for vid in held):
+                break
+            await asyncio.sleep(0.05)
+        return held
+
+    async def _release(self, vids: list[str]) -> None:
+        """Back to their missions (where they were) after ``_hold_still``."""
+
+        async def release(vid: str) -> None:
+            record = self.records[vid]
+            try:
+                await self.vehicles[vid].set_mode(MISSION)
+            except (CommandError, LinkTimeout) as exc:
+                record.event(f"did not resume its mission after a re-plan's hold: {exc}")
+            finally:
+                record.swapping = False
+            if self.on_swapped is not None and record.vp is not None:
+                self.on_swapped(vid, record.vp)
+
+        await asyncio.gather(*(release(vid) for vid in vids))
 
     async def _send_home(self, vid: str, cause: str) -> ReplanRecord | None:
         """A mission home around the no-fly zones for ``vid`` (from where it holds)."""
@@ -450,7 +516,11 @@ class InFlightReplanner:
             if vehicle_state.mode_role == LAND:
                 continue  # coming down where it is
             ahead = np.empty((0, 2))
-            if vehicle_state.mode_role == MISSION and record.vp is not None:
+            # (one held for this re-plan flies its mission on once released)
+            on_mission = vehicle_state.mode_role == MISSION or (
+                record.swapping and vehicle_state.mode_role == HOLD
+            )
+            if on_mission and record.vp is not None:
                 k = record.seq_points.get(vehicle_state.mission_seq)
                 if k is not None:
                     ahead = record.vp.route.points_en[k:]
@@ -574,6 +644,9 @@ class InFlightReplanner:
             self.records[vehicle_id].event(text)
 
 
+_STILL_MPS = 1.0  # horizontal m/s under which a holding vehicle counts as stopped
+_SETTLE_VEHICLE_S = 8.0  # vehicle s a vehicle may take to stop after the hold mode
+_SETTLE_MIN_WALL_S = 1.0  # wall s waited at least (or until stopped)
 _OVERSHOOT_M = 30.0  # how far a vehicle turning for home may go on the way it was going, m
 _FRESH_S = 1.0  # wall s: a vehicle silent longer may be gone (it is given no work)
 
@@ -583,6 +656,13 @@ def _fresh(vehicle: Vehicle) -> bool:
     wall second, so a longer silence is a vehicle that may have just crashed."""
     heard = vehicle.link.last_heard_wall
     return heard is not None and time.monotonic() - heard < _FRESH_S
+
+
+def _ground_speed(vehicle: Vehicle) -> float:
+    """Horizontal speed (m/s) from the latest telemetry (inf if unknown)."""
+    vn, ve, _ = vehicle.state.vel_ned_mps
+    speed = math.hypot(vn, ve)
+    return speed if math.isfinite(speed) else math.inf
 
 
 def _anywhere(_vehicle_id: str) -> bool:

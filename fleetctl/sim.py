@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import random
 import signal
 import socket
@@ -190,6 +191,8 @@ class SimFleet:
                 str(truth),
                 "--control",
                 f"udp://127.0.0.1:{control_port}",
+                "--exit-with",  # never outlive this orchestrator, even if it is killed
+                str(os.getpid()),
                 *extra_flags,
             ]
             proc = await asyncio.create_subprocess_exec(

@@ -298,14 +298,29 @@ def _areal(g: BaseGeometry) -> BaseGeometry:
     return _polygonal(g) if g.geom_type == "GeometryCollection" else g
 
 
+def _valid(g: BaseGeometry) -> BaseGeometry:
+    """``g`` made valid, its polygon parts only (a retry input for an overlay GEOS refused)."""
+    return _polygonal(shapely.make_valid(g)) if not g.is_valid else _areal(g)
+
+
+def _overlay(op, a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
+    """``op(a, b)`` snapped to ``GRID_M``; if GEOS refuses an input ("side location
+    conflict": e.g. a mitred buffer that folds onto itself is invalid), once more from the
+    inputs made valid."""
+    try:
+        return op(_areal(a), _areal(b), grid_size=GRID_M)
+    except shapely.errors.GEOSException:
+        return op(_valid(a), _valid(b), grid_size=GRID_M)
+
+
 def _inter(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
     """a ∩ b snapped to ``GRID_M`` (polygonal inputs)."""
-    return shapely.intersection(_areal(a), _areal(b), grid_size=GRID_M)
+    return _overlay(shapely.intersection, a, b)
 
 
 def _diff(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
     """a − b snapped to ``GRID_M`` (polygonal inputs)."""
-    return shapely.difference(_areal(a), _areal(b), grid_size=GRID_M)
+    return _overlay(shapely.difference, a, b)
 
 
 def _polygonal(geom: BaseGeometry) -> BaseGeometry:

@@ -186,6 +186,25 @@ def test_sigterm_and_sigint_exit_cleanly() -> None:
         assert "stopped after" in out and "Traceback" not in err
 
 
+def test_exit_with_stops_once_that_process_is_gone() -> None:
+    """``--exit-with PID``: a simulator never outlives the orchestrator that started it."""
+    parent = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    port = free_udp_ports(1)
+    proc = FakeVehicleProcess(
+        ["--connect", f"udp://127.0.0.1:{port}", "--exit-with", str(parent.pid)]
+    )
+    try:
+        time.sleep(1.5)
+        assert proc.proc.poll() is None  # runs while the process lives
+        parent.kill()
+        parent.wait()
+        proc.proc.wait(timeout=5.0)  # then stops by itself within about a second
+        assert proc.proc.returncode == 0
+    finally:
+        parent.kill()
+        proc.stop()
+
+
 @pytest.mark.parametrize(
     ("flags", "expect"),
     [

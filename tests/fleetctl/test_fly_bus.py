@@ -16,6 +16,7 @@ import contextlib
 import json
 import math
 import os
+import signal
 import sys
 import time
 from collections.abc import Iterator
@@ -146,6 +147,7 @@ async def test_operator_steers_a_flying_mission_over_mqtt(tmp_path: Path, broker
         "--area", str(area_path), "--fleet", str(FLEET), "--out", str(out), "--json",
         "--bus-config", str(bus_config), "--mission", MISSION,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, env=env,
+        start_new_session=True,  # its own process group: a failure kills the simulators too
     )  # fmt: skip
     zone = (330.0, 290.0, 400.0, 360.0)  # placeholder; chosen below away from every vehicle
     grown = (450.0, 150.0, 520.0, 370.0)  # a strip east of the area
@@ -240,7 +242,8 @@ async def test_operator_steers_a_flying_mission_over_mqtt(tmp_path: Path, broker
                 await pump
     finally:
         if fly.returncode is None:
-            fly.kill()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(fly.pid, signal.SIGKILL)
             await fly.wait()
     err = stderr.decode()
     assert "Traceback" not in err

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point, Polygon, box
 from shapely.ops import unary_union
@@ -125,6 +125,8 @@ boxes = st.lists(
 
 @settings(max_examples=60, deadline=None)
 @given(boxes, st.floats(-300, 300), st.floats(-300, 300), st.floats(0, 120), st.floats(5, 60))
+# GEOS refused the opening (a mitred buffer, invalid) in the snapped intersection
+@example(rects=[], nx=25.0, ny=-296.0, nr=26.0, min_width=57.875)
 def test_remaining_is_area_minus_covered_minus_no_fly_less_only_slivers(
     rects, nx, ny, nr, min_width
 ):
