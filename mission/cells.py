@@ -138,19 +138,37 @@ def _intervals(line_hits: BaseGeometry) -> list[tuple[float, float]]:
     return out
 
 
+def _slab_heights(y0: float, y1: float) -> tuple[float, float, float, float]:
+    """The three heights a slab's chords are measured at (just inside its bottom, its
+    middle, just inside its top) and the extrapolation factor to its edges."""
+    h = y1 - y0
+    d = min(0.1, 0.25 * h)
+    f = d / (h - 2 * d) if h > 2 * d else 0.0
+    return y0 + d, 0.5 * (y0 + y1), y1 - d, f
+
+
 def _slab_trapezoids(
     region: BaseGeometry, y0: float, y1: float, minx: float, maxx: float
 ) -> list[tuple[float, float, float, float]]:
     """Trapezoids (xlb, xrb, xlt, xrt) of the region between heights y0 < y1 with no vertex
-    strictly inside: one per interval of the mid-height chord. Chords are measured just
-    inside the slab and extrapolated to its edges, so vertices merged into a neighbouring
-    height (closer than ``min_height_m``) or pinch points on the slab's edges do no harm."""
-    h = y1 - y0
-    d = min(0.1, 0.25 * h)
-    ys = (y0 + d, 0.5 * (y0 + y1), y1 - d)
+    strictly inside, by line intersections (``_trapezoids`` tells how)."""
+    *ys, f = _slab_heights(y0, y1)
     lines = shapely.linestrings([[(minx - 1, y), (maxx + 1, y)] for y in ys])
     low, mid, high = (_intervals(g) for g in shapely.intersection(region, lines))
-    f = d / (h - 2 * d) if h > 2 * d else 0.0
+    return _trapezoids(low, mid, high, f)
+
+
+def _trapezoids(
+    low: list[tuple[float, float]],
+    mid: list[tuple[float, float]],
+    high: list[tuple[float, float]],
+    f: float,
+) -> list[tuple[float, float, float, float]]:
+    """A slab's trapezoids (xlb, xrb, xlt, xrt) from its chords (sorted x-intervals) just
+    inside its bottom, at its middle and just inside its top: one per interval of the
+    mid-height chord. Chords are measured just inside the slab and extrapolated to its edges
+    (by ``f`` times their change), so vertices merged into a neighbouring height (closer
+    than ``min_height_m``) or pinch points on the slab's edges do no harm."""
     out = []
     if not (len(low) == len(mid) == len(high)):
         # A vertex closer to the slab's edge than d: match each mid chord to the chords
@@ -167,6 +185,42 @@ def _slab_trapezoids(
         b0, b1 = lo
         t0, t1 = hi
         out.append((b0 - (t0 - b0) * f, b1 - (t1 - b1) * f, t0 + (t0 - b0) * f, t1 + (t1 - b1) * f))
+    return out
+
+
+def _chords(region: BaseGeometry, heights: np.ndarray) -> list[list[tuple[float, float]]] | None:
+    """Sorted x-intervals of the region's chord at each of ``heights`` (increasing, none at a
+    vertex's height), from the edges crossing each height (even-odd rule, half-open in y so
+    that a ring passing through a height counts once), vectorised over all heights. None
+    when some height has an odd number of crossings (an invalid region): the caller then
+    intersects lines instead."""
+    rings = shapely.get_rings(shapely.get_parts(region))
+    coords, ring = shapely.get_coordinates(rings, return_index=True)
+    same = ring[1:] == ring[:-1]
+    a, b = coords[:-1][same], coords[1:][same]
+    lo = np.minimum(a[:, 1], b[:, 1])
+    hi = np.maximum(a[:, 1], b[:, 1])
+    first = np.searchsorted(heights, lo, side="left")
+    count = np.searchsorted(heights, hi, side="left") - first
+    count = np.maximum(count, 0)
+    total = int(count.sum())
+    out: list[list[tuple[float, float]]] = [[] for _ in heights]
+    if total == 0:
+        return out
+    edge = np.repeat(np.arange(len(a)), count)
+    offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
+    which = first[edge] + offset
+    y = heights[which]
+    ax, ay, bx, by = a[edge, 0], a[edge, 1], b[edge, 0], b[edge, 1]
+    x = ax + (y - ay) * (bx - ax) / (by - ay)
+    if np.any(np.bincount(which, minlength=len(heights)) % 2):
+        return None
+    order = np.lexsort((x, which))
+    which, x = which[order], x[order]
+    x0, x1, at = x[0::2], x[1::2], which[0::2]
+    ok = x1 - x0 > 1e-9
+    for k, x_l, x_r in zip(at[ok].tolist(), x0[ok].tolist(), x1[ok].tolist(), strict=True):
+        out[k].append((x_l, x_r))
     return out
 
 
@@ -191,12 +245,20 @@ def decompose(region_sweep: BaseGeometry, min_height_m: float = 1e-6) -> list[Ce
     ys = np.array(keep)
     if len(ys) < 2:
         return []
-    minx, _, maxx, _ = region_sweep.bounds
-    shapely.prepare(region_sweep)
-    traps = [
-        _slab_trapezoids(region_sweep, float(ys[k]), float(ys[k + 1]), minx, maxx)
-        for k in range(len(ys) - 1)
-    ]
+    slabs = np.array([_slab_heights(float(ys[k]), float(ys[k + 1])) for k in range(len(ys) - 1)])
+    chords = _chords(region_sweep, slabs[:, :3].ravel())
+    if chords is not None:
+        traps = [
+            _trapezoids(chords[3 * k], chords[3 * k + 1], chords[3 * k + 2], float(slabs[k, 3]))
+            for k in range(len(ys) - 1)
+        ]
+    else:
+        minx, _, maxx, _ = region_sweep.bounds
+        shapely.prepare(region_sweep)
+        traps = [
+            _slab_trapezoids(region_sweep, float(ys[k]), float(ys[k + 1]), minx, maxx)
+            for k in range(len(ys) - 1)
+        ]
 
     def overlaps(a: tuple, b: tuple) -> bool:
         # a below b: a's top interval against b's bottom interval.

@@ -8,18 +8,21 @@ through the public functions: where they start and end, what they avoid, what th
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 import shapely
+import shapely.affinity
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point, Polygon, box
 from shapely.ops import unary_union
 
 from mission.area import build_area, parse_geojson_polygons
+from mission.cells import SweepFrame, decompose
 from mission.coverage import evaluate_coverage
 from mission.errors import PlanError
 from mission.model import Route
@@ -143,6 +146,41 @@ def test_remaining_is_area_minus_covered_minus_no_fly_less_only_slivers(
     for part in shapely.get_parts(dropped):
         wide = part.buffer(-min_width / 2 * 1.02, join_style="mitre")
         assert wide.is_empty or part.area <= 0.25 * min_width**2 + tol
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(
+    st.lists(
+        st.tuples(st.floats(-350, 350), st.floats(-350, 350), st.floats(3, 150), st.floats(0, 3.2)),
+        max_size=8,
+    ),
+    st.floats(0, 3.2),
+)
+def test_remaining_work_with_holes_decomposes_into_cells_that_tile_it(swaths, angle):
+    # The remaining work is the area less footprints at any angle (many holes and notches,
+    # vertices at arbitrary heights): its boustrophedon cells, in any lane direction, are
+    # y-monotone and tile it exactly (cells are computed from the edges crossing each height).
+    scan = Polygon([(-400, -400), (400, -350), (350, 420), (-380, 380)])
+    covered = unary_union(
+        [
+            shapely.affinity.rotate(box(x, y, x + w, y + 12.0), a, origin=(x, y), use_radians=True)
+            for x, y, w, a in swaths
+        ]
+    )
+    rem = remaining_geometry(scan, covered, None, min_width_m=2.5)
+    frame = SweepFrame(angle)
+    region = frame.geometry_to_sweep(rem)
+    cells = decompose(region)
+    assert sum(c.area_m2 for c in cells) == pytest.approx(
+        region.area, rel=1e-6, abs=1.0 * (len(cells) + 1)
+    )
+    for c in cells:
+        assert np.all(np.diff(c.ys) > 0)
+        assert (c.xr - c.xl).min() >= -1e-9
+    polys = [c.polygon() for c in cells]
+    assert unary_union(polys).symmetric_difference(region).area < 1e-3 * region.area + 1.0
+    for a, b in itertools.combinations(polys, 2):
+        assert a.intersection(b).area < 1e-3
 
 
 def test_progress_matches_the_plan(mission):
