@@ -42,6 +42,7 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -118,9 +119,13 @@ class ReplanOptions:
     local_mode: Literal["auto", "pool", "share", "best"] = "auto"
     """Local re-plans: "pool" re-partitions the group's remaining work with the orphaned
     work from scratch; "share" lets each finish its own and shares only the orphaned work;
-    "best" plans both and keeps the faster (twice the time); "auto" pools when the group is
-    every active vehicle (a small fleet) and shares otherwise (a neighbourhood of a large
-    fleet keeps the partition's structure). Global re-plans always try both."""
+    "best" plans both and keeps the faster; "auto" pools when the group is every active
+    vehicle (a small fleet) and shares otherwise (a neighbourhood of a large fleet keeps the
+    partition's structure). Global re-plans always try both."""
+    decide_margin: float = 0.05
+    """When both variants are tried ("best", global re-plans), only the one the lane allocator
+    predicts faster is routed, unless the two predictions are within this fraction of each
+    other: then both are routed and the exact routes decide."""
     simplify_m: float = 0.5
     """Tolerance (metres) for simplifying the remaining work before it is decomposed (the
     covered geometry from telemetry has many vertices)."""
@@ -289,6 +294,15 @@ def _union(geoms: Sequence[BaseGeometry] | BaseGeometry) -> BaseGeometry:
     geoms = list(geoms) if not isinstance(geoms, np.ndarray) else geoms
     if len(geoms) == 0:
         return Polygon()
+    if 2 <= len(geoms) <= 4:
+        # GEOS's snapped unary union of a few polygons that share edges (the partition's
+        # pieces) costs two to three times a chain of binary unions.
+        geoms = list(geoms)
+        while len(geoms) > 1:
+            pairs = zip(geoms[0::2], geoms[1::2], strict=False)
+            merged = [shapely.union(_areal(a), _areal(b), grid_size=GRID_M) for a, b in pairs]
+            geoms = merged + ([geoms[-1]] if len(geoms) % 2 else [])
+        return geoms[0]
     return shapely.union_all(geoms, grid_size=GRID_M)
 
 
@@ -309,10 +323,18 @@ def _diff(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
 
 
 def _polygonal(geom: BaseGeometry) -> BaseGeometry:
-    """Only the polygon parts of ``geom`` (an empty Polygon if none)."""
+    """Only the polygon parts of ``geom`` (an empty Polygon if none), valid: as it is when
+    it is a valid (multi)polygon already (overlay results are), else their union."""
+    kind = geom.geom_type
+    if kind in ("Polygon", "MultiPolygon") and (geom.is_empty or shapely.is_valid(geom)):
+        return geom
     parts = [g for g in shapely.get_parts(geom) if g.geom_type in ("Polygon", "MultiPolygon")]
     if not parts:
         return Polygon()
+    if kind == "GeometryCollection" and all(g.geom_type == "Polygon" for g in parts):
+        multi = MultiPolygon(parts)
+        if shapely.is_valid(multi):
+            return multi
     return _union(parts)
 
 
@@ -479,13 +501,47 @@ def state_from_plan(
 
 
 @dataclass
+class _Alloc:
+    """A plan for a set of vehicles before its routes are finished (``_allocate``): each
+    vehicle's route through its own work (``drafts``, ENU), when and where it is free
+    (``t_free``, seconds from now; ``pos_en``), and the time-balanced lanes of the shared
+    work (``pieces`` in ``frame`` over ``cells``; None if there is none). ``estimate_s``: the
+    allocator's prediction (seconds from now) of when the last vehicle finishes scanning."""
+
+    vehicles: Sequence[VehicleState]
+    own_work: Sequence[BaseGeometry]
+    shared: BaseGeometry
+    drafts: list[RouteDraft]
+    t_free: list[float]
+    pos_en: list[np.ndarray]
+    counts: list[int]
+    claims: list[BaseGeometry]
+    climbs: list[float]
+    angle: float
+    frame: SweepFrame | None = None
+    cells: list | None = None
+    pieces: list[list[LanePiece]] | None = None
+    estimate_s: float = 0.0
+
+
+@dataclass
 class _Work:
-    """The fast planner's output for a set of vehicles."""
+    """The fast planner's output for a set of vehicles: routes (ENU, seconds from now),
+    scan ends (seconds from now), the lane direction used; ``claims`` (each vehicle's new
+    assignment, ENU) is only computed when asked for (the re-planner asks for the plan it
+    keeps)."""
 
     routes: list[Route]
-    claims: list[BaseGeometry]
     scan_end_s: list[float]
     angle: float
+    _raw_claims: list[list[BaseGeometry]]
+    _work: list[BaseGeometry]
+    _pos_en: list[np.ndarray]
+
+    @cached_property
+    def claims(self) -> list[BaseGeometry]:
+        claims = [_union(parts) if len(parts) > 1 else parts[0] for parts in self._raw_claims]
+        return _partition(claims, _polygonal(_union(self._work)), self._pos_en)
 
 
 def _scan_end(route: Route) -> float:
@@ -680,8 +736,27 @@ def _plan_vehicles(
     work (an orphaned region, a new part of the area) is filled from where and when each
     vehicle finishes its own (``VehicleStart``), so that they all finish together.
     """
+    return _complete(
+        _allocate(own_work, shared, vehicles, state, opts, inside, outside),
+        state,
+        opts,
+        inside,
+        outside,
+    )
+
+
+def _allocate(
+    own_work: Sequence[BaseGeometry],
+    shared: BaseGeometry,
+    vehicles: Sequence[VehicleState],
+    state: MissionState,
+    opts: ReplanOptions,
+    inside: FreeSpace,
+    outside: FreeSpace,
+) -> _Alloc:
+    """The first half of ``_plan_vehicles``: routes through each vehicle's own work, then the
+    time-balanced lanes of the shared work (not yet routed)."""
     fleet = state.fleet
-    home = state.home_en
     sidelap = fleet.sidelap if opts.sidelap is None else opts.sidelap
     specs = [v.spec for v in vehicles]
     n = len(vehicles)
@@ -689,8 +764,11 @@ def _plan_vehicles(
     min_gap = opts.sliver_fraction * min((s.scan_width_m for s in specs), default=10.0)
     drafts, t_free, pos_en, counts, claims = [], [], [], [], []
     angle_used = state.lane_angle_rad or 0.0
+    climbs = [
+        0.0 if v.airborne else vertical_time(v.spec.altitude_or(fleet.altitude_m), v.spec)
+        for v in vehicles
+    ]
     for i, v in enumerate(vehicles):
-        climb = 0.0 if v.airborne else vertical_time(v.spec.altitude_or(fleet.altitude_m), v.spec)
         draft = RouteDraft([], [], [], [])
         # A vehicle inside a (new) no-fly zone leaves it first, then starts from there.
         exit_path = _exit_path(np.asarray(v.position_en, float), no_fly)
@@ -722,11 +800,11 @@ def _plan_vehicles(
         counts.append(count)
         claims.append(claim)
         pos_en.append(np.asarray(draft.points[-1] if draft.points else pos, float))
-        t_free.append(_draft_end_time(draft, v.spec, climb))
-    climbs = [
-        0.0 if v.airborne else vertical_time(v.spec.altitude_or(fleet.altitude_m), v.spec)
-        for v in vehicles
-    ]
+        t_free.append(_draft_end_time(draft, v.spec, climbs[i]))
+    alloc = _Alloc(
+        vehicles, own_work, shared, drafts, t_free, pos_en, counts, claims, climbs, angle_used,
+        estimate_s=max(t_free, default=0.0),
+    )  # fmt: skip
     if not shared.is_empty and n:
         best = None
         for angle in _angles(shared, state.lane_angle_rad, opts.angles):
@@ -738,28 +816,42 @@ def _plan_vehicles(
             order = _cell_order(cells, pos_sw[vorder[0]])
             moving = [counts[i] > 0 or vehicles[i].airborne for i in range(n)]
             starts = [VehicleStart(pos_sw[i], t_free[i], moving[i]) for i in range(n)]
-            pieces, _, t = balanced_fill(
+            pieces, t_end, t = balanced_fill(
                 cells, order, specs, vorder, starts, sidelap=sidelap, inset_m=opts.inset_m
             )
             if best is None or t < best[0]:
-                best = (t, angle, frame, cells, pieces)
+                best = (t, angle, frame, cells, pieces, t_end)
         if best is not None:
-            _, angle_used, frame, cells, pieces = best
-            pieces = _prune(pieces, min_gap)
-            for i in range(n):
-                if not pieces[i]:
-                    continue
-                start = pos_en[i]
-                extra = _chain(pieces[i], frame.to_sweep(start[None])[0])
-                if not drafts[i].points:
-                    drafts[i].add(np.array([start]), LegKind.TRANSIT, False, -1)
-                build_route(
-                    extra, cells, frame, start, None, inside, outside,
-                    inset_m=opts.inset_m, draft=drafts[i], piece_offset=counts[i],
-                )  # fmt: skip
-                foot = pieces_footprint(extra, cells, frame, opts.inset_m)
-                if foot:
-                    claims[i] = _inter(_union([claims[i], *foot]), _union([shared, own_work[i]]))
+            _, alloc.angle, alloc.frame, alloc.cells, alloc.pieces, t_end = best
+            alloc.estimate_s = max(alloc.estimate_s, float(np.max(t_end)))
+    return alloc
+
+
+def _complete(
+    alloc: _Alloc, state: MissionState, opts: ReplanOptions, inside: FreeSpace, outside: FreeSpace
+) -> _Work:
+    """The second half of ``_plan_vehicles``: the shared lanes chained and routed after each
+    vehicle's own work, then home."""
+    home = state.home_en
+    vehicles, drafts, pos_en = alloc.vehicles, alloc.drafts, alloc.pos_en
+    specs = [v.spec for v in vehicles]
+    min_gap = opts.sliver_fraction * min((s.scan_width_m for s in specs), default=10.0)
+    claims: list[list[BaseGeometry]] = [[c] for c in alloc.claims]
+    if alloc.pieces is not None:
+        frame, cells = alloc.frame, alloc.cells
+        pieces = _prune(alloc.pieces, min_gap)
+        for i in range(len(vehicles)):
+            if not pieces[i]:
+                continue
+            start = pos_en[i]
+            extra = _chain(pieces[i], frame.to_sweep(start[None])[0])
+            if not drafts[i].points:
+                drafts[i].add(np.array([start]), LegKind.TRANSIT, False, -1)
+            build_route(
+                extra, cells, frame, start, None, inside, outside,
+                inset_m=opts.inset_m, draft=drafts[i], piece_offset=alloc.counts[i],
+            )  # fmt: skip
+            claims[i].extend(pieces_footprint(extra, cells, frame, opts.inset_m))
     routes, ends = [], []
     for i, v in enumerate(vehicles):
         draft = drafts[i]
@@ -769,11 +861,35 @@ def _plan_vehicles(
         draft.add(outside.path(here, home), LegKind.TRANSIT, False, -1)
         if not draft.kinds:  # already above home with nothing to do
             draft.add(np.array([here, here + np.array([1e-3, 0.0])]), LegKind.TRANSIT, False, -1)
-        route = _finish_route(draft, v.spec, climbs[i])
+        route = _finish_route(draft, v.spec, alloc.climbs[i])
         routes.append(route)
         ends.append(_scan_end(route))
-    total = _polygonal(_union([*own_work, shared]))
-    return _Work(routes, _partition(claims, total, pos_en), ends, angle_used)
+    return _Work(routes, ends, alloc.angle, claims, [*alloc.own_work, alloc.shared], pos_en)
+
+
+def _faster(
+    kept: _Alloc,
+    fresh: _Alloc,
+    state: MissionState,
+    opts: ReplanOptions,
+    inside: FreeSpace,
+    outside: FreeSpace,
+) -> tuple[_Work, bool, bool]:
+    """The plan that finishes scanning first of two allocations ("share": ``kept``; "pool":
+    ``fresh``): (its routes, whether it is ``fresh``, whether both were routed). Routing is
+    most of a plan's cost, so only the allocation the allocator predicts faster is routed
+    unless the predictions are within ``opts.decide_margin`` of each other (the allocator
+    leaves out transits around obstacles and lanes later pruned, a few per cent)."""
+    a, b = kept.estimate_s, fresh.estimate_s
+    if b < a * (1.0 - opts.decide_margin):
+        return _complete(fresh, state, opts, inside, outside), True, False
+    if a < b * (1.0 - opts.decide_margin):
+        return _complete(kept, state, opts, inside, outside), False, False
+    share = _complete(kept, state, opts, inside, outside)
+    pool = _complete(fresh, state, opts, inside, outside)
+    if max(pool.scan_end_s, default=0.0) < max(share.scan_end_s, default=0.0):
+        return pool, True, True
+    return share, False, True
 
 
 def _partition(
@@ -782,27 +898,39 @@ def _partition(
     """The claims made disjoint (earlier ones keep overlaps) and complete: parts of
     ``total`` nobody claims (bands of pruned lanes, slivers) go to the nearest claim (or
     vehicle position), so that the next event's bookkeeping loses no work. ENU metres."""
+    clipped = [_polygonal(_inter(c, total)) if not c.is_empty else c for c in claims]
+    if total.is_empty or not clipped:
+        return clipped
+    # Each claim less the earlier claims whose interiors it meets (claims mostly only touch).
     out: list[BaseGeometry] = []
-    taken: BaseGeometry = Polygon()
-    for c in claims:
-        c = _polygonal(_diff(_inter(c, total), taken)) if not c.is_empty else c
-        out.append(c)
-        taken = _union([taken, c]) if not c.is_empty else taken
-    if total.is_empty or not out:
-        return [_polygonal(c) for c in out]
-    left = _polygonal(_diff(total, taken))
-    extra: list[list[BaseGeometry]] = [[] for _ in out]
-    for part in shapely.get_parts(left):
-        if part.area < 1e-6:
-            continue
-        dist = [
-            c.distance(part) if not c.is_empty else Point(p).distance(part) + 1e9
-            for c, p in zip(out, pos_en, strict=True)
+    for i, c in enumerate(clipped):
+        earlier = [
+            e
+            for e in clipped[:i]
+            if not e.is_empty and not c.is_empty and c.relate_pattern(e, "2********")
         ]
-        extra[int(np.argmin(dist))].append(part)
-    return [
-        _polygonal(_union([c, *e])) if e else _polygonal(c) for c, e in zip(out, extra, strict=True)
-    ]
+        out.append(_polygonal(_diff(c, _union(earlier))) if earlier else c)
+    taken = _union([c for c in clipped if not c.is_empty])
+    left = _polygonal(_diff(total, taken)) if not taken.is_empty else total
+    parts = [g for g in shapely.get_parts(left) if g.area >= 1e-6]
+    extra: list[list[BaseGeometry]] = [[] for _ in out]
+    if parts:
+        # The nearest claim of each part (the first of equally near ones), by vehicle
+        # position when nobody claims anything.
+        owners = [k for k, c in enumerate(out) if not c.is_empty]
+        if owners:
+            tree = shapely.STRtree([out[k] for k in owners])
+            which, hit = tree.query_nearest(parts, all_matches=True)
+            best: dict[int, int] = {}
+            for w, h in zip(which.tolist(), hit.tolist(), strict=True):
+                best[w] = min(best.get(w, owners[h]), owners[h])
+            for w, part in enumerate(parts):
+                extra[best[w]].append(part)
+        else:
+            for part in parts:
+                dist = [Point(p).distance(part) for p in pos_en]
+                extra[int(np.argmin(dist))].append(part)
+    return [_polygonal(_union([c, *e])) if e else c for c, e in zip(out, extra, strict=True)]
 
 
 def _estimate_end(v: VehicleState, remaining: BaseGeometry, now_s: float) -> float:
@@ -948,18 +1076,21 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         # Everyone finishes what it holds; the rest (orphaned, new or unheld work) is
         # shared so that they finish together. Global events also try the re-partition.
         shared = _polygonal(_diff(_inter(extra, remaining), held))
-        result = _plan_vehicles(own, shared, group, state, opts, inside, outside)
+        kept = _allocate(own, shared, group, state, opts, inside, outside)
         small = len(active) <= opts.full_global_max
         if (scope == "global" and small) or opts.local_mode == "best":
-            pooled = _union([held, shared])
-            fresh = _plan_vehicles(
-                [Polygon()] * len(group), _polygonal(pooled), group, state, opts, inside, outside
-            )
-            if max(fresh.scan_end_s, default=0.0) < max(result.scan_end_s, default=0.0):
-                result = fresh
-                notes.append(f"{scope}: the group's remaining work re-partitioned")
+            pooled = _polygonal(_union([held, shared]))
+            fresh = _allocate([Polygon()] * len(group), pooled, group, state, opts, inside, outside)
+            result, pooled_won, both = _faster(kept, fresh, state, opts, inside, outside)
+            how = "both routed" if both else "the other predicted slower by the allocator"
+            if pooled_won:
+                notes.append(f"{scope}: the group's remaining work re-partitioned ({how})")
             else:
-                notes.append(f"{scope}: every vehicle finishes its own work; the rest shared")
+                notes.append(
+                    f"{scope}: every vehicle finishes its own work; the rest shared ({how})"
+                )
+        else:
+            result = _complete(kept, state, opts, inside, outside)
     routes = dict(homing)
     new_vehicles = []
     ids = {v.spec.id: k for k, v in enumerate(group)}
