@@ -224,12 +224,20 @@ def _chords(region: BaseGeometry, heights: np.ndarray) -> list[list[tuple[float,
     return out
 
 
-def decompose(region_sweep: BaseGeometry, min_height_m: float = 1e-6) -> list[Cell]:
+def decompose(
+    region_sweep: BaseGeometry, min_height_m: float = 1e-6, *, vectorised: bool = False
+) -> list[Cell]:
     """Boustrophedon cells of ``region_sweep`` (a (multi)polygon already in the sweep frame).
 
     Slabs between consecutive vertex heights are cut out, each connected piece of a slab is a
     trapezoid, and vertically adjacent trapezoids that meet one-to-one are chained into cells.
     Slabs thinner than ``min_height_m`` are merged into their neighbours' heights.
+
+    ``vectorised``: measure every slab's chords at once from the edges crossing each height
+    (several times faster on regions with many vertices, e.g. remaining work with holes)
+    instead of intersecting lines one slab at a time. The chords agree to about 1e-9 m, not
+    bit for bit: the planner, whose optimisation can amplify such differences into other
+    plans, keeps the line intersections so that plans stay reproducible.
     """
     if region_sweep.is_empty:
         return []
@@ -246,7 +254,7 @@ def decompose(region_sweep: BaseGeometry, min_height_m: float = 1e-6) -> list[Ce
     if len(ys) < 2:
         return []
     slabs = np.array([_slab_heights(float(ys[k]), float(ys[k + 1])) for k in range(len(ys) - 1)])
-    chords = _chords(region_sweep, slabs[:, :3].ravel())
+    chords = _chords(region_sweep, slabs[:, :3].ravel()) if vectorised else None
     if chords is not None:
         traps = [
             _trapezoids(chords[3 * k], chords[3 * k + 1], chords[3 * k + 2], float(slabs[k, 3]))

@@ -24,6 +24,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
+import shapely
 from shapely.geometry import Point
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
@@ -150,15 +151,16 @@ def _candidate_angles(geom: BaseGeometry, opts: PlanOptions, full_turn: bool) ->
 def _cell_order(cells: list[Cell], start_sw: np.ndarray) -> list[int]:
     """Cells in sweep order: first the one nearest the start, then always a cell touching the
     last one swept (lowest first: the fill sweeps bottom to top), else the nearest."""
-    polys = [c.polygon() for c in cells]
+    polys = np.array([c.polygon() for c in cells], dtype=object)
     left = list(range(len(cells)))
     start = Point(start_sw)
-    first = min(left, key=lambda c: (polys[c].distance(start), cells[c].y_lo))
+    to_start = shapely.distance(polys, start)
+    first = min(left, key=lambda c: (to_start[c], cells[c].y_lo))
     order = [first]
     left.remove(first)
     while left:
         last = polys[order[-1]]
-        gap = {c: last.distance(polys[c]) for c in left}
+        gap = dict(zip(left, shapely.distance(polys[left], last).tolist(), strict=True))
         touching = [c for c in left if gap[c] < 1e-3]
         if touching:
             c = min(touching, key=lambda c: (cells[c].y_lo, cells[c].centroid[0]))

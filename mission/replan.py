@@ -605,7 +605,7 @@ def _exit_path(pos: np.ndarray, no_fly: BaseGeometry) -> np.ndarray:
 
 def _sweep(work: BaseGeometry, angle: float):
     frame = SweepFrame(angle)
-    return frame, decompose(frame.geometry_to_sweep(work))
+    return frame, decompose(frame.geometry_to_sweep(work), vectorised=True)
 
 
 def _draft_end_time(draft: RouteDraft, spec: VehicleSpec, t0: float) -> float:
@@ -643,7 +643,8 @@ def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePie
         near = [m for m in tree.query(band) if m != j and alive[m]]
         if not near:
             continue
-        left = _diff(band, _union([strips[m] for m in near]))
+        # axis-aligned boxes in the sweep frame: exact overlays, no snapping needed
+        left = shapely.difference(band, shapely.union_all([strips[m] for m in near]))
         if (
             left.is_empty
             or left.area < 0.5 * pc.width_m**2

@@ -170,7 +170,7 @@ def test_remaining_work_with_holes_decomposes_into_cells_that_tile_it(swaths, an
     rem = remaining_geometry(scan, covered, None, min_width_m=2.5)
     frame = SweepFrame(angle)
     region = frame.geometry_to_sweep(rem)
-    cells = decompose(region)
+    cells = decompose(region, vectorised=True)
     assert sum(c.area_m2 for c in cells) == pytest.approx(
         region.area, rel=1e-6, abs=1.0 * (len(cells) + 1)
     )
