@@ -361,6 +361,11 @@ def remaining_geometry(
     if min_width_m > 0:
         r = min_width_m / 2.0
         opened = left.buffer(-r, join_style="mitre").buffer(r, join_style="mitre")
+        if not opened.is_valid:
+            # GEOS's mitred buffers can return nested shells where holes of the work merge
+            # when eroded; overlaid with that, covered ground came back as remaining work.
+            # The round opening (which drops no more than the mitred one) stays valid.
+            opened = _polygonal(left.buffer(-r).buffer(r))
         left = _polygonal(_inter(opened, left))
     if simplify_m > 0 and not left.is_empty:
         left = _polygonal(_inter(left.simplify(simplify_m, preserve_topology=True), scan_en))

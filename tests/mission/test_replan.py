@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import shapely
 import shapely.affinity
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point, Polygon, box
 from shapely.ops import unary_union
@@ -128,6 +128,11 @@ boxes = st.lists(
 
 @settings(max_examples=60, deadline=None)
 @given(boxes, st.floats(-300, 300), st.floats(-300, 300), st.floats(0, 120), st.floats(5, 60))
+# GEOS's mitred opening returned nested shells where the box's and the zone's holes merge
+# when eroded: the whole box came back as remaining (found by this property).
+@example(
+    [(0.0, 0.0, 94.0, 153.0)], 233.10469888437592, 165.0574649975817, 90.859375, 48.87729303104524
+)
 def test_remaining_is_area_minus_covered_minus_no_fly_less_only_slivers(
     rects, nx, ny, nr, min_width
 ):
