@@ -114,6 +114,11 @@ class ReplanOptions:
     """Lanes end this far inside the work's boundary (metres)."""
     sliver_fraction: float = SLIVER_FRACTION
     """Drop remaining parts narrower than this × the narrowest active scan width."""
+    sliver_budget: float = 0.5
+    """The slivers dropped (in all, with the holes earlier re-plans dropped) leave out at most
+    this fraction of the coverage target's allowance ((1 − target_coverage) × scan area);
+    beyond it the largest are kept as work, so that a mission re-planned several times still
+    reaches its target (other losses, such as turns and position errors, share the rest)."""
     neighbours: int = 4
     """How many nearest vehicles share a lost (or joining) vehicle's work in a local re-plan."""
     local_mode: Literal["auto", "pool", "share", "best"] = "auto"
@@ -345,11 +350,15 @@ def remaining_geometry(
     *,
     min_width_m: float,
     simplify_m: float = 0.0,
+    max_dropped_m2: float | None = None,
 ) -> BaseGeometry:
     """What is left to scan (ENU metres): ``scan_en`` − ``covered_en`` − ``no_fly_en``, with
     the parts narrower than ``min_width_m`` (metres) dropped (a morphological opening: every
     dropped point lies in a strip narrower than that). ``simplify_m`` (metres) simplifies
-    the result. Returns a (possibly empty) Polygon or MultiPolygon."""
+    the result. ``max_dropped_m2``: at most this much (m²) is dropped in all; beyond it the
+    largest dropped pieces are kept as work (so that holes left by earlier passes cannot add
+    up to a coverage below the target; None: no limit). Returns a (possibly empty) Polygon or
+    MultiPolygon."""
     left = scan_en
     if no_fly_en is not None and not no_fly_en.is_empty:
         left = _diff(left, no_fly_en)
@@ -358,6 +367,7 @@ def remaining_geometry(
     left = _polygonal(left)
     if left.is_empty:
         return Polygon()
+    everything = left
     if min_width_m > 0:
         r = min_width_m / 2.0
         opened = left.buffer(-r, join_style="mitre").buffer(r, join_style="mitre")
@@ -370,7 +380,26 @@ def remaining_geometry(
     if simplify_m > 0 and not left.is_empty:
         left = _polygonal(_inter(left.simplify(simplify_m, preserve_topology=True), scan_en))
     parts = [g for g in shapely.get_parts(left) if g.area >= max(1.0, 0.25 * min_width_m**2)]
-    return _union(parts) if parts else Polygon()
+    kept = _polygonal(MultiPolygon(parts)) if parts else Polygon()
+    if max_dropped_m2 is not None:
+        kept = _within_budget(everything, kept, max_dropped_m2)
+    return kept
+
+
+def _within_budget(everything: BaseGeometry, kept: BaseGeometry, budget_m2: float) -> BaseGeometry:
+    """``kept`` (ENU) with the largest pieces of ``everything`` − ``kept`` added back until
+    what is left out is at most ``budget_m2`` (m²)."""
+    dropped = _polygonal(_diff(everything, kept)) if not kept.is_empty else everything
+    excess = dropped.area - budget_m2
+    if excess <= 0:
+        return kept
+    back = []
+    for piece in sorted(shapely.get_parts(dropped), key=lambda g: -g.area):
+        if excess <= 0:
+            break
+        back.append(piece)
+        excess -= piece.area
+    return _polygonal(_union([kept, *back]))
 
 
 def _passes_until(route: Route, until_s: float) -> list[np.ndarray]:
@@ -972,12 +1001,16 @@ def _widths(vehicles: Sequence[VehicleState]) -> float:
 
 
 def _remaining(state: MissionState, opts: ReplanOptions, vehicles: Sequence[VehicleState]):
+    """The remaining work (ENU): slivers dropped while what they leave out in all stays
+    within ``opts.sliver_budget`` of the coverage target's allowance."""
+    allowance = max(1.0 - state.target_coverage, 0.0) * state.area.scan_en.area
     return remaining_geometry(
         state.area.scan_en,
         state.covered_en,
         state.area.no_fly_en,
         min_width_m=opts.sliver_fraction * _widths(vehicles),
         simplify_m=opts.simplify_m,
+        max_dropped_m2=None if math.isinf(opts.sliver_budget) else opts.sliver_budget * allowance,
     )
 
 

@@ -155,6 +155,71 @@ def test_remaining_is_area_minus_covered_minus_no_fly_less_only_slivers(
 
 @settings(max_examples=40, deadline=None, derandomize=True)
 @given(
+    st.lists(st.tuples(st.floats(-400, 400), st.floats(0.5, 8.0)), min_size=1, max_size=30),
+    st.floats(0, 3.2),
+    st.floats(0, 20000),
+)
+def test_slivers_are_dropped_only_within_the_budget(strips, angle, budget):
+    # Thin holes (narrower than the sliver width, 10 m) left between footprints at any angle:
+    # what remaining_geometry leaves out stays within max_dropped_m2, the largest holes kept.
+    scan = Polygon([(-400, -400), (400, -350), (350, 420), (-380, 380)])
+    holes = unary_union(
+        [
+            shapely.affinity.rotate(
+                box(x, -600, x + w, 600), angle, origin=(0, 0), use_radians=True
+            )
+            for x, w in strips
+        ]
+    )
+    covered = scan.difference(holes)
+    free = remaining_geometry(scan, covered, None, min_width_m=10.0)
+    rem = remaining_geometry(scan, covered, None, min_width_m=10.0, max_dropped_m2=budget)
+    tol = 2 * GRID_M * (scan.length + covered.length) + 1e-6
+    assert rem.difference(scan).area < tol
+    assert rem.intersection(covered).area < tol
+    assert free.difference(rem).area < tol  # only ever more work
+    left_out = scan.difference(covered).difference(rem).area
+    assert left_out <= budget + tol
+    dropped = scan.difference(covered).difference(free).area
+    if dropped <= budget:  # within the budget: the slivers are dropped as without one
+        assert rem.symmetric_difference(free).area < tol
+
+
+def test_thin_holes_of_earlier_passes_are_flown_when_the_target_needs_them(mission):
+    # Holes 3 m wide (narrower than the sliver width, a quarter of 20 m) every 30 m along the
+    # lanes, about a tenth of the area: dropping them all would leave the mission at 90 %
+    # coverage; they are kept as work until what is left out is within half the allowance
+    # (2.5 % of the area), and the new routes sweep them.
+    p, now, _covered, state = mission
+    scan = p.area.scan_en
+    c = scan.centroid
+    rot = state.lane_angle_rad or 0.0
+    holes = unary_union(
+        [
+            shapely.affinity.rotate(
+                box(c.x - 900, y, c.x + 900, y + 3.0), rot, origin=c, use_radians=True
+            )
+            for y in np.arange(c.y - 900, c.y + 900, 30.0)
+        ]
+    ).intersection(scan)
+    assert holes.area / scan.area > 0.08
+    covered = scan.difference(holes)
+    positions = {v.spec.id: v.position_en for v in state.vehicles}
+    st_ = state.advanced(covered, positions, now)
+    result = replan(st_, VehicleLost("uav3"))
+    left_out = holes.difference(result.remaining_en).area / scan.area
+    assert left_out <= 0.5 * (1 - st_.target_coverage) + 1e-3
+    widths = {vp.vehicle.id: vp.vehicle.scan_width_m for vp in p.vehicles}
+    swept = unary_union([swept_footprint(r, widths[vid]) for vid, r in result.routes.items()])
+    reached = covered.union(swept).intersection(scan).area / scan.area
+    assert reached >= st_.target_coverage
+    # Without the budget every hole is dropped, below the target.
+    unlimited = replan(st_, VehicleLost("uav3"), ReplanOptions(sliver_budget=math.inf))
+    assert holes.difference(unlimited.remaining_en).area / scan.area > 1 - st_.target_coverage
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(
     st.lists(
         st.tuples(st.floats(-350, 350), st.floats(-350, 350), st.floats(3, 150), st.floats(0, 3.2)),
         max_size=8,
