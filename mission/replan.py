@@ -127,6 +127,14 @@ class ReplanOptions:
     "best" plans both and keeps the faster; "auto" pools when the group is every active
     vehicle (a small fleet) and shares otherwise (a neighbourhood of a large fleet keeps the
     partition's structure). Global re-plans always try both."""
+    rebalance: bool = False
+    """Local re-plans fill the shared work a second time with half of each vehicle's error
+    of the allocator's prediction (exact − predicted scan end, from the first routes) as an
+    offset, and keep the routes that finish first (the allocator's moves between pieces are
+    straight and in its order; the routes chain them shorter, unevenly). On the bench's
+    pentagon it shortens the worst loss of one or two of five by 3-4 % for about twice the
+    latency of a local re-plan; global re-plans, which already allocate two variants, skip
+    it."""
     decide_margin: float = 0.05
     """When both variants are tried ("best", global re-plans), only the one the lane allocator
     predicts faster is routed, unless the two predictions are within this fraction of each
@@ -556,6 +564,11 @@ class _Alloc:
     cells: list | None = None
     pieces: list[list[LanePiece]] | None = None
     estimate_s: float = 0.0
+    t_end: np.ndarray | None = None
+    """The allocator's predicted scan end per vehicle (seconds from now)."""
+    fill_args: tuple | None = None
+    """What ``balanced_fill`` was given for ``pieces`` (cells, order, vehicles, vehicle order,
+    starts, sidelap), to fill again with corrections."""
 
 
 @dataclass
@@ -763,21 +776,19 @@ def _plan_vehicles(
     opts: ReplanOptions,
     inside: FreeSpace,
     outside: FreeSpace,
+    *,
+    rebalance: bool = False,
 ) -> _Work:
     """Routes (ENU m, seconds from now) for ``vehicles``: each first sweeps its own remaining
-    work (``own_work[i]``), then a time-balanced share of ``shared``, and flies home.
+    work (``own_work[i]``), then a time-balanced share of ``shared``, and flies home
+    (``rebalance``: see ``_complete``).
 
     Own work keeps each vehicle on the contiguous region it was already sweeping; the shared
     work (an orphaned region, a new part of the area) is filled from where and when each
     vehicle finishes its own (``VehicleStart``), so that they all finish together.
     """
-    return _complete(
-        _allocate(own_work, shared, vehicles, state, opts, inside, outside),
-        state,
-        opts,
-        inside,
-        outside,
-    )
+    alloc = _allocate(own_work, shared, vehicles, state, opts, inside, outside)
+    return _complete(alloc, state, opts, inside, outside, rebalance=rebalance)
 
 
 def _allocate(
@@ -855,26 +866,67 @@ def _allocate(
                 cells, order, specs, vorder, starts, sidelap=sidelap, inset_m=opts.inset_m
             )
             if best is None or t < best[0]:
-                best = (t, angle, frame, cells, pieces, t_end)
+                fill_args = (cells, order, specs, vorder, starts, sidelap)
+                best = (t, angle, frame, cells, pieces, t_end, fill_args)
         if best is not None:
-            _, alloc.angle, alloc.frame, alloc.cells, alloc.pieces, t_end = best
+            _, alloc.angle, alloc.frame, alloc.cells, alloc.pieces, t_end, alloc.fill_args = best
+            alloc.t_end = np.asarray(t_end, float)
             alloc.estimate_s = max(alloc.estimate_s, float(np.max(t_end)))
     return alloc
 
 
 def _complete(
-    alloc: _Alloc, state: MissionState, opts: ReplanOptions, inside: FreeSpace, outside: FreeSpace
+    alloc: _Alloc,
+    state: MissionState,
+    opts: ReplanOptions,
+    inside: FreeSpace,
+    outside: FreeSpace,
+    *,
+    rebalance: bool = False,
 ) -> _Work:
     """The second half of ``_plan_vehicles``: the shared lanes chained and routed after each
-    vehicle's own work, then home."""
+    vehicle's own work, then home. With ``rebalance``, the shared work is then filled
+    again with each vehicle's error of the allocator's prediction (exact − predicted scan
+    end) as an offset, and the routes of the two fills that finish first are kept."""
+    own_drafts = [
+        RouteDraft(list(d.points), list(d.kinds), list(d.scanning), list(d.piece))
+        for d in alloc.drafts
+    ]
+    work = _route_shared(alloc, alloc.pieces, alloc.drafts, state, opts, inside, outside)
+    if not rebalance or alloc.pieces is None or len(alloc.vehicles) < 2:
+        return work
+    cells, order, specs, vorder, starts, sidelap = alloc.fill_args
+    offsets = 0.5 * (np.array(work.scan_end_s) - alloc.t_end)
+    offsets = np.where(np.array([bool(p) for p in alloc.pieces]), offsets, 0.0)
+    if np.abs(offsets).max() < 1.0:
+        return work
+    pieces, _, _ = balanced_fill(
+        cells, order, specs, vorder, starts,
+        sidelap=sidelap, inset_m=opts.inset_m, offsets_s=offsets,
+    )  # fmt: skip
+    again = _route_shared(alloc, pieces, own_drafts, state, opts, inside, outside)
+    return again if max(again.scan_end_s) < max(work.scan_end_s) else work
+
+
+def _route_shared(
+    alloc: _Alloc,
+    shared_pieces: list[list[LanePiece]] | None,
+    drafts: list[RouteDraft],
+    state: MissionState,
+    opts: ReplanOptions,
+    inside: FreeSpace,
+    outside: FreeSpace,
+) -> _Work:
+    """Routes (ENU, seconds from now): each vehicle's ``drafts[i]`` (its own work, extended
+    here), its ``shared_pieces[i]`` (pruned, chained), then home."""
     home = state.home_en
-    vehicles, drafts, pos_en = alloc.vehicles, alloc.drafts, alloc.pos_en
+    vehicles, pos_en = alloc.vehicles, alloc.pos_en
     specs = [v.spec for v in vehicles]
     min_gap = opts.sliver_fraction * min((s.scan_width_m for s in specs), default=10.0)
     claims: list[list[BaseGeometry]] = [[c] for c in alloc.claims]
-    if alloc.pieces is not None:
+    if shared_pieces is not None:
         frame, cells = alloc.frame, alloc.cells
-        pieces = _prune(alloc.pieces, min_gap)
+        pieces = _prune(shared_pieces, min_gap)
         for i in range(len(vehicles)):
             if not pieces[i]:
                 continue
@@ -1103,14 +1155,17 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             group, extra = _touched(before, state, remaining, opts)
     inside = FreeSpace(state.area.scan_en)
     outside = FreeSpace(None, _forbidden(state))
+    # Global re-plans already allocate two variants: the second fill is for local ones.
+    rebalance = opts.rebalance and scope == "local"
     own = [_polygonal(_inter(v.assigned_en, remaining)) for v in group]
     held = _union(own) if own else Polygon()
     if pool_all:
         # Re-partition: the group's remaining work and the extra work, shared from scratch.
         shared = _polygonal(_inter(_union([held, extra]), remaining))
         result = _plan_vehicles(
-            [Polygon()] * len(group), shared, group, state, opts, inside, outside
-        )
+            [Polygon()] * len(group), shared, group, state, opts, inside, outside,
+            rebalance=rebalance,
+        )  # fmt: skip
     else:
         # Everyone finishes what it holds; the rest (orphaned, new or unheld work) is
         # shared so that they finish together. Global events also try the re-partition.
@@ -1129,7 +1184,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
                     f"{scope}: every vehicle finishes its own work; the rest shared ({how})"
                 )
         else:
-            result = _complete(kept, state, opts, inside, outside)
+            result = _complete(kept, state, opts, inside, outside, rebalance=rebalance)
     routes = dict(homing)
     new_vehicles = []
     ids = {v.spec.id: k for k, v in enumerate(group)}

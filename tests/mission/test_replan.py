@@ -304,6 +304,20 @@ def test_lose_two_of_five_the_survivors_cover_the_rest(mission):
     assert 1.0 < ratio < 1.8  # bench/replan_bench.py reports it against the 1.2 target
 
 
+def test_rebalanced_local_replans_finish_no_later(mission):
+    # The second fill (with the first routes' errors of the allocator's prediction) is kept
+    # only when it finishes first; on the pentagon it does for some losses.
+    _p, _now, _covered, state = mission
+    gains = []
+    for vid in ("uav1", "uav3", "uav4"):
+        plain = replan(state, VehicleLost(vid))
+        again = replan(state, VehicleLost(vid), ReplanOptions(rebalance=True))
+        assert again.predicted_finish_s <= plain.predicted_finish_s + 1e-6
+        assert set(again.routes) == set(plain.routes)
+        gains.append(plain.predicted_finish_s - again.predicted_finish_s)
+    assert max(gains) > 1.0
+
+
 def test_covered_ground_is_not_swept_again_beyond_sidelap(mission):
     _p, _now, covered, state = mission
     result = replan(state, VehicleLost("uav2"))
