@@ -113,6 +113,11 @@ class Cell:
 
     def polygon(self) -> Polygon:
         """The cell as a polygon in the sweep frame."""
+        return self._polygon
+
+    @cached_property
+    def _polygon(self) -> Polygon:
+        # computed once: the cell order, footprints and checks all ask for it
         ring = np.vstack(
             [np.column_stack([self.xl, self.ys]), np.column_stack([self.xr, self.ys])[::-1]]
         )

@@ -152,6 +152,7 @@ def _cell_order(cells: list[Cell], start_sw: np.ndarray) -> list[int]:
     """Cells in sweep order: first the one nearest the start, then always a cell touching the
     last one swept (lowest first: the fill sweeps bottom to top), else the nearest."""
     polys = np.array([c.polygon() for c in cells], dtype=object)
+    boxes = np.array([p.bounds for p in polys]).reshape(-1, 4)
     left = list(range(len(cells)))
     start = Point(start_sw)
     to_start = shapely.distance(polys, start)
@@ -159,13 +160,27 @@ def _cell_order(cells: list[Cell], start_sw: np.ndarray) -> list[int]:
     order = [first]
     left.remove(first)
     while left:
-        last = polys[order[-1]]
-        gap = dict(zip(left, shapely.distance(polys[left], last).tolist(), strict=True))
-        touching = [c for c in left if gap[c] < 1e-3]
+        last = order[-1]
+        # Polygon distances cost; the gap between bounding boxes bounds them from below,
+        # so only cells whose boxes are near enough are measured (same choice).
+        idx = np.array(left)
+        b = boxes[idx]
+        dx = np.maximum(np.maximum(b[:, 0] - boxes[last, 2], boxes[last, 0] - b[:, 2]), 0.0)
+        dy = np.maximum(np.maximum(b[:, 1] - boxes[last, 3], boxes[last, 1] - b[:, 3]), 0.0)
+        bound = np.hypot(dx, dy)
+        near = bound < 1e-3
+        measured = shapely.distance(polys[last], polys[idx[near]]).tolist()
+        gap = dict(zip(idx[near].tolist(), measured, strict=True))
+        touching = [c for c in left if c in gap and gap[c] < 1e-3]
         if touching:
             c = min(touching, key=lambda c: (cells[c].y_lo, cells[c].centroid[0]))
         else:
-            c = min(left, key=lambda c: gap[c])
+            for k in np.argsort(bound, kind="stable").tolist():
+                if gap and bound[k] > min(gap.values()):
+                    break
+                if left[k] not in gap:
+                    gap[left[k]] = float(shapely.distance(polys[left[k]], polys[last]))
+            c = min((c for c in left if c in gap), key=lambda c: gap[c])
         order.append(c)
         left.remove(c)
     return order
