@@ -304,6 +304,28 @@ def test_lose_two_of_five_the_survivors_cover_the_rest(mission):
     assert 1.0 < ratio < 1.8  # bench/replan_bench.py reports it against the 1.2 target
 
 
+def test_global_replans_route_only_the_variant_predicted_faster_without_loss(mission):
+    # Both variants (finish own work / re-partition) are allocated; only the one the
+    # allocator predicts faster by more than decide_margin is routed. On these events that
+    # gives the same plan as routing both and keeping the faster.
+    p, now, _covered, state = mission
+    c = p.area.boundary_en.centroid
+    zone = Point(position_at(p.vehicles[0].route, now + 60.0)).buffer(40.0)
+    events = [
+        AreaChanged(shapely.affinity.scale(p.area.boundary_en, 1.1, 1.1, origin=c)),
+        AreaChanged(shapely.affinity.scale(p.area.boundary_en, 0.9, 0.9, origin=c)),
+        NoFlyZoneAdded(zone),
+    ]
+    skipped = 0
+    for event in events:
+        fast = replan(state, event)
+        both = replan(state, event, ReplanOptions(decide_margin=1.0))
+        assert fast.predicted_finish_s == pytest.approx(both.predicted_finish_s, abs=1e-6)
+        assert "both routed" in both.notes[-1]
+        skipped += "predicted slower" in fast.notes[-1]
+    assert skipped >= 1
+
+
 def test_rebalanced_local_replans_finish_no_later(mission):
     # The second fill (with the first routes' errors of the allocator's prediction) is kept
     # only when it finishes first; on the pentagon it does for some losses.
