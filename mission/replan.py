@@ -6,7 +6,9 @@ ENU frame (metres east/north of ``Area.frame``'s origin); route times are second
 (the moment the state describes), lengths metres, speeds m/s.
 
 Bookkeeping: ``remaining_geometry`` = scan area − covered − no-fly zones, without slivers too
-narrow to fly back for. ``MissionState`` holds the area, the covered geometry, the mission
+narrow to fly back for, as long as all they leave out (with the holes earlier re-plans left)
+stays within ``ReplanOptions.sliver_budget`` of the coverage target's allowance; beyond it the
+largest are kept as work. ``MissionState`` holds the area, the covered geometry, the mission
 clock and each active vehicle's position and remaining assignment (the part of the area it
 is responsible for; ``state_from_plan`` builds it from a ``Plan``).
 
@@ -16,9 +18,11 @@ gets its route home). ``VehicleJoined`` takes work from the newcomer's nearest n
 (local). ``NoFlyZoneAdded``, ``NoFlyZoneRemoved`` and ``AreaChanged`` change the area's
 topology (*global*): in fleets up to ``ReplanOptions.full_global_max`` every vehicle is
 re-planned (each finishing its own work with the rest shared, or the whole remainder
-re-partitioned, whichever finishes first); larger fleets re-plan only the vehicles the change
-touches (their work changed, or their route crosses a new zone) with the nearest neighbours
-of the work nobody else holds, so the others keep flying.
+re-partitioned, whichever finishes first: both are allocated, and only the one the lane
+allocator predicts faster is routed unless the two are within ``decide_margin``); larger
+fleets re-plan only the vehicles the change touches (their work changed, or their route
+crosses a new zone) with the nearest neighbours of the work nobody else holds, so the others
+keep flying.
 
 The fast path reuses the planner's stages with one lane direction (the original plan's),
 no screening: boustrophedon cells of the work (``mission.cells``), the time-balanced lane
