@@ -676,11 +676,10 @@ def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePie
     if len(flat) < 2:
         return pieces
 
-    def strip(pc: LanePiece) -> Polygon:
-        lo, hi = min(pc.xa, pc.xb), max(pc.xa, pc.xb)
-        return box(lo, pc.y - pc.width_m / 2, hi, pc.y + pc.width_m / 2)
-
-    strips = [strip(pc) for _, _, pc in flat]
+    # every lane's footprint strip, as boxes made at once (sweep frame)
+    geo = np.array([(pc.xa, pc.xb, pc.y, pc.width_m) for _, _, pc in flat])
+    lo_x, hi_x = np.minimum(geo[:, 0], geo[:, 1]), np.maximum(geo[:, 0], geo[:, 1])
+    strips = shapely.box(lo_x, geo[:, 2] - geo[:, 3] / 2, hi_x, geo[:, 2] + geo[:, 3] / 2)
     tree = shapely.STRtree(strips)
     alive = np.ones(len(flat), dtype=bool)
     thin = sorted(
@@ -695,7 +694,7 @@ def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePie
         if not near:
             continue
         # axis-aligned boxes in the sweep frame: exact overlays, no snapping needed
-        left = shapely.difference(band, shapely.union_all([strips[m] for m in near]))
+        left = shapely.difference(band, shapely.union_all(strips[near]))
         if (
             left.is_empty
             or left.area < 0.5 * pc.width_m**2
@@ -717,20 +716,20 @@ def _gaps(pieces: list[LanePiece], start_sw: np.ndarray) -> float:
     """Straight-line length (m) of the moves between the pieces, from ``start_sw``."""
     if not pieces:
         return 0.0
-    heads = np.array([pc.start for pc in pieces])
-    tails = np.vstack([np.asarray(start_sw, float)[None], [pc.end for pc in pieces[:-1]]])
+    heads = np.array([(pc.xa, pc.y) for pc in pieces])
+    tails = np.vstack([np.asarray(start_sw, float)[None], [(pc.xb, pc.y) for pc in pieces[:-1]]])
     return float(np.linalg.norm(heads - tails, axis=1).sum())
 
 
 def _in_order(pieces: list[LanePiece], start_sw: np.ndarray) -> list[LanePiece]:
     """The pieces in the given order, each flown from the end nearer the previous one."""
     out: list[LanePiece] = []
-    here = np.asarray(start_sw, float)
+    hx, hy = float(start_sw[0]), float(start_sw[1])
     for pc in pieces:
-        if np.linalg.norm(pc.end - here) < np.linalg.norm(pc.start - here) - 1e-6:
+        if math.hypot(pc.xb - hx, pc.y - hy) < math.hypot(pc.xa - hx, pc.y - hy) - 1e-6:
             pc = _flipped(pc)
         out.append(pc)
-        here = pc.end
+        hx, hy = pc.xb, pc.y
     return out
 
 
