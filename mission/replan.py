@@ -6,7 +6,9 @@ ENU frame (metres east/north of ``Area.frame``'s origin); route times are second
 (the moment the state describes), lengths metres, speeds m/s.
 
 Bookkeeping: ``remaining_geometry`` = scan area − covered − no-fly zones, without slivers too
-narrow to fly back for. ``MissionState`` holds the area, the covered geometry, the mission
+narrow to fly back for, as long as all they leave out (with the holes earlier re-plans left)
+stays within ``ReplanOptions.sliver_budget`` of the coverage target's allowance; beyond it the
+largest are kept as work. ``MissionState`` holds the area, the covered geometry, the mission
 clock and each active vehicle's position and remaining assignment (the part of the area it
 is responsible for; ``state_from_plan`` builds it from a ``Plan``).
 
@@ -16,9 +18,11 @@ gets its route home). ``VehicleJoined`` takes work from the newcomer's nearest n
 (local). ``NoFlyZoneAdded``, ``NoFlyZoneRemoved`` and ``AreaChanged`` change the area's
 topology (*global*): in fleets up to ``ReplanOptions.full_global_max`` every vehicle is
 re-planned (each finishing its own work with the rest shared, or the whole remainder
-re-partitioned, whichever finishes first); larger fleets re-plan only the vehicles the change
-touches (their work changed, or their route crosses a new zone) with the nearest neighbours
-of the work nobody else holds, so the others keep flying.
+re-partitioned, whichever finishes first: both are allocated, and only the one the lane
+allocator predicts faster is routed unless the two are within ``decide_margin``); larger
+fleets re-plan only the vehicles the change touches (their work changed, or their route
+crosses a new zone) with the nearest neighbours of the work nobody else holds, so the others
+keep flying.
 
 The fast path reuses the planner's stages with one lane direction (the original plan's),
 no screening: boustrophedon cells of the work (``mission.cells``), the time-balanced lane
@@ -42,6 +46,7 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -113,14 +118,31 @@ class ReplanOptions:
     """Lanes end this far inside the work's boundary (metres)."""
     sliver_fraction: float = SLIVER_FRACTION
     """Drop remaining parts narrower than this × the narrowest active scan width."""
+    sliver_budget: float = 0.5
+    """The slivers dropped (in all, with the holes earlier re-plans dropped) leave out at most
+    this fraction of the coverage target's allowance ((1 − target_coverage) × scan area);
+    beyond it the largest are kept as work, so that a mission re-planned several times still
+    reaches its target (other losses, such as turns and position errors, share the rest)."""
     neighbours: int = 4
     """How many nearest vehicles share a lost (or joining) vehicle's work in a local re-plan."""
     local_mode: Literal["auto", "pool", "share", "best"] = "auto"
     """Local re-plans: "pool" re-partitions the group's remaining work with the orphaned
     work from scratch; "share" lets each finish its own and shares only the orphaned work;
-    "best" plans both and keeps the faster (twice the time); "auto" pools when the group is
-    every active vehicle (a small fleet) and shares otherwise (a neighbourhood of a large
-    fleet keeps the partition's structure). Global re-plans always try both."""
+    "best" plans both and keeps the faster; "auto" pools when the group is every active
+    vehicle (a small fleet) and shares otherwise (a neighbourhood of a large fleet keeps the
+    partition's structure). Global re-plans always try both."""
+    rebalance: bool = False
+    """Local re-plans fill the shared work a second time with half of each vehicle's error
+    of the allocator's prediction (exact − predicted scan end, from the first routes) as an
+    offset, and keep the routes that finish first (the allocator's moves between pieces are
+    straight and in its order; the routes chain them shorter, unevenly). On the bench's
+    pentagon it shortens the worst loss of one or two of five by 3-4 % for about twice the
+    latency of a local re-plan; global re-plans, which already allocate two variants, skip
+    it."""
+    decide_margin: float = 0.05
+    """When both variants are tried ("best", global re-plans), only the one the lane allocator
+    predicts faster is routed, unless the two predictions are within this fraction of each
+    other: then both are routed and the exact routes decide."""
     simplify_m: float = 0.5
     """Tolerance (metres) for simplifying the remaining work before it is decomposed (the
     covered geometry from telemetry has many vertices)."""
@@ -289,6 +311,15 @@ def _union(geoms: Sequence[BaseGeometry] | BaseGeometry) -> BaseGeometry:
     geoms = list(geoms) if not isinstance(geoms, np.ndarray) else geoms
     if len(geoms) == 0:
         return Polygon()
+    if 2 <= len(geoms) <= 4:
+        # GEOS's snapped unary union of a few polygons that share edges (the partition's
+        # pieces) costs two to three times a chain of binary unions.
+        geoms = list(geoms)
+        while len(geoms) > 1:
+            pairs = zip(geoms[0::2], geoms[1::2], strict=False)
+            merged = [shapely.union(_areal(a), _areal(b), grid_size=GRID_M) for a, b in pairs]
+            geoms = merged + ([geoms[-1]] if len(geoms) % 2 else [])
+        return geoms[0]
     return shapely.union_all(geoms, grid_size=GRID_M)
 
 
@@ -324,10 +355,18 @@ def _diff(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
 
 
 def _polygonal(geom: BaseGeometry) -> BaseGeometry:
-    """Only the polygon parts of ``geom`` (an empty Polygon if none)."""
+    """Only the polygon parts of ``geom`` (an empty Polygon if none), valid: as it is when
+    it is a valid (multi)polygon already (overlay results are), else their union."""
+    kind = geom.geom_type
+    if kind in ("Polygon", "MultiPolygon") and (geom.is_empty or shapely.is_valid(geom)):
+        return geom
     parts = [g for g in shapely.get_parts(geom) if g.geom_type in ("Polygon", "MultiPolygon")]
     if not parts:
         return Polygon()
+    if kind == "GeometryCollection" and all(g.geom_type == "Polygon" for g in parts):
+        multi = MultiPolygon(parts)
+        if shapely.is_valid(multi):
+            return multi
     return _union(parts)
 
 
@@ -338,11 +377,15 @@ def remaining_geometry(
     *,
     min_width_m: float,
     simplify_m: float = 0.0,
+    max_dropped_m2: float | None = None,
 ) -> BaseGeometry:
     """What is left to scan (ENU metres): ``scan_en`` − ``covered_en`` − ``no_fly_en``, with
     the parts narrower than ``min_width_m`` (metres) dropped (a morphological opening: every
     dropped point lies in a strip narrower than that). ``simplify_m`` (metres) simplifies
-    the result. Returns a (possibly empty) Polygon or MultiPolygon."""
+    the result. ``max_dropped_m2``: at most this much (m²) is dropped in all; beyond it the
+    largest dropped pieces are kept as work (so that holes left by earlier passes cannot add
+    up to a coverage below the target; None: no limit). Returns a (possibly empty) Polygon or
+    MultiPolygon."""
     left = scan_en
     if no_fly_en is not None and not no_fly_en.is_empty:
         left = _diff(left, no_fly_en)
@@ -351,14 +394,39 @@ def remaining_geometry(
     left = _polygonal(left)
     if left.is_empty:
         return Polygon()
+    everything = left
     if min_width_m > 0:
         r = min_width_m / 2.0
         opened = left.buffer(-r, join_style="mitre").buffer(r, join_style="mitre")
+        if not opened.is_valid:
+            # GEOS's mitred buffers can return nested shells where holes of the work merge
+            # when eroded; overlaid with that, covered ground came back as remaining work.
+            # The round opening (which drops no more than the mitred one) stays valid.
+            opened = _polygonal(left.buffer(-r).buffer(r))
         left = _polygonal(_inter(opened, left))
     if simplify_m > 0 and not left.is_empty:
         left = _polygonal(_inter(left.simplify(simplify_m, preserve_topology=True), scan_en))
     parts = [g for g in shapely.get_parts(left) if g.area >= max(1.0, 0.25 * min_width_m**2)]
-    return _union(parts) if parts else Polygon()
+    kept = _polygonal(MultiPolygon(parts)) if parts else Polygon()
+    if max_dropped_m2 is not None:
+        kept = _within_budget(everything, kept, max_dropped_m2)
+    return kept
+
+
+def _within_budget(everything: BaseGeometry, kept: BaseGeometry, budget_m2: float) -> BaseGeometry:
+    """``kept`` (ENU) with the largest pieces of ``everything`` − ``kept`` added back until
+    what is left out is at most ``budget_m2`` (m²)."""
+    dropped = _polygonal(_diff(everything, kept)) if not kept.is_empty else everything
+    excess = dropped.area - budget_m2
+    if excess <= 0:
+        return kept
+    back = []
+    for piece in sorted(shapely.get_parts(dropped), key=lambda g: -g.area):
+        if excess <= 0:
+            break
+        back.append(piece)
+        excess -= piece.area
+    return _polygonal(_union([kept, *back]))
 
 
 def _passes_until(route: Route, until_s: float) -> list[np.ndarray]:
@@ -494,13 +562,52 @@ def state_from_plan(
 
 
 @dataclass
+class _Alloc:
+    """A plan for a set of vehicles before its routes are finished (``_allocate``): each
+    vehicle's route through its own work (``drafts``, ENU), when and where it is free
+    (``t_free``, seconds from now; ``pos_en``), and the time-balanced lanes of the shared
+    work (``pieces`` in ``frame`` over ``cells``; None if there is none). ``estimate_s``: the
+    allocator's prediction (seconds from now) of when the last vehicle finishes scanning."""
+
+    vehicles: Sequence[VehicleState]
+    own_work: Sequence[BaseGeometry]
+    shared: BaseGeometry
+    drafts: list[RouteDraft]
+    t_free: list[float]
+    pos_en: list[np.ndarray]
+    counts: list[int]
+    claims: list[BaseGeometry]
+    climbs: list[float]
+    angle: float
+    frame: SweepFrame | None = None
+    cells: list | None = None
+    pieces: list[list[LanePiece]] | None = None
+    estimate_s: float = 0.0
+    t_end: np.ndarray | None = None
+    """The allocator's predicted scan end per vehicle (seconds from now)."""
+    fill_args: tuple | None = None
+    """What ``balanced_fill`` was given for ``pieces`` (cells, order, vehicles, vehicle order,
+    starts, sidelap), to fill again with corrections."""
+
+
+@dataclass
 class _Work:
-    """The fast planner's output for a set of vehicles."""
+    """The fast planner's output for a set of vehicles: routes (ENU, seconds from now),
+    scan ends (seconds from now), the lane direction used; ``claims`` (each vehicle's new
+    assignment, ENU) is only computed when asked for (the re-planner asks for the plan it
+    keeps)."""
 
     routes: list[Route]
-    claims: list[BaseGeometry]
     scan_end_s: list[float]
     angle: float
+    _raw_claims: list[list[BaseGeometry]]
+    _work: list[BaseGeometry]
+    _pos_en: list[np.ndarray]
+
+    @cached_property
+    def claims(self) -> list[BaseGeometry]:
+        claims = [_union(parts) if len(parts) > 1 else parts[0] for parts in self._raw_claims]
+        return _partition(claims, _polygonal(_union(self._work)), self._pos_en)
 
 
 def _scan_end(route: Route) -> float:
@@ -564,7 +671,7 @@ def _exit_path(pos: np.ndarray, no_fly: BaseGeometry) -> np.ndarray:
 
 def _sweep(work: BaseGeometry, angle: float):
     frame = SweepFrame(angle)
-    return frame, decompose(frame.geometry_to_sweep(work))
+    return frame, decompose(frame.geometry_to_sweep(work), vectorised=True)
 
 
 def _draft_end_time(draft: RouteDraft, spec: VehicleSpec, t0: float) -> float:
@@ -584,11 +691,10 @@ def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePie
     if len(flat) < 2:
         return pieces
 
-    def strip(pc: LanePiece) -> Polygon:
-        lo, hi = min(pc.xa, pc.xb), max(pc.xa, pc.xb)
-        return box(lo, pc.y - pc.width_m / 2, hi, pc.y + pc.width_m / 2)
-
-    strips = [strip(pc) for _, _, pc in flat]
+    # every lane's footprint strip, as boxes made at once (sweep frame)
+    geo = np.array([(pc.xa, pc.xb, pc.y, pc.width_m) for _, _, pc in flat])
+    lo_x, hi_x = np.minimum(geo[:, 0], geo[:, 1]), np.maximum(geo[:, 0], geo[:, 1])
+    strips = shapely.box(lo_x, geo[:, 2] - geo[:, 3] / 2, hi_x, geo[:, 2] + geo[:, 3] / 2)
     tree = shapely.STRtree(strips)
     alive = np.ones(len(flat), dtype=bool)
     thin = sorted(
@@ -602,7 +708,8 @@ def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePie
         near = [m for m in tree.query(band) if m != j and alive[m]]
         if not near:
             continue
-        left = _diff(band, _union([strips[m] for m in near]))
+        # axis-aligned boxes in the sweep frame: exact overlays, no snapping needed
+        left = shapely.difference(band, shapely.union_all(strips[near]))
         if (
             left.is_empty
             or left.area < 0.5 * pc.width_m**2
@@ -624,20 +731,20 @@ def _gaps(pieces: list[LanePiece], start_sw: np.ndarray) -> float:
     """Straight-line length (m) of the moves between the pieces, from ``start_sw``."""
     if not pieces:
         return 0.0
-    heads = np.array([pc.start for pc in pieces])
-    tails = np.vstack([np.asarray(start_sw, float)[None], [pc.end for pc in pieces[:-1]]])
+    heads = np.array([(pc.xa, pc.y) for pc in pieces])
+    tails = np.vstack([np.asarray(start_sw, float)[None], [(pc.xb, pc.y) for pc in pieces[:-1]]])
     return float(np.linalg.norm(heads - tails, axis=1).sum())
 
 
 def _in_order(pieces: list[LanePiece], start_sw: np.ndarray) -> list[LanePiece]:
     """The pieces in the given order, each flown from the end nearer the previous one."""
     out: list[LanePiece] = []
-    here = np.asarray(start_sw, float)
+    hx, hy = float(start_sw[0]), float(start_sw[1])
     for pc in pieces:
-        if np.linalg.norm(pc.end - here) < np.linalg.norm(pc.start - here) - 1e-6:
+        if math.hypot(pc.xb - hx, pc.y - hy) < math.hypot(pc.xa - hx, pc.y - hy) - 1e-6:
             pc = _flipped(pc)
         out.append(pc)
-        here = pc.end
+        hx, hy = pc.xb, pc.y
     return out
 
 
@@ -687,16 +794,33 @@ def _plan_vehicles(
     opts: ReplanOptions,
     inside: FreeSpace,
     outside: FreeSpace,
+    *,
+    rebalance: bool = False,
 ) -> _Work:
     """Routes (ENU m, seconds from now) for ``vehicles``: each first sweeps its own remaining
-    work (``own_work[i]``), then a time-balanced share of ``shared``, and flies home.
+    work (``own_work[i]``), then a time-balanced share of ``shared``, and flies home
+    (``rebalance``: see ``_complete``).
 
     Own work keeps each vehicle on the contiguous region it was already sweeping; the shared
     work (an orphaned region, a new part of the area) is filled from where and when each
     vehicle finishes its own (``VehicleStart``), so that they all finish together.
     """
+    alloc = _allocate(own_work, shared, vehicles, state, opts, inside, outside)
+    return _complete(alloc, state, opts, inside, outside, rebalance=rebalance)
+
+
+def _allocate(
+    own_work: Sequence[BaseGeometry],
+    shared: BaseGeometry,
+    vehicles: Sequence[VehicleState],
+    state: MissionState,
+    opts: ReplanOptions,
+    inside: FreeSpace,
+    outside: FreeSpace,
+) -> _Alloc:
+    """The first half of ``_plan_vehicles``: routes through each vehicle's own work, then the
+    time-balanced lanes of the shared work (not yet routed)."""
     fleet = state.fleet
-    home = state.home_en
     sidelap = fleet.sidelap if opts.sidelap is None else opts.sidelap
     specs = [v.spec for v in vehicles]
     n = len(vehicles)
@@ -704,8 +828,11 @@ def _plan_vehicles(
     min_gap = opts.sliver_fraction * min((s.scan_width_m for s in specs), default=10.0)
     drafts, t_free, pos_en, counts, claims = [], [], [], [], []
     angle_used = state.lane_angle_rad or 0.0
+    climbs = [
+        0.0 if v.airborne else vertical_time(v.spec.altitude_or(fleet.altitude_m), v.spec)
+        for v in vehicles
+    ]
     for i, v in enumerate(vehicles):
-        climb = 0.0 if v.airborne else vertical_time(v.spec.altitude_or(fleet.altitude_m), v.spec)
         draft = RouteDraft([], [], [], [])
         # A vehicle inside a (new) no-fly zone leaves it first, then starts from there.
         exit_path = _exit_path(np.asarray(v.position_en, float), no_fly)
@@ -737,11 +864,11 @@ def _plan_vehicles(
         counts.append(count)
         claims.append(claim)
         pos_en.append(np.asarray(draft.points[-1] if draft.points else pos, float))
-        t_free.append(_draft_end_time(draft, v.spec, climb))
-    climbs = [
-        0.0 if v.airborne else vertical_time(v.spec.altitude_or(fleet.altitude_m), v.spec)
-        for v in vehicles
-    ]
+        t_free.append(_draft_end_time(draft, v.spec, climbs[i]))
+    alloc = _Alloc(
+        vehicles, own_work, shared, drafts, t_free, pos_en, counts, claims, climbs, angle_used,
+        estimate_s=max(t_free, default=0.0),
+    )  # fmt: skip
     if not shared.is_empty and n:
         best = None
         for angle in _angles(shared, state.lane_angle_rad, opts.angles):
@@ -753,28 +880,83 @@ def _plan_vehicles(
             order = _cell_order(cells, pos_sw[vorder[0]])
             moving = [counts[i] > 0 or vehicles[i].airborne for i in range(n)]
             starts = [VehicleStart(pos_sw[i], t_free[i], moving[i]) for i in range(n)]
-            pieces, _, t = balanced_fill(
+            pieces, t_end, t = balanced_fill(
                 cells, order, specs, vorder, starts, sidelap=sidelap, inset_m=opts.inset_m
             )
             if best is None or t < best[0]:
-                best = (t, angle, frame, cells, pieces)
+                fill_args = (cells, order, specs, vorder, starts, sidelap)
+                best = (t, angle, frame, cells, pieces, t_end, fill_args)
         if best is not None:
-            _, angle_used, frame, cells, pieces = best
-            pieces = _prune(pieces, min_gap)
-            for i in range(n):
-                if not pieces[i]:
-                    continue
-                start = pos_en[i]
-                extra = _chain(pieces[i], frame.to_sweep(start[None])[0])
-                if not drafts[i].points:
-                    drafts[i].add(np.array([start]), LegKind.TRANSIT, False, -1)
-                build_route(
-                    extra, cells, frame, start, None, inside, outside,
-                    inset_m=opts.inset_m, draft=drafts[i], piece_offset=counts[i],
-                )  # fmt: skip
-                foot = pieces_footprint(extra, cells, frame, opts.inset_m)
-                if foot:
-                    claims[i] = _inter(_union([claims[i], *foot]), _union([shared, own_work[i]]))
+            _, alloc.angle, alloc.frame, alloc.cells, alloc.pieces, t_end, alloc.fill_args = best
+            alloc.t_end = np.asarray(t_end, float)
+            alloc.estimate_s = max(alloc.estimate_s, float(np.max(t_end)))
+    return alloc
+
+
+def _complete(
+    alloc: _Alloc,
+    state: MissionState,
+    opts: ReplanOptions,
+    inside: FreeSpace,
+    outside: FreeSpace,
+    *,
+    rebalance: bool = False,
+) -> _Work:
+    """The second half of ``_plan_vehicles``: the shared lanes chained and routed after each
+    vehicle's own work, then home. With ``rebalance``, the shared work is then filled
+    again with each vehicle's error of the allocator's prediction (exact − predicted scan
+    end) as an offset, and the routes of the two fills that finish first are kept."""
+    own_drafts = [
+        RouteDraft(list(d.points), list(d.kinds), list(d.scanning), list(d.piece))
+        for d in alloc.drafts
+    ]
+    work = _route_shared(alloc, alloc.pieces, alloc.drafts, state, opts, inside, outside)
+    if not rebalance or alloc.pieces is None or len(alloc.vehicles) < 2:
+        return work
+    cells, order, specs, vorder, starts, sidelap = alloc.fill_args
+    offsets = 0.5 * (np.array(work.scan_end_s) - alloc.t_end)
+    offsets = np.where(np.array([bool(p) for p in alloc.pieces]), offsets, 0.0)
+    if np.abs(offsets).max() < 1.0:
+        return work
+    pieces, _, _ = balanced_fill(
+        cells, order, specs, vorder, starts,
+        sidelap=sidelap, inset_m=opts.inset_m, offsets_s=offsets,
+    )  # fmt: skip
+    again = _route_shared(alloc, pieces, own_drafts, state, opts, inside, outside)
+    return again if max(again.scan_end_s) < max(work.scan_end_s) else work
+
+
+def _route_shared(
+    alloc: _Alloc,
+    shared_pieces: list[list[LanePiece]] | None,
+    drafts: list[RouteDraft],
+    state: MissionState,
+    opts: ReplanOptions,
+    inside: FreeSpace,
+    outside: FreeSpace,
+) -> _Work:
+    """Routes (ENU, seconds from now): each vehicle's ``drafts[i]`` (its own work, extended
+    here), its ``shared_pieces[i]`` (pruned, chained), then home."""
+    home = state.home_en
+    vehicles, pos_en = alloc.vehicles, alloc.pos_en
+    specs = [v.spec for v in vehicles]
+    min_gap = opts.sliver_fraction * min((s.scan_width_m for s in specs), default=10.0)
+    claims: list[list[BaseGeometry]] = [[c] for c in alloc.claims]
+    if shared_pieces is not None:
+        frame, cells = alloc.frame, alloc.cells
+        pieces = _prune(shared_pieces, min_gap)
+        for i in range(len(vehicles)):
+            if not pieces[i]:
+                continue
+            start = pos_en[i]
+            extra = _chain(pieces[i], frame.to_sweep(start[None])[0])
+            if not drafts[i].points:
+                drafts[i].add(np.array([start]), LegKind.TRANSIT, False, -1)
+            build_route(
+                extra, cells, frame, start, None, inside, outside,
+                inset_m=opts.inset_m, draft=drafts[i], piece_offset=alloc.counts[i],
+            )  # fmt: skip
+            claims[i].extend(pieces_footprint(extra, cells, frame, opts.inset_m))
     routes, ends = [], []
     for i, v in enumerate(vehicles):
         draft = drafts[i]
@@ -784,11 +966,35 @@ def _plan_vehicles(
         draft.add(outside.path(here, home), LegKind.TRANSIT, False, -1)
         if not draft.kinds:  # already above home with nothing to do
             draft.add(np.array([here, here + np.array([1e-3, 0.0])]), LegKind.TRANSIT, False, -1)
-        route = _finish_route(draft, v.spec, climbs[i])
+        route = _finish_route(draft, v.spec, alloc.climbs[i])
         routes.append(route)
         ends.append(_scan_end(route))
-    total = _polygonal(_union([*own_work, shared]))
-    return _Work(routes, _partition(claims, total, pos_en), ends, angle_used)
+    return _Work(routes, ends, alloc.angle, claims, [*alloc.own_work, alloc.shared], pos_en)
+
+
+def _faster(
+    kept: _Alloc,
+    fresh: _Alloc,
+    state: MissionState,
+    opts: ReplanOptions,
+    inside: FreeSpace,
+    outside: FreeSpace,
+) -> tuple[_Work, bool, bool]:
+    """The plan that finishes scanning first of two allocations ("share": ``kept``; "pool":
+    ``fresh``): (its routes, whether it is ``fresh``, whether both were routed). Routing is
+    most of a plan's cost, so only the allocation the allocator predicts faster is routed
+    unless the predictions are within ``opts.decide_margin`` of each other (the allocator
+    leaves out transits around obstacles and lanes later pruned, a few per cent)."""
+    a, b = kept.estimate_s, fresh.estimate_s
+    if b < a * (1.0 - opts.decide_margin):
+        return _complete(fresh, state, opts, inside, outside), True, False
+    if a < b * (1.0 - opts.decide_margin):
+        return _complete(kept, state, opts, inside, outside), False, False
+    share = _complete(kept, state, opts, inside, outside)
+    pool = _complete(fresh, state, opts, inside, outside)
+    if max(pool.scan_end_s, default=0.0) < max(share.scan_end_s, default=0.0):
+        return pool, True, True
+    return share, False, True
 
 
 def _partition(
@@ -797,27 +1003,39 @@ def _partition(
     """The claims made disjoint (earlier ones keep overlaps) and complete: parts of
     ``total`` nobody claims (bands of pruned lanes, slivers) go to the nearest claim (or
     vehicle position), so that the next event's bookkeeping loses no work. ENU metres."""
+    clipped = [_polygonal(_inter(c, total)) if not c.is_empty else c for c in claims]
+    if total.is_empty or not clipped:
+        return clipped
+    # Each claim less the earlier claims whose interiors it meets (claims mostly only touch).
     out: list[BaseGeometry] = []
-    taken: BaseGeometry = Polygon()
-    for c in claims:
-        c = _polygonal(_diff(_inter(c, total), taken)) if not c.is_empty else c
-        out.append(c)
-        taken = _union([taken, c]) if not c.is_empty else taken
-    if total.is_empty or not out:
-        return [_polygonal(c) for c in out]
-    left = _polygonal(_diff(total, taken))
-    extra: list[list[BaseGeometry]] = [[] for _ in out]
-    for part in shapely.get_parts(left):
-        if part.area < 1e-6:
-            continue
-        dist = [
-            c.distance(part) if not c.is_empty else Point(p).distance(part) + 1e9
-            for c, p in zip(out, pos_en, strict=True)
+    for i, c in enumerate(clipped):
+        earlier = [
+            e
+            for e in clipped[:i]
+            if not e.is_empty and not c.is_empty and c.relate_pattern(e, "2********")
         ]
-        extra[int(np.argmin(dist))].append(part)
-    return [
-        _polygonal(_union([c, *e])) if e else _polygonal(c) for c, e in zip(out, extra, strict=True)
-    ]
+        out.append(_polygonal(_diff(c, _union(earlier))) if earlier else c)
+    taken = _union([c for c in clipped if not c.is_empty])
+    left = _polygonal(_diff(total, taken)) if not taken.is_empty else total
+    parts = [g for g in shapely.get_parts(left) if g.area >= 1e-6]
+    extra: list[list[BaseGeometry]] = [[] for _ in out]
+    if parts:
+        # The nearest claim of each part (the first of equally near ones), by vehicle
+        # position when nobody claims anything.
+        owners = [k for k, c in enumerate(out) if not c.is_empty]
+        if owners:
+            tree = shapely.STRtree([out[k] for k in owners])
+            which, hit = tree.query_nearest(parts, all_matches=True)
+            best: dict[int, int] = {}
+            for w, h in zip(which.tolist(), hit.tolist(), strict=True):
+                best[w] = min(best.get(w, owners[h]), owners[h])
+            for w, part in enumerate(parts):
+                extra[best[w]].append(part)
+        else:
+            for part in parts:
+                dist = [Point(p).distance(part) for p in pos_en]
+                extra[int(np.argmin(dist))].append(part)
+    return [_polygonal(_union([c, *e])) if e else c for c, e in zip(out, extra, strict=True)]
 
 
 def _estimate_end(v: VehicleState, remaining: BaseGeometry, now_s: float) -> float:
@@ -853,12 +1071,16 @@ def _widths(vehicles: Sequence[VehicleState]) -> float:
 
 
 def _remaining(state: MissionState, opts: ReplanOptions, vehicles: Sequence[VehicleState]):
+    """The remaining work (ENU): slivers dropped while what they leave out in all stays
+    within ``opts.sliver_budget`` of the coverage target's allowance."""
+    allowance = max(1.0 - state.target_coverage, 0.0) * state.area.scan_en.area
     return remaining_geometry(
         state.area.scan_en,
         state.covered_en,
         state.area.no_fly_en,
         min_width_m=opts.sliver_fraction * _widths(vehicles),
         simplify_m=opts.simplify_m,
+        max_dropped_m2=None if math.isinf(opts.sliver_budget) else opts.sliver_budget * allowance,
     )
 
 
@@ -951,30 +1173,36 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             group, extra = _touched(before, state, remaining, opts)
     inside = FreeSpace(state.area.scan_en)
     outside = FreeSpace(None, _forbidden(state))
+    # Global re-plans already allocate two variants: the second fill is for local ones.
+    rebalance = opts.rebalance and scope == "local"
     own = [_polygonal(_inter(v.assigned_en, remaining)) for v in group]
     held = _union(own) if own else Polygon()
     if pool_all:
         # Re-partition: the group's remaining work and the extra work, shared from scratch.
         shared = _polygonal(_inter(_union([held, extra]), remaining))
         result = _plan_vehicles(
-            [Polygon()] * len(group), shared, group, state, opts, inside, outside
-        )
+            [Polygon()] * len(group), shared, group, state, opts, inside, outside,
+            rebalance=rebalance,
+        )  # fmt: skip
     else:
         # Everyone finishes what it holds; the rest (orphaned, new or unheld work) is
         # shared so that they finish together. Global events also try the re-partition.
         shared = _polygonal(_diff(_inter(extra, remaining), held))
-        result = _plan_vehicles(own, shared, group, state, opts, inside, outside)
+        kept = _allocate(own, shared, group, state, opts, inside, outside)
         small = len(active) <= opts.full_global_max
         if (scope == "global" and small) or opts.local_mode == "best":
-            pooled = _union([held, shared])
-            fresh = _plan_vehicles(
-                [Polygon()] * len(group), _polygonal(pooled), group, state, opts, inside, outside
-            )
-            if max(fresh.scan_end_s, default=0.0) < max(result.scan_end_s, default=0.0):
-                result = fresh
-                notes.append(f"{scope}: the group's remaining work re-partitioned")
+            pooled = _polygonal(_union([held, shared]))
+            fresh = _allocate([Polygon()] * len(group), pooled, group, state, opts, inside, outside)
+            result, pooled_won, both = _faster(kept, fresh, state, opts, inside, outside)
+            how = "both routed" if both else "the other predicted slower by the allocator"
+            if pooled_won:
+                notes.append(f"{scope}: the group's remaining work re-partitioned ({how})")
             else:
-                notes.append(f"{scope}: every vehicle finishes its own work; the rest shared")
+                notes.append(
+                    f"{scope}: every vehicle finishes its own work; the rest shared ({how})"
+                )
+        else:
+            result = _complete(kept, state, opts, inside, outside, rebalance=rebalance)
     routes = dict(homing)
     new_vehicles = []
     ids = {v.spec.id: k for k, v in enumerate(group)}

@@ -8,18 +8,21 @@ through the public functions: where they start and end, what they avoid, what th
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 import shapely
+import shapely.affinity
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point, Polygon, box
 from shapely.ops import unary_union
 
 from mission.area import build_area, parse_geojson_polygons
+from mission.cells import SweepFrame, decompose
 from mission.coverage import evaluate_coverage
 from mission.errors import PlanError
 from mission.model import Route
@@ -127,6 +130,11 @@ boxes = st.lists(
 @given(boxes, st.floats(-300, 300), st.floats(-300, 300), st.floats(0, 120), st.floats(5, 60))
 # GEOS refused the opening (a mitred buffer, invalid) in the snapped intersection
 @example(rects=[], nx=25.0, ny=-296.0, nr=26.0, min_width=57.875)
+# GEOS's mitred opening returned nested shells where the box's and the zone's holes merge
+# when eroded: the whole box came back as remaining (found by this property).
+@example(
+    [(0.0, 0.0, 94.0, 153.0)], 233.10469888437592, 165.0574649975817, 90.859375, 48.87729303104524
+)
 def test_remaining_is_area_minus_covered_minus_no_fly_less_only_slivers(
     rects, nx, ny, nr, min_width
 ):
@@ -145,6 +153,106 @@ def test_remaining_is_area_minus_covered_minus_no_fly_less_only_slivers(
     for part in shapely.get_parts(dropped):
         wide = part.buffer(-min_width / 2 * 1.02, join_style="mitre")
         assert wide.is_empty or part.area <= 0.25 * min_width**2 + tol
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(
+    st.lists(st.tuples(st.floats(-400, 400), st.floats(0.5, 8.0)), min_size=1, max_size=30),
+    st.floats(0, 3.2),
+    st.floats(0, 20000),
+)
+def test_slivers_are_dropped_only_within_the_budget(strips, angle, budget):
+    # Thin holes (narrower than the sliver width, 10 m) left between footprints at any angle:
+    # what remaining_geometry leaves out stays within max_dropped_m2, the largest holes kept.
+    scan = Polygon([(-400, -400), (400, -350), (350, 420), (-380, 380)])
+    holes = unary_union(
+        [
+            shapely.affinity.rotate(
+                box(x, -600, x + w, 600), angle, origin=(0, 0), use_radians=True
+            )
+            for x, w in strips
+        ]
+    )
+    covered = scan.difference(holes)
+    free = remaining_geometry(scan, covered, None, min_width_m=10.0)
+    rem = remaining_geometry(scan, covered, None, min_width_m=10.0, max_dropped_m2=budget)
+    tol = 2 * GRID_M * (scan.length + covered.length) + 1e-6
+    assert rem.difference(scan).area < tol
+    assert rem.intersection(covered).area < tol
+    assert free.difference(rem).area < tol  # only ever more work
+    left_out = scan.difference(covered).difference(rem).area
+    assert left_out <= budget + tol
+    dropped = scan.difference(covered).difference(free).area
+    if dropped <= budget:  # within the budget: the slivers are dropped as without one
+        assert rem.symmetric_difference(free).area < tol
+
+
+def test_thin_holes_of_earlier_passes_are_flown_when_the_target_needs_them(mission):
+    # Holes 3 m wide (narrower than the sliver width, a quarter of 20 m) every 30 m along the
+    # lanes, about a tenth of the area: dropping them all would leave the mission at 90 %
+    # coverage; they are kept as work until what is left out is within half the allowance
+    # (2.5 % of the area), and the new routes sweep them.
+    p, now, _covered, state = mission
+    scan = p.area.scan_en
+    c = scan.centroid
+    rot = state.lane_angle_rad or 0.0
+    holes = unary_union(
+        [
+            shapely.affinity.rotate(
+                box(c.x - 900, y, c.x + 900, y + 3.0), rot, origin=c, use_radians=True
+            )
+            for y in np.arange(c.y - 900, c.y + 900, 30.0)
+        ]
+    ).intersection(scan)
+    assert holes.area / scan.area > 0.08
+    covered = scan.difference(holes)
+    positions = {v.spec.id: v.position_en for v in state.vehicles}
+    st_ = state.advanced(covered, positions, now)
+    result = replan(st_, VehicleLost("uav3"))
+    left_out = holes.difference(result.remaining_en).area / scan.area
+    assert left_out <= 0.5 * (1 - st_.target_coverage) + 1e-3
+    widths = {vp.vehicle.id: vp.vehicle.scan_width_m for vp in p.vehicles}
+    swept = unary_union([swept_footprint(r, widths[vid]) for vid, r in result.routes.items()])
+    reached = covered.union(swept).intersection(scan).area / scan.area
+    assert reached >= st_.target_coverage
+    # Without the budget every hole is dropped, below the target.
+    unlimited = replan(st_, VehicleLost("uav3"), ReplanOptions(sliver_budget=math.inf))
+    assert holes.difference(unlimited.remaining_en).area / scan.area > 1 - st_.target_coverage
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(
+    st.lists(
+        st.tuples(st.floats(-350, 350), st.floats(-350, 350), st.floats(3, 150), st.floats(0, 3.2)),
+        max_size=8,
+    ),
+    st.floats(0, 3.2),
+)
+def test_remaining_work_with_holes_decomposes_into_cells_that_tile_it(swaths, angle):
+    # The remaining work is the area less footprints at any angle (many holes and notches,
+    # vertices at arbitrary heights): its boustrophedon cells, in any lane direction, are
+    # y-monotone and tile it exactly (cells are computed from the edges crossing each height).
+    scan = Polygon([(-400, -400), (400, -350), (350, 420), (-380, 380)])
+    covered = unary_union(
+        [
+            shapely.affinity.rotate(box(x, y, x + w, y + 12.0), a, origin=(x, y), use_radians=True)
+            for x, y, w, a in swaths
+        ]
+    )
+    rem = remaining_geometry(scan, covered, None, min_width_m=2.5)
+    frame = SweepFrame(angle)
+    region = frame.geometry_to_sweep(rem)
+    cells = decompose(region, vectorised=True)
+    assert sum(c.area_m2 for c in cells) == pytest.approx(
+        region.area, rel=1e-6, abs=1.0 * (len(cells) + 1)
+    )
+    for c in cells:
+        assert np.all(np.diff(c.ys) > 0)
+        assert (c.xr - c.xl).min() >= -1e-9
+    polys = [c.polygon() for c in cells]
+    assert unary_union(polys).symmetric_difference(region).area < 1e-3 * region.area + 1.0
+    for a, b in itertools.combinations(polys, 2):
+        assert a.intersection(b).area < 1e-3
 
 
 def test_progress_matches_the_plan(mission):
@@ -196,6 +304,42 @@ def test_lose_two_of_five_the_survivors_cover_the_rest(mission):
     survivors = [state.vehicle(k).spec for k in ("uav1", "uav2", "uav4")]
     ratio = second.predicted_finish_s / _ideal_s(second.remaining_en, survivors)
     assert 1.0 < ratio < 1.8  # bench/replan_bench.py reports it against the 1.2 target
+
+
+def test_global_replans_route_only_the_variant_predicted_faster_without_loss(mission):
+    # Both variants (finish own work / re-partition) are allocated; only the one the
+    # allocator predicts faster by more than decide_margin is routed. On these events that
+    # gives the same plan as routing both and keeping the faster.
+    p, now, _covered, state = mission
+    c = p.area.boundary_en.centroid
+    zone = Point(position_at(p.vehicles[0].route, now + 60.0)).buffer(40.0)
+    events = [
+        AreaChanged(shapely.affinity.scale(p.area.boundary_en, 1.1, 1.1, origin=c)),
+        AreaChanged(shapely.affinity.scale(p.area.boundary_en, 0.9, 0.9, origin=c)),
+        NoFlyZoneAdded(zone),
+    ]
+    skipped = 0
+    for event in events:
+        fast = replan(state, event)
+        both = replan(state, event, ReplanOptions(decide_margin=1.0))
+        assert fast.predicted_finish_s == pytest.approx(both.predicted_finish_s, abs=1e-6)
+        assert "both routed" in both.notes[-1]
+        skipped += "predicted slower" in fast.notes[-1]
+    assert skipped >= 1
+
+
+def test_rebalanced_local_replans_finish_no_later(mission):
+    # The second fill (with the first routes' errors of the allocator's prediction) is kept
+    # only when it finishes first; on the pentagon it does for some losses.
+    _p, _now, _covered, state = mission
+    gains = []
+    for vid in ("uav1", "uav3", "uav4"):
+        plain = replan(state, VehicleLost(vid))
+        again = replan(state, VehicleLost(vid), ReplanOptions(rebalance=True))
+        assert again.predicted_finish_s <= plain.predicted_finish_s + 1e-6
+        assert set(again.routes) == set(plain.routes)
+        gains.append(plain.predicted_finish_s - again.predicted_finish_s)
+    assert max(gains) > 1.0
 
 
 def test_covered_ground_is_not_swept_again_beyond_sidelap(mission):
