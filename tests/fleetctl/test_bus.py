@@ -12,7 +12,7 @@ import subprocess
 import sys
 import textwrap
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import IO, Any, cast
 
@@ -24,14 +24,6 @@ from tests.fleetctl.mqtt_broker import Broker, password
 
 ROOT = Path(__file__).resolve().parents[2]
 SQUARE = [[30.52, 50.45], [30.53, 50.45], [30.53, 50.46], [30.52, 50.46], [30.52, 50.45]]
-
-
-@pytest.fixture(scope="module")
-def broker(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Broker]:
-    b = Broker(tmp_path_factory.mktemp("mosquitto"))
-    b.start()
-    yield b
-    b.stop()
 
 
 def _pipe(stream: IO[str] | None) -> IO[str]:

@@ -19,7 +19,6 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -38,14 +37,6 @@ MISSION = "bus-flight"
 SPEEDUP = 3.0
 D_LAT = 1 / 111_132
 D_LON = 1 / (111_132 * math.cos(math.radians(HOME[0])))
-
-
-@pytest.fixture(scope="module")
-def broker(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Broker]:
-    b = Broker(tmp_path_factory.mktemp("mosquitto"))
-    b.start()
-    yield b
-    b.stop()
 
 
 def _ring(e0: float, n0: float, e1: float, n1: float) -> list[list[float]]:
