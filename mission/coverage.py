@@ -2,10 +2,12 @@
 
 A square grid (cell size ≤ the smallest scan width / 4, metres) covers P's bounds; a cell is in
 P when its centre is. Every scanning segment of every route sweeps a rectangle as wide as its
-vehicle's scan width (a line sensor across the track); one straight run of scanning segments is
-one pass, and a cell counts each pass that sweeps it. The earliest time a cell is swept gives
-the coverage curve, hence the time to reach the target coverage. Vectorised per segment over
-the cells of its bounding box; no per-cell Python loops.
+vehicle's scan width (a line sensor across the track), and where the track turns between two
+scanning segments, the wedge the footprint sweeps on the outside of the turn (a flown track is
+many short segments: without the wedges every bend left a gap); one straight run of scanning
+segments is one pass, and a cell counts each pass that sweeps it. The earliest time a cell is
+swept gives the coverage curve, hence the time to reach the target coverage. Vectorised per
+segment over the cells of its bounding box; no per-cell Python loops.
 """
 
 from __future__ import annotations
@@ -71,6 +73,75 @@ def _passes(route: Route) -> list[list[int]]:
     return out
 
 
+_Box = tuple[tuple[int, int, int, int], np.ndarray, "np.ndarray | float"]
+
+
+def _cell_box(
+    lo: np.ndarray, hi: np.ndarray, cell: float, x0: float, y0: float, rows: int, cols: int
+) -> tuple[int, int, int, int] | None:
+    """(r0, r1, c0, c1): the grid cells whose centres may lie in the box [lo, hi] (ENU m)."""
+    c0 = max(int((lo[0] - x0) / cell), 0)
+    c1 = min(int((hi[0] - x0) / cell) + 1, cols)
+    r0 = max(int((lo[1] - y0) / cell), 0)
+    r1 = min(int((hi[1] - y0) / cell) + 1, rows)
+    if c0 >= c1 or r0 >= r1:
+        return None
+    return r0, r1, c0, c1
+
+
+def _offsets(box: tuple[int, int, int, int], origin: np.ndarray, cell: float, x0: float, y0: float):
+    """Cell centres of ``box`` relative to ``origin`` (ENU m): (dx row vector, dy column)."""
+    r0, r1, c0, c1 = box
+    cx = x0 + (np.arange(c0, c1) + 0.5) * cell - origin[0]
+    cy = y0 + (np.arange(r0, r1) + 0.5) * cell - origin[1]
+    return cx[None, :], cy[:, None]
+
+
+def _segment_cells(
+    route: Route, i: int, half: float, cell: float, x0: float, y0: float, rows: int, cols: int
+) -> _Box | None:
+    """The cells segment ``i`` sweeps: a rectangle ``2 * half`` wide (metres), flat ends; with
+    the time (s) each is swept."""
+    a, b = route.points_en[i], route.points_en[i + 1]
+    seg = b - a
+    length = float(np.linalg.norm(seg))
+    if length < 1e-9:
+        return None
+    box = _cell_box(np.minimum(a, b) - half, np.maximum(a, b) + half, cell, x0, y0, rows, cols)
+    if box is None:
+        return None
+    cx, cy = _offsets(box, a, cell, x0, y0)
+    u = seg / length
+    along = cy * u[1] + cx * u[0]
+    perp = cy * u[0] - cx * u[1]
+    hit = (along >= 0) & (along <= length) & (np.abs(perp) <= half)
+    ts, te = route.t_start_s[i], route.t_end_s[i]
+    return box, hit, ts + (te - ts) * np.clip(along / length, 0, 1)
+
+
+def _joint_cells(
+    route: Route, i: int, half: float, cell: float, x0: float, y0: float, rows: int, cols: int
+) -> _Box | None:
+    """The cells a footprint ``2 * half`` wide (metres) sweeps while the track turns from
+    segment ``i`` into segment ``i + 1``: the wedge on the outside of the turn, which neither
+    segment's rectangle holds (cells within ``half`` of the joint, past the end of one and
+    before the start of the other). Empty where the track runs straight; swept at the time
+    the vehicle is at the joint."""
+    a, p, b = route.points_en[i], route.points_en[i + 1], route.points_en[i + 2]
+    d0, d1 = p - a, b - p
+    n0, n1 = float(np.linalg.norm(d0)), float(np.linalg.norm(d1))
+    if n0 < 1e-9 or n1 < 1e-9 or float(d0 @ d1) >= n0 * n1 * (1.0 - 1e-12):
+        return None
+    box = _cell_box(p - half, p + half, cell, x0, y0, rows, cols)
+    if box is None:
+        return None
+    cx, cy = _offsets(box, p, cell, x0, y0)
+    past_incoming = cx * d0[0] + cy * d0[1] > 0
+    before_outgoing = cx * d1[0] + cy * d1[1] < 0
+    hit = past_incoming & before_outgoing & (cx * cx + cy * cy <= half * half)
+    return box, hit, float(route.t_end_s[i])
+
+
 def evaluate_coverage(
     scan_en: BaseGeometry,
     routes: list[tuple[Route, float]],
@@ -86,37 +157,24 @@ def evaluate_coverage(
     first = np.full((rows, cols), np.inf)
     for route, width in routes:
         half = width / 2.0
+        scanning = np.asarray(route.scanning, dtype=bool)
         for run in _passes(route):
             # Within one straight pass a cell counts once: accumulate into a pass mask.
             touched = np.zeros((rows, cols), dtype=bool) if len(run) > 1 else None
             for seg_index in run:
-                a, b = route.points_en[seg_index], route.points_en[seg_index + 1]
-                seg = b - a
-                length = float(np.linalg.norm(seg))
-                if length < 1e-9:
-                    continue
-                u = seg / length
-                lo = np.minimum(a, b) - half
-                hi = np.maximum(a, b) + half
-                c0 = max(int((lo[0] - x0) / cell), 0)
-                c1 = min(int((hi[0] - x0) / cell) + 1, cols)
-                r0 = max(int((lo[1] - y0) / cell), 0)
-                r1 = min(int((hi[1] - y0) / cell) + 1, rows)
-                if c0 >= c1 or r0 >= r1:
-                    continue
-                cx = x0 + (np.arange(c0, c1) + 0.5) * cell - a[0]
-                cy = y0 + (np.arange(r0, r1) + 0.5) * cell - a[1]
-                along = cy[:, None] * u[1] + cx[None, :] * u[0]
-                perp = cy[:, None] * u[0] - cx[None, :] * u[1]
-                hit = (along >= 0) & (along <= length) & (np.abs(perp) <= half)
-                ts, te = route.t_start_s[seg_index], route.t_end_s[seg_index]
-                t = ts + (te - ts) * np.clip(along / length, 0, 1)
-                sub = first[r0:r1, c0:c1]
-                np.minimum(sub, np.where(hit, t, np.inf), out=sub)
-                if touched is None:
-                    count[r0:r1, c0:c1] += hit
-                else:
-                    touched[r0:r1, c0:c1] |= hit
+                swept = [_segment_cells(route, seg_index, half, cell, x0, y0, rows, cols)]
+                if seg_index + 1 < route.segment_count and scanning[seg_index + 1]:
+                    swept.append(_joint_cells(route, seg_index, half, cell, x0, y0, rows, cols))
+                for box in swept:
+                    if box is None:
+                        continue
+                    (r0, r1, c0, c1), hit, t = box
+                    sub = first[r0:r1, c0:c1]
+                    np.minimum(sub, np.where(hit, t, np.inf), out=sub)
+                    if touched is None:
+                        count[r0:r1, c0:c1] += hit
+                    else:
+                        touched[r0:r1, c0:c1] |= hit
             if touched is not None:
                 count += touched
     count = np.where(inside, count, 0)

@@ -386,6 +386,26 @@ def remaining_geometry(
     largest dropped pieces are kept as work (so that holes left by earlier passes cannot add
     up to a coverage below the target; None: no limit). Returns a (possibly empty) Polygon or
     MultiPolygon."""
+    return _remaining_and_dropped(
+        scan_en,
+        covered_en,
+        no_fly_en,
+        min_width_m=min_width_m,
+        simplify_m=simplify_m,
+        max_dropped_m2=max_dropped_m2,
+    )[0]
+
+
+def _remaining_and_dropped(
+    scan_en: BaseGeometry,
+    covered_en: BaseGeometry | None,
+    no_fly_en: BaseGeometry | None,
+    *,
+    min_width_m: float,
+    simplify_m: float,
+    max_dropped_m2: float | None,
+) -> tuple[BaseGeometry, float]:
+    """``remaining_geometry``, and the area (m²) it leaves out of what is not covered."""
     left = scan_en
     if no_fly_en is not None and not no_fly_en.is_empty:
         left = _diff(left, no_fly_en)
@@ -393,7 +413,7 @@ def remaining_geometry(
         left = _diff(left, covered_en)
     left = _polygonal(left)
     if left.is_empty:
-        return Polygon()
+        return Polygon(), 0.0
     everything = left
     if min_width_m > 0:
         r = min_width_m / 2.0
@@ -410,7 +430,7 @@ def remaining_geometry(
     kept = _polygonal(MultiPolygon(parts)) if parts else Polygon()
     if max_dropped_m2 is not None:
         kept = _within_budget(everything, kept, max_dropped_m2)
-    return kept
+    return kept, max(everything.area - kept.area, 0.0)
 
 
 def _within_budget(everything: BaseGeometry, kept: BaseGeometry, budget_m2: float) -> BaseGeometry:
@@ -588,6 +608,8 @@ class _Alloc:
     fill_args: tuple | None = None
     """What ``balanced_fill`` was given for ``pieces`` (cells, order, vehicles, vehicle order,
     starts, sidelap), to fill again with corrections."""
+    drop_budget_m2: float = math.inf
+    """What the pruned shared lanes may leave out (m²): the budget the own work left."""
 
 
 @dataclass
@@ -681,15 +703,20 @@ def _draft_end_time(draft: RouteDraft, spec: VehicleSpec, t0: float) -> float:
     return t0 + float(segment_times(pts, spec, _speeds(draft.kinds, spec)).sum())
 
 
-def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePiece]]:
+def _prune(
+    pieces: list[list[LanePiece]], min_gap_m: float, budget_m2: float = math.inf
+) -> tuple[list[list[LanePiece]], float]:
     """Drop lanes whose band (what they are responsible for, sweep frame) the other lanes'
     footprints already cover but for slivers narrower than ``min_gap_m`` (metres) or corners
     smaller than half a footprint square (w² / 2): the work is cut into many cells by what
     is covered, and a cell's thin leftover band would otherwise get a whole lane, or a
-    corner a long detour, of its own. Thinnest bands first; each list keeps its order."""
+    corner a long detour, of its own. What the dropped lanes leave uncovered adds up to at
+    most ``budget_m2`` (m²; a lane beyond it is kept: a wide vehicle's corner can be a few
+    per cent of a small area). Thinnest bands first; each list keeps its order. Returns the
+    lanes kept and the ground (m²) the dropped ones leave out."""
     flat = [(i, k, pc) for i, own in enumerate(pieces) for k, pc in enumerate(own)]
     if len(flat) < 2:
-        return pieces
+        return pieces, 0.0
 
     # every lane's footprint strip, as boxes made at once (sweep frame)
     geo = np.array([(pc.xa, pc.xb, pc.y, pc.width_m) for _, _, pc in flat])
@@ -697,6 +724,7 @@ def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePie
     strips = shapely.box(lo_x, geo[:, 2] - geo[:, 3] / 2, hi_x, geo[:, 2] + geo[:, 3] / 2)
     tree = shapely.STRtree(strips)
     alive = np.ones(len(flat), dtype=bool)
+    used = 0.0
     thin = sorted(
         (j for j, (_, _, pc) in enumerate(flat) if pc.band[1] - pc.band[0] < pc.width_m),
         key=lambda j: flat[j][2].band[1] - flat[j][2].band[0],
@@ -710,17 +738,19 @@ def _prune(pieces: list[list[LanePiece]], min_gap_m: float) -> list[list[LanePie
             continue
         # axis-aligned boxes in the sweep frame: exact overlays, no snapping needed
         left = shapely.difference(band, shapely.union_all(strips[near]))
-        if (
-            left.is_empty
-            or left.area < 0.5 * pc.width_m**2
+        if left.is_empty:
+            alive[j] = False
+        elif used + left.area <= budget_m2 and (
+            left.area < 0.5 * pc.width_m**2
             or left.buffer(-min_gap_m / 2, join_style="mitre").is_empty
         ):
             alive[j] = False
+            used += left.area
     out: list[list[LanePiece]] = [[] for _ in pieces]
     for j, (i, _, pc) in enumerate(flat):
         if alive[j]:
             out[i].append(pc)
-    return out
+    return out, used
 
 
 def _flipped(pc: LanePiece) -> LanePiece:
@@ -796,16 +826,17 @@ def _plan_vehicles(
     outside: FreeSpace,
     *,
     rebalance: bool = False,
+    drop_budget_m2: float = math.inf,
 ) -> _Work:
     """Routes (ENU m, seconds from now) for ``vehicles``: each first sweeps its own remaining
     work (``own_work[i]``), then a time-balanced share of ``shared``, and flies home
-    (``rebalance``: see ``_complete``).
+    (``rebalance``: see ``_complete``; ``drop_budget_m2``: see ``_prune``).
 
     Own work keeps each vehicle on the contiguous region it was already sweeping; the shared
     work (an orphaned region, a new part of the area) is filled from where and when each
     vehicle finishes its own (``VehicleStart``), so that they all finish together.
     """
-    alloc = _allocate(own_work, shared, vehicles, state, opts, inside, outside)
+    alloc = _allocate(own_work, shared, vehicles, state, opts, inside, outside, drop_budget_m2)
     return _complete(alloc, state, opts, inside, outside, rebalance=rebalance)
 
 
@@ -817,9 +848,11 @@ def _allocate(
     opts: ReplanOptions,
     inside: FreeSpace,
     outside: FreeSpace,
+    drop_budget_m2: float = math.inf,
 ) -> _Alloc:
     """The first half of ``_plan_vehicles``: routes through each vehicle's own work, then the
-    time-balanced lanes of the shared work (not yet routed)."""
+    time-balanced lanes of the shared work (not yet routed). ``drop_budget_m2``: how much
+    ground (m²) the lanes ``_prune`` drops may leave out in all."""
     fleet = state.fleet
     sidelap = fleet.sidelap if opts.sidelap is None else opts.sidelap
     specs = [v.spec for v in vehicles]
@@ -852,7 +885,9 @@ def _allocate(
                     cells, order, [v.spec], [0], [VehicleStart(start_sw, 0.0, v.airborne)],
                     np.array([math.inf]), sidelap=sidelap, inset_m=opts.inset_m,
                 )  # fmt: skip
-                own = _chain(_prune(pieces, min_gap)[0], start_sw)
+                kept_pieces, used = _prune(pieces, min_gap, drop_budget_m2)
+                drop_budget_m2 -= used
+                own = _chain(kept_pieces[0], start_sw)
                 if own:
                     build_route(
                         own, cells, frame, pos, None, inside, outside,
@@ -867,7 +902,7 @@ def _allocate(
         t_free.append(_draft_end_time(draft, v.spec, climbs[i]))
     alloc = _Alloc(
         vehicles, own_work, shared, drafts, t_free, pos_en, counts, claims, climbs, angle_used,
-        estimate_s=max(t_free, default=0.0),
+        estimate_s=max(t_free, default=0.0), drop_budget_m2=drop_budget_m2,
     )  # fmt: skip
     if not shared.is_empty and n:
         best = None
@@ -944,7 +979,7 @@ def _route_shared(
     claims: list[list[BaseGeometry]] = [[c] for c in alloc.claims]
     if shared_pieces is not None:
         frame, cells = alloc.frame, alloc.cells
-        pieces = _prune(shared_pieces, min_gap)
+        pieces, _ = _prune(shared_pieces, min_gap, alloc.drop_budget_m2)
         for i in range(len(vehicles)):
             if not pieces[i]:
                 continue
@@ -1070,18 +1105,23 @@ def _widths(vehicles: Sequence[VehicleState]) -> float:
     return min((v.spec.scan_width_m for v in vehicles), default=10.0)
 
 
-def _remaining(state: MissionState, opts: ReplanOptions, vehicles: Sequence[VehicleState]):
-    """The remaining work (ENU): slivers dropped while what they leave out in all stays
-    within ``opts.sliver_budget`` of the coverage target's allowance."""
+def _remaining(
+    state: MissionState, opts: ReplanOptions, vehicles: Sequence[VehicleState]
+) -> tuple[BaseGeometry, float]:
+    """The remaining work (ENU), slivers dropped while what they leave out in all stays
+    within ``opts.sliver_budget`` of the coverage target's allowance; and what is left of
+    that budget (m²) for the lanes ``_prune`` drops."""
     allowance = max(1.0 - state.target_coverage, 0.0) * state.area.scan_en.area
-    return remaining_geometry(
+    budget = math.inf if math.isinf(opts.sliver_budget) else opts.sliver_budget * allowance
+    remaining, dropped = _remaining_and_dropped(
         state.area.scan_en,
         state.covered_en,
         state.area.no_fly_en,
         min_width_m=opts.sliver_fraction * _widths(vehicles),
         simplify_m=opts.simplify_m,
-        max_dropped_m2=None if math.isinf(opts.sliver_budget) else opts.sliver_budget * allowance,
+        max_dropped_m2=None if math.isinf(budget) else budget,
     )
+    return remaining, max(budget - dropped, 0.0)
 
 
 def _with_area(state: MissionState, boundary: BaseGeometry, no_fly: BaseGeometry) -> MissionState:
@@ -1127,7 +1167,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
                 _keep_out(state),
                 0.0,
             )
-        remaining = _remaining(state, opts, active or [gone])
+        remaining, spare = _remaining(state, opts, active or [gone])
         orphan = _inter(gone.assigned_en, remaining) if not gone.assigned_en.is_empty else Polygon()
         group = _neighbours(state, orphan, active, remaining, opts.neighbours)
         notes.append(
@@ -1142,7 +1182,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         newcomer = VehicleState(spec=event.spec, position_en=pos, airborne=event.airborne)
         if any(v.spec.id == event.spec.id for v in active):
             raise PlanError(f"vehicle {event.spec.id!r} is already active; give it a new id")
-        remaining = _remaining(state, opts, [*active, newcomer])
+        remaining, spare = _remaining(state, opts, [*active, newcomer])
         group = _neighbours(state, pos, active, remaining, max(opts.neighbours - 1, 1))
         # Work nobody holds (e.g. grown area) goes to the newcomer's group too.
         held = _union([v.assigned_en for v in active]) if active else Polygon()
@@ -1165,7 +1205,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             state = _with_area(state, event.boundary_en, state.area.no_fly_en)
         else:
             raise PlanError(f"unknown re-plan event {type(event).__name__}")
-        remaining = _remaining(state, opts, active)
+        remaining, spare = _remaining(state, opts, active)
         group = list(active)
         extra = remaining
         pool_all = False
@@ -1182,17 +1222,19 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         shared = _polygonal(_inter(_union([held, extra]), remaining))
         result = _plan_vehicles(
             [Polygon()] * len(group), shared, group, state, opts, inside, outside,
-            rebalance=rebalance,
+            rebalance=rebalance, drop_budget_m2=spare,
         )  # fmt: skip
     else:
         # Everyone finishes what it holds; the rest (orphaned, new or unheld work) is
         # shared so that they finish together. Global events also try the re-partition.
         shared = _polygonal(_diff(_inter(extra, remaining), held))
-        kept = _allocate(own, shared, group, state, opts, inside, outside)
+        kept = _allocate(own, shared, group, state, opts, inside, outside, spare)
         small = len(active) <= opts.full_global_max
         if (scope == "global" and small) or opts.local_mode == "best":
             pooled = _polygonal(_union([held, shared]))
-            fresh = _allocate([Polygon()] * len(group), pooled, group, state, opts, inside, outside)
+            fresh = _allocate(
+                [Polygon()] * len(group), pooled, group, state, opts, inside, outside, spare
+            )
             result, pooled_won, both = _faster(kept, fresh, state, opts, inside, outside)
             how = "both routed" if both else "the other predicted slower by the allocator"
             if pooled_won:

@@ -115,13 +115,13 @@ def test_crash_and_low_battery_are_replanned_in_flight(tmp_path: Path) -> None:
 
     swapped = [k for k, v in by_id.items() if flew_new_mission(v)]
     assert swapped and all(by_id[k]["completed"] for k in swapped), swapped
-    # The target, 95 %, by ground truth (96.5 and 98.0 % measured at 5x). Coverage
-    # from telemetry counts only the stretches it can tell were scanning legs: after the two
-    # swaps it read 93.8 and 91.1 % of the same flights (an undercount to look into); the
-    # report's status says which side of the target it is.
-    assert report["status"] in ("completed", "incomplete")
-    assert proc.returncode == (0 if report["status"] == "completed" else 4), err[-2000:]
-    assert report["coverage"] >= 0.90
+    # The target, 95 %, from telemetry and by ground truth: 97.4 to 99.1 % and 99.0 to
+    # 99.8 % over four runs. (Before the re-planner kept a wide vehicle's lane pieces that
+    # nobody else covers, and the raster counted what a footprint sweeps in a bend, the
+    # telemetry read 89 to 94 %.)
+    assert report["status"] == "completed", err[-2000:]
+    assert proc.returncode == 0, err[-2000:]
+    assert report["coverage"] >= 0.95
     assert _truth_coverage(out, area, FLEET) >= 0.95
     rows = _truth_rows(out)
     assert rows[3][-1]["crashed"] == "1"

@@ -521,3 +521,42 @@ def test_routes_stay_in_the_area_and_out_of_no_fly_zones(mission, zx, zy, zr, lo
             assert seg.difference(fence).length < 1e-6, vid
     assert result.remaining_en.intersection(inner).area < 1.0
     assert math.isfinite(result.predicted_finish_s)
+
+
+@pytest.fixture(scope="module")
+def small_mission():
+    """The heterogeneous five (scan widths 20 to 60 m) over a 300 m × 220 m rectangle: a
+    wide vehicle's lane piece there can be a few per cent of the area."""
+    fleet = parse_fleet((CONFIGS / "fleet_heterogeneous5.yaml").read_text(), "fleet")
+    lon0, lat0 = fleet.home_lonlat
+    d_lat, d_lon = 1 / 111_132, 1 / (111_132 * math.cos(math.radians(lat0)))
+    x0, y0 = lon0 + 150 * d_lon, lat0 + 150 * d_lat
+    ring = [(x0, y0), (x0 + 300 * d_lon, y0), (x0 + 300 * d_lon, y0 + 220 * d_lat),
+            (x0, y0 + 220 * d_lat)]  # fmt: skip
+    area = build_area(Polygon(ring), source="small", reference_lonlat=fleet.home_lonlat)
+    return plan(area, fleet)
+
+
+@pytest.mark.parametrize(
+    ("progress", "silent", "low"),
+    [(0.2, "uav3", "uav1"), (0.8, "uav1", "uav4"), (0.45, None, "uav5"), (0.5, "uav1", "uav5")],
+)
+def test_lanes_dropped_as_covered_by_others_leave_out_no_more_than_the_budget(
+    small_mission, progress, silent, low
+):
+    """A vehicle low on battery while another is silent (not yet known lost, so left out of
+    the re-plan, its mission kept): what was flown, the new routes and the unchanged
+    missions still reach the coverage target. (Lane pieces of the wide vehicles, nobody
+    else's, were dropped as "corners smaller than w² / 2": 93.4 % here, and a flight
+    re-planned twice ended at 89 % measured.)"""
+    p = small_mission
+    now = progress * p.scan_complete_s
+    covered, positions = progress_at(p, now)
+    positions.pop(silent, None)
+    result = replan(state_from_plan(p, covered, positions, now), LowBattery(low))
+    routes = {k: r for k, r in result.routes.items() if k != low}
+    keep = (*result.unchanged, silent)
+    cov = evaluate_coverage(
+        p.area.scan_en, _flown_and_new(p, now, routes, keep_rest=keep), target_coverage=0.95
+    )
+    assert cov.coverage >= 0.96, cov.coverage
