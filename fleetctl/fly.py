@@ -18,6 +18,7 @@ Coverage is measured against the area as it is (operator changes included).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import json
 import math
@@ -40,7 +41,7 @@ from fleetctl.export import plan_geojson, vehicle_file_stem
 from fleetctl.flight_chemistry import ChemistryLog
 from fleetctl.heatmap import render_heatmap
 from fleetctl.link import LinkError, MavNetwork
-from fleetctl.live_coverage import measured_coverage
+from fleetctl.live_coverage import LiveCoverage, measured_coverage
 from fleetctl.mission_commands import MissionCommands
 from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
 from fleetctl.prompt import ask
@@ -321,17 +322,22 @@ async def _monitor(
                 emit({"event": "sim_fault", "fault": fault.label, "coverage": round(fraction, 4),
                       "error": error})  # fmt: skip
 
+    live_coverage = LiveCoverage()
+    stop_measuring = asyncio.Event()
+
     async def measure() -> None:
         nonlocal coverage
-        while True:
-            report = await asyncio.to_thread(measured_coverage, area_plan(), flown(), target)
-            coverage = report.coverage
+        while not stop_measuring.is_set():
+            coverage = await asyncio.to_thread(live_coverage.update, area_plan(), flown())
             if feed is not None:
-                feed.coverage(report.coverage, target)
+                feed.coverage(coverage, target)
             if faults is not None and faults.pending:
                 await fire_faults(coverage)
             pending = faults is not None and faults.pending
-            await asyncio.sleep(_FAULT_CHECK_EVERY_S if pending else _COVERAGE_EVERY_S)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(
+                    stop_measuring.wait(), _FAULT_CHECK_EVERY_S if pending else _COVERAGE_EVERY_S
+                )
 
     def view() -> Group:
         return _live_view(plan, vehicles, records, started, speedup, coverage, target)
@@ -368,9 +374,11 @@ async def _monitor(
             show()
         # the last state: the whole flown tracks (a measurement in flight lags the end by up to
         # _COVERAGE_EVERY_S plus its own time, longer on a busy machine)
-        measuring.cancel()
-        final = await asyncio.to_thread(measured_coverage, area_plan(), flown(), target)
-        coverage = final.coverage
+        # (the measuring loop ends first: one update at a time)
+        stop_measuring.set()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(measuring, _COVERAGE_EVERY_S * 10)
+        coverage = await asyncio.to_thread(live_coverage.update, area_plan(), flown())
         if feed is not None:
             feed.coverage(coverage, target)
         show()

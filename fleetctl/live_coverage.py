@@ -7,25 +7,33 @@ at least 2 m): the autopilot counts a waypoint reached up to its acceptance radi
 camera keeps scanning to the lane's end. The planner's own raster evaluator then
 gives pass counts, coverage, overlap and the time (vehicle seconds from launch) at which the
 target coverage was reached, so measured and predicted figures are computed the same way.
+
+In flight, ``LiveCoverage`` keeps a seen-mask and adds only the samples that came since its
+last update: the whole evaluation of a pentagon flight's tracks takes seconds by its end, and
+was made every few seconds (every quarter second while a scripted fault waited for it).
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 
 import numpy as np
 import shapely
 
 from fleetctl.runner import VehicleFlight
-from mission.coverage import evaluate_coverage
+from mission.coverage import evaluate_coverage, grid_for, mark_swept
 from mission.model import CoverageReport, LegKind, Plan, Route
 
-__all__ = ["covered_geometry", "flown_route", "measured_coverage"]
+__all__ = ["LiveCoverage", "covered_geometry", "flown_route", "measured_coverage"]
 
 
-def flown_route(plan: Plan, flight: VehicleFlight) -> Route | None:
-    """The flown track as a Route (ENU metres, times from launch), or None if too short."""
-    track = [p for p in flight.track if flight.armed_at_s is None or p[0] >= flight.armed_at_s]
+def flown_route(plan: Plan, flight: VehicleFlight, start: int = 0) -> Route | None:
+    """The flown track (from sample ``start`` on) as a Route (ENU metres, times from
+    launch), or None if too short."""
+    track = [
+        p for p in flight.track[start:] if flight.armed_at_s is None or p[0] >= flight.armed_at_s
+    ]
     if len(track) < 2:
         return None
     t = np.array([p[0] for p in track])
@@ -47,15 +55,53 @@ def flown_route(plan: Plan, flight: VehicleFlight) -> Route | None:
         near = shapely.dwithin(shapely.points(mid), planned, tolerance)
         scanning |= near
     t0 = flight.armed_at_s if flight.armed_at_s is not None else float(t[0])
-    n = len(track) - 1
+    keep = _kept_samples(points, t, scanning)
+    points, t, scanning = points[keep], t[keep], scanning[keep[:-1]]
     return Route(
         points_en=points,
         kinds=tuple(LegKind.LANE if s else LegKind.TRANSIT for s in scanning),
         scanning=scanning,
-        strip_index=np.full(n, -1),
+        strip_index=np.full(len(scanning), -1),
         t_start_s=t[:-1] - t0,
         t_end_s=t[1:] - t0,
     )
+
+
+TRACK_TOLERANCE_M = 0.25
+"""A flown track is thinned to the samples that leave its path more than this (metres) off
+the chord between their neighbours kept, or ``TRACK_TOLERANCE_S`` off its clock: a sample
+every 2 m along a straight lane changes no footprint, and the evaluation's cost is per segment."""
+TRACK_TOLERANCE_S = 0.5
+
+
+def _kept_samples(points: np.ndarray, t: np.ndarray, scanning: np.ndarray) -> np.ndarray:
+    """Indices of the samples to keep (ENU m, vehicle s; ``scanning`` per segment): both
+    ends of every run of segments scanning alike, and within a run those that a
+    Douglas-Peucker thinning keeps, by distance from the chord (to the segment, so that a
+    vehicle turning back along its own line keeps its turning point) and by time off the
+    chord's clock (so that a hold keeps its start and end)."""
+    n = len(points)
+    keep = np.zeros(n, dtype=bool)
+    keep[0] = keep[-1] = True
+    keep[1:-1] = scanning[1:] != scanning[:-1]
+    stack = list(itertools.pairwise(np.flatnonzero(keep).tolist()))
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        chord = points[b] - points[a]
+        rel = points[a + 1 : b] - points[a]
+        length2 = float(chord @ chord)
+        u = np.clip(rel @ chord / length2, 0.0, 1.0) if length2 > 1e-12 else np.zeros(b - a - 1)
+        off_m = np.hypot(*(rel - u[:, None] * chord).T)
+        off_s = np.abs(t[a + 1 : b] - (t[a] + u * (t[b] - t[a])))
+        worst = np.maximum(off_m / TRACK_TOLERANCE_M, off_s / TRACK_TOLERANCE_S)
+        k = int(np.argmax(worst))
+        if worst[k] > 1.0:
+            m = a + 1 + k
+            keep[m] = True
+            stack += [(a, m), (m, b)]
+    return np.flatnonzero(keep)
 
 
 def _planned_scan_legs(plan: Plan, flight: VehicleFlight) -> shapely.Geometry | None:
@@ -65,6 +111,41 @@ def _planned_scan_legs(plan: Plan, flight: VehicleFlight) -> shapely.Geometry | 
         routes = [vp.route for vp in plan.vehicles if vp.vehicle.id == flight.vehicle_id]
     legs = [r.points_en[i : i + 2] for r in routes for i in range(r.segment_count) if r.scanning[i]]
     return shapely.multilinestrings(legs) if legs else None
+
+
+class LiveCoverage:
+    """The share of the scan zone under some flown footprint, kept up to date as the tracks
+    grow: each ``update`` marks only the samples recorded since the previous one (and the two
+    before them, so that the bend into the new ones counts) on a seen-mask over the area's
+    evaluation grid, which is made again when the area changes (an operator's change). The
+    same rules as ``measured_coverage`` but for samples classified before a later re-plan's
+    legs were known; one thread at a time."""
+
+    def __init__(self) -> None:
+        self._scan: object = None
+        self._grid: tuple[float, float, float] = (1.0, 0.0, 0.0)
+        self._inside = np.zeros((0, 0), dtype=bool)
+        self._seen = np.zeros((0, 0), dtype=bool)
+        self._done: dict[str, int] = {}
+
+    def update(self, plan: Plan, flights: Sequence[VehicleFlight]) -> float:
+        """Coverage fraction (0..1) of ``plan``'s scan zone from ``flights``' tracks so far."""
+        scan = plan.area.scan_en
+        if scan is not self._scan:
+            widths = [f.scan_width_m for f in flights if f.scan_width_m > 0]
+            cell, x0, y0, inside = grid_for(scan, min(widths, default=10.0), plan.coverage.cell_m)
+            self._scan, self._grid, self._inside = scan, (cell, x0, y0), inside
+            self._seen = np.zeros_like(inside)
+            self._done = {}
+        for flight in flights:
+            count = len(flight.track)
+            start = max(self._done.get(flight.vehicle_id, 0) - 2, 0)
+            route = flown_route(plan, flight, start)
+            if route is not None:
+                mark_swept(self._seen, *self._grid, route, flight.scan_width_m)
+            self._done[flight.vehicle_id] = count
+        cells = int(self._inside.sum())
+        return float((self._seen & self._inside).sum()) / cells if cells else 0.0
 
 
 def measured_coverage(

@@ -21,7 +21,7 @@ from shapely.geometry.base import BaseGeometry
 
 from mission.model import CoverageReport, Route
 
-__all__ = ["evaluate_coverage", "grid_for", "unseen_area_along"]
+__all__ = ["evaluate_coverage", "grid_for", "mark_swept", "unseen_area_along"]
 
 MAX_CELLS = 6_000_000
 """Upper bound on grid cells (memory/time guard); the cell grows if the area needs more."""
@@ -140,6 +140,26 @@ def _joint_cells(
     before_outgoing = cx * d1[0] + cy * d1[1] < 0
     hit = past_incoming & before_outgoing & (cx * cx + cy * cy <= half * half)
     return box, hit, float(route.t_end_s[i])
+
+
+def mark_swept(
+    seen: np.ndarray, cell_m: float, x0_m: float, y0_m: float, route: Route, width_m: float
+) -> None:
+    """Set the cells of ``seen`` (a ``grid_for`` grid: rows × cols, origin ``x0_m, y0_m``,
+    cells ``cell_m`` wide, ENU metres) that ``route``'s scanning segments sweep with a
+    footprint ``width_m`` wide, the wedges of its bends included (as ``evaluate_coverage``
+    counts them), in place. For coverage measured as a track grows: mark only what is new."""
+    rows, cols = seen.shape
+    half = width_m / 2.0
+    scanning = np.asarray(route.scanning, dtype=bool)
+    for i in np.flatnonzero(scanning):
+        swept = [_segment_cells(route, int(i), half, cell_m, x0_m, y0_m, rows, cols)]
+        if i + 1 < route.segment_count and scanning[i + 1]:
+            swept.append(_joint_cells(route, int(i), half, cell_m, x0_m, y0_m, rows, cols))
+        for box in swept:
+            if box is not None:
+                (r0, r1, c0, c1), hit, _ = box
+                seen[r0:r1, c0:c1] |= hit
 
 
 def evaluate_coverage(

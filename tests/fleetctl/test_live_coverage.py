@@ -1,0 +1,69 @@
+"""Coverage measured from telemetry tracks: in one go, and as the tracks grow in flight."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from shapely.geometry import Polygon
+
+from fleetctl.live_coverage import LiveCoverage, covered_geometry, measured_coverage
+from fleetctl.runner import VehicleFlight
+from mission.area import build_area
+from mission.plan import plan
+from mission.recipes import parse_fleet
+from mission.replan import position_at
+
+FLEET = Path(__file__).resolve().parents[2] / "configs" / "fleet_heterogeneous5.yaml"
+
+
+@pytest.fixture(scope="module")
+def flown():
+    """A 300 m × 220 m plan and each vehicle's track along its route: a GLOBAL_POSITION_INT
+    sample every 0.2 s of vehicle time, with a sideways wobble of 0.1 m."""
+    fleet = parse_fleet(FLEET.read_text(), "fleet")
+    lon0, lat0 = fleet.home_lonlat
+    d_lat, d_lon = 1 / 111_132, 1 / (111_132 * math.cos(math.radians(lat0)))
+    x0, y0 = lon0 + 150 * d_lon, lat0 + 150 * d_lat
+    ring = [(x0, y0), (x0 + 300 * d_lon, y0), (x0 + 300 * d_lon, y0 + 220 * d_lat),
+            (x0, y0 + 220 * d_lat)]  # fmt: skip
+    p = plan(build_area(Polygon(ring), reference_lonlat=fleet.home_lonlat), fleet)
+    rng = np.random.default_rng(7)
+    flights = []
+    for k, vp in enumerate(p.vehicles):
+        f = VehicleFlight(vp.vehicle.id, k + 1, scan_width_m=vp.vehicle.scan_width_m)
+        f.armed_at_s = 10.0
+        for t in np.arange(0.0, float(vp.route.t_end_s[-1]), 0.2):
+            e, n = position_at(vp.route, float(t)) + rng.normal(0.0, 0.1, 2)
+            lon, lat = p.area.frame.to_lonlat(e, n)
+            f.track.append((10.0 + t, float(lat), float(lon), 40.0, 0, 0))
+        flights.append(f)
+    return p, flights
+
+
+def test_tracks_flown_as_planned_measure_as_planned(flown):
+    p, flights = flown
+    measured = measured_coverage(p, flights, 0.95)
+    assert measured.coverage == pytest.approx(p.coverage.coverage, abs=0.01)
+    assert measured.time_to_target_s == pytest.approx(p.predicted_mission_time_s, rel=0.03)
+    # what the re-planner subtracts: the same footprints as polygons (GEOS's flat caps cut off
+    # the wedge of a bend next to the end of a scanning stretch, a little under 1 % here)
+    covered = covered_geometry(p, flights).intersection(p.area.scan_en).area
+    assert covered / p.area.scan_en.area == pytest.approx(measured.coverage, abs=0.015)
+
+
+def test_live_coverage_as_the_tracks_grow_ends_where_the_whole_tracks_do(flown):
+    p, flights = flown
+    live = LiveCoverage()
+    growing = [VehicleFlight(f.vehicle_id, f.sysid, scan_width_m=f.scan_width_m) for f in flights]
+    for g, f in zip(growing, flights, strict=True):
+        g.armed_at_s = f.armed_at_s
+    values = []
+    for step in range(1, 13):
+        for g, f in zip(growing, flights, strict=True):
+            g.track[:] = f.track[: len(f.track) * step // 12]
+        values.append(live.update(p, growing))
+    assert values == sorted(values) and values[0] < 0.5
+    assert values[-1] == pytest.approx(measured_coverage(p, flights, 0.95).coverage, abs=0.002)
