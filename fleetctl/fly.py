@@ -188,10 +188,17 @@ def _write_report(
 ) -> dict[str, Any]:
     """``plan`` with the area as it is now (operator changes); its vehicles as planned."""
     measured = measured_coverage(plan, flights, target)
-    if status == "completed" and measured.coverage < target and any(f.lost for f in flights):
-        status = "incomplete"  # vehicles were lost before their work was done
+    short = None
+    if status == "completed" and measured.coverage < target:
+        # every mission was flown, yet the area is not covered: the operator must know
+        status = "incomplete"
+        lost = [f.vehicle_id for f in flights if f.lost]
+        short = f"coverage {measured.coverage:.1%} is short of the {target * 100:g} % target" + (
+            f" ({', '.join(lost)} lost)" if lost else ""
+        )
     report = {
         "status": status,
+        "incomplete_reason": short,
         "coverage": round(measured.coverage, 4),
         "overlap": round(measured.overlap, 4),
         "target_coverage": target,
@@ -639,8 +646,8 @@ async def fly_mission(
         if bus is not None:
             bus.publish_report(report)
         console.print(
-            f"{status}: coverage {report['coverage']:.1%} (target {target_coverage:.0%}), "
-            f"mission time {report['mission_time_s']} s (predicted "
+            f"{report['status']}: coverage {report['coverage']:.1%} (target "
+            f"{target_coverage:.0%}), mission time {report['mission_time_s']} s (predicted "
             f"{report['predicted_mission_time_s']} s); report in {out / 'report.json'}"
         )
         if interrupted:

@@ -67,3 +67,19 @@ def test_live_coverage_as_the_tracks_grow_ends_where_the_whole_tracks_do(flown):
         values.append(live.update(p, growing))
     assert values == sorted(values) and values[0] < 0.5
     assert values[-1] == pytest.approx(measured_coverage(p, flights, 0.95).coverage, abs=0.002)
+
+
+def test_a_mission_flown_to_the_end_but_short_of_its_target_is_incomplete(flown, tmp_path):
+    """Every vehicle finished its mission, nobody was lost, yet the measured coverage is below
+    the target: the report says incomplete, and why (so ``mission fly`` exits 4)."""
+    from fleetctl.fly import _write_report
+
+    p, flights = flown
+    done = _write_report(tmp_path / "a", p, flights, 0.95, "completed")
+    assert done["status"] == "completed" and done["incomplete_reason"] is None
+    short = _write_report(tmp_path / "b", p, flights, 0.9999, "completed")
+    assert short["status"] == "incomplete"
+    assert short["incomplete_reason"].startswith("coverage 99.9% is short of the 99.99 % target")
+    assert _write_report(tmp_path / "c", p, flights, 0.9999, "interrupted")["status"] == (
+        "interrupted"
+    )
