@@ -127,7 +127,10 @@ def _fly(
             tmp_path / "out",
             sim=True,
             speedup=speedup,
-            target_coverage=0.95,
+            # the two crossing lanes scan about half the area: a target under what they
+            # cover, so that a flight that flies them is completed (a plan's 95 % would make
+            # it incomplete, exit 4)
+            target_coverage=0.4,
             console=Console(file=text, width=200),
             chemistry=chemistry,
         )
