@@ -31,6 +31,31 @@ HEAVY_FILES = frozenset(
 )
 
 
+# files of one long test that runs beside the heavy chain (in its own group)
+LONG_ALONE_FILES = frozenset({"test_fly_bus.py"})
+
+
+# xdist hands each worker two groups to start with: the worker that takes the heavy chain gets
+# this short file as its second (not a long one that would wait for the whole chain)
+SHORT_SECOND_FILE = "test_geo.py"
+
+
+# the other files that take longest (20 to 90 s each in a local run), longest first
+LONG_FILES = (
+    "test_protocol.py",
+    "test_plan_properties.py",
+    "test_faults_cli.py",
+    "test_ardupilot_capture.py",
+    "test_cli.py",
+    "test_mavsdk_interop.py",
+    "test_vehicle_link.py",
+    "test_runner.py",
+    "test_preflight.py",
+    "test_client_mission.py",
+    "test_mission_swap.py",
+)
+
+
 # single tests that measure the simulator's pace against the wall clock: next to a fleet flight
 # the simulator is starved and its clock falls behind, so they run in the heavy group too
 HEAVY_TESTS = frozenset({"test_time_follows_speedup"})
@@ -39,6 +64,23 @@ HEAVY_TESTS = frozenset({"test_time_follows_speedup"})
 def pytest_collection_modifyitems(config, items) -> None:  # type: ignore[no-untyped-def]
     import pytest
 
+    rank = {}
     for item in items:
         heavy = item.path.name in HEAVY_FILES or item.originalname in HEAVY_TESTS
         item.add_marker(pytest.mark.xdist_group("heavy" if heavy else str(item.path)))
+        if heavy:
+            rank[item.nodeid] = -3
+        elif item.path.name in LONG_ALONE_FILES:
+            rank[item.nodeid] = -2
+        elif item.path.name == SHORT_SECOND_FILE:
+            rank[item.nodeid] = -1
+        elif item.path.name in LONG_FILES:
+            rank[item.nodeid] = LONG_FILES.index(item.path.name)
+        else:
+            rank[item.nodeid] = len(LONG_FILES)
+    # The heavy chain first, on one worker; the long single flight next, on the other; then
+    # the rest, which both share, the longest files first (a short tail). xdist, with
+    # --no-loadscope-reorder in pyproject.toml, hands the groups out in this order; its
+    # default (most tests first) left the one-test bus flight for last, to run for a minute
+    # and a half after everything else was done.
+    items.sort(key=lambda item: rank[item.nodeid])
