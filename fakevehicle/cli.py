@@ -20,6 +20,7 @@ import sys
 from fakevehicle.config import ConfigError, load_physics
 from fakevehicle.faults import parse_scheduled
 from fakevehicle.link import UdpUrl
+from fakevehicle.signing import load_key
 from fakevehicle.sim import SimOptions, Simulation, sysid_of
 
 
@@ -74,6 +75,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="ArduPilot: start every stream group at this rate (as with SRn_* params set)",
     )
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing with the 32-byte key in FILE (raw or 64 hex digits): every "
+        "vehicle signs what it sends and drops unsigned, wrongly signed, replayed and MAVLink 1 "
+        "traffic",
+    )
     p.add_argument(
         "--exit-with",
         type=int,
@@ -177,6 +185,7 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
         stream_rate_hz=args.stream_rate,
         duration_s=args.duration,
         exit_with_pid=args.exit_with,
+        signing_key=load_key(args.signing_key) if args.signing_key else None,
     )
 
 

@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 if TYPE_CHECKING:
     from fakevehicle.node import VehicleNode
+    from fakevehicle.signing import SignatureCheck
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,7 @@ class UdpEndpoint(asyncio.DatagramProtocol):
         self.parser.robust_parsing = True
         self.bad_datagrams = 0
         self.datagrams_in = 0
+        self.signing: SignatureCheck | None = None  # with a key: only signed traffic gets in
 
     def attach(self, node: VehicleNode) -> None:
         self.nodes[node.sysid] = node
@@ -99,6 +101,8 @@ class UdpEndpoint(asyncio.DatagramProtocol):
         if self.learn_peer:
             self.peer = addr
         for msg in self.decode(data):
+            if self.signing is not None and not self.signing.accept(msg):
+                continue
             target = getattr(msg, "target_system", None)
             if target in (None, 0):
                 receivers = list(self.nodes.values())

@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from fakevehicle.clock import SimClock
 from fakevehicle.impair import Impairments
+from fakevehicle.signing import now_timestamp
 from fakevehicle.vehicle import Vehicle
 
 Handler = Callable[[Any], None]
@@ -88,6 +89,8 @@ class VehicleNode:
         """Encode and send one message from this vehicle (dropped once it has crashed)."""
         if self.vehicle.crashed:
             return
+        if self.mav.signing.sign_outgoing:  # the signing clock follows the wall clock
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, now_timestamp())
         try:
             self.mav.send(msg)
         except (struct.error, ValueError, OverflowError) as exc:  # a field out of its range

@@ -27,6 +27,7 @@ from fakevehicle.impair import Impairments
 from fakevehicle.link import UdpEndpoint, UdpUrl
 from fakevehicle.node import VehicleNode
 from fakevehicle.services import build_services
+from fakevehicle.signing import SignatureCheck, sign_outgoing
 from fakevehicle.truth import TruthLog
 from fakevehicle.vehicle import Vehicle
 from fakevehicle.world import World
@@ -62,6 +63,7 @@ class SimOptions:
     stream_rate_hz: float = 0.0
     duration_s: float | None = None
     exit_with_pid: int | None = None  # stop once this process is gone (e.g. the orchestrator)
+    signing_key: bytes | None = None  # MAVLink 2 signing: sign all, take in only signed
     tick_s: float = 0.02
 
 
@@ -117,6 +119,8 @@ class Simulation:
             endpoint = shared
             if endpoint is None:
                 endpoint = await self._open_endpoint(loop, 0 if o.same_port else i)
+                if o.signing_key is not None:
+                    endpoint.signing = SignatureCheck(o.signing_key)
                 self.endpoints.append(endpoint)
                 if o.same_port:
                     shared = endpoint
@@ -137,6 +141,8 @@ class Simulation:
             # streams of different vehicles start out of step, so no tick sends everything
             phase = (i + 0.5) / o.count
             node = VehicleNode(vehicle, self.clock, endpoint, impair, phase=phase)
+            if o.signing_key is not None:
+                sign_outgoing(node.mav, o.signing_key)
             for service in build_services(node):
                 node.add_service(service)
             if o.stream_rate_hz > 0:
@@ -239,6 +245,7 @@ class Simulation:
                     "received": node.received,
                     "handler_errors": node.handler_errors,
                     "link": node.impair.settings(),
+                    "signing": _signing_counters(node),
                 }
             )
         return out
@@ -261,3 +268,9 @@ def _alive(pid: int) -> bool:
     except PermissionError:  # exists, owned by someone else
         return True
     return True
+
+
+def _signing_counters(node: VehicleNode) -> dict[str, int] | None:
+    """What the vehicle's endpoint took in and dropped under signing (None: not signing)."""
+    check = getattr(node.port, "signing", None)
+    return None if check is None else check.counters()
