@@ -422,6 +422,16 @@ def mission_fly(
         _fail(str(exc))
     from mission.errors import MissionError
 
+    faults: list = []
+
+    def check_faults(fleet: Fleet) -> None:
+        """The faulted vehicles are in the fleet (before the planning: a typo fails at once)."""
+        try:
+            ids = [v.id for v in fleet.vehicles]
+            faults[:] = [parse_sim_fault(t, ids) for t in sim_fault or []]
+        except SimFaultError as exc:
+            raise _Failure(str(exc)) from None
+
     try:
         plan, _ = _plan_and_write(
             area_path=area,
@@ -435,13 +445,9 @@ def mission_fly(
             subregions=None,
             sweep_angle_deg=None,
             seed=seed,
+            check_fleet=check_faults,
         )
     except (MissionError, _Failure) as exc:
-        _fail(str(exc))
-
-    try:
-        faults = [parse_sim_fault(t, (v.id for v in plan.fleet.vehicles)) for t in sim_fault or []]
-    except SimFaultError as exc:
         _fail(str(exc))
 
     import asyncio
@@ -697,9 +703,11 @@ def _plan_and_write(
     subregions: int | None,
     sweep_angle_deg: float | None,
     seed: int,
+    check_fleet: Callable[[Fleet], None] | None = None,
 ) -> tuple[Plan, list[Path]]:
-    """Read, validate, plan and write; raises MissionError or _Failure (one line)."""
-    scan_area, fleet, _ = load_scan_inputs(area_path, fleet_path, no_fly_path, out_dir)
+    """Read, validate, plan and write; raises MissionError or _Failure (one line).
+    ``check_fleet``: the command's own fleet check, before the planning."""
+    scan_area, fleet, _ = load_scan_inputs(area_path, fleet_path, no_fly_path, out_dir, check_fleet)
 
     from mission.plan import PlanOptions
     from mission.plan import plan as make_plan

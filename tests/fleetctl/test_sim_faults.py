@@ -73,7 +73,7 @@ def test_bad_sim_fault_is_one_line_exit_2(tmp_path: Path, args: tuple, reason: s
     assert proc.returncode == 2, proc.stderr[-2000:]
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and reason in lines[0], lines
-    assert not (tmp_path / "out" / "sim").exists()  # nothing was started
+    assert not (tmp_path / "out").exists()  # nothing was planned, written or started
 
 
 @pytest.mark.slow
