@@ -20,7 +20,7 @@ import sys
 from fakevehicle.config import ConfigError, load_physics
 from fakevehicle.faults import parse_scheduled
 from fakevehicle.link import UdpUrl
-from fakevehicle.signing import load_key
+from fakevehicle.signing import load_key, load_key_env
 from fakevehicle.sim import SimOptions, Simulation, sysid_of
 
 
@@ -83,6 +83,11 @@ def build_parser() -> argparse.ArgumentParser:
         "traffic",
     )
     p.add_argument(
+        "--signing-key-env",
+        metavar="NAME",
+        help="as --signing-key, the key (64 hex digits) from environment variable NAME",
+    )
+    p.add_argument(
         "--exit-with",
         type=int,
         metavar="PID",
@@ -112,6 +117,14 @@ def _wind(text: str) -> tuple[float, float, float]:
         raise ValueError(f"--wind {text!r}: speed must be 0..40 m/s")
     to = math.radians(from_deg + 180.0)
     return speed * math.cos(to), speed * math.sin(to), 0.0
+
+
+def _signing_key(args: argparse.Namespace) -> bytes | None:
+    if args.signing_key and args.signing_key_env:
+        raise ValueError("give either --signing-key or --signing-key-env, not both")
+    if args.signing_key_env:
+        return load_key_env(args.signing_key_env)
+    return load_key(args.signing_key) if args.signing_key else None
 
 
 def options_from_args(args: argparse.Namespace) -> SimOptions:
@@ -185,7 +198,7 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
         stream_rate_hz=args.stream_rate,
         duration_s=args.duration,
         exit_with_pid=args.exit_with,
-        signing_key=load_key(args.signing_key) if args.signing_key else None,
+        signing_key=_signing_key(args),
     )
 
 

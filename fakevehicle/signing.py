@@ -19,12 +19,20 @@ speedup never runs them ahead of real time), never going backwards.
 from __future__ import annotations
 
 import hashlib
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["KEY_BYTES", "SignatureCheck", "load_key", "now_timestamp", "sign_outgoing"]
+__all__ = [
+    "KEY_BYTES",
+    "SignatureCheck",
+    "load_key",
+    "load_key_env",
+    "now_timestamp",
+    "sign_outgoing",
+]
 
 KEY_BYTES = 32
 _EPOCH_2015_UNIX_S = 1_420_070_400
@@ -59,6 +67,21 @@ def load_key(path: str) -> bytes:
         f"{flag}: expected a 32-byte key, raw or as 64 hex digits "
         f"(e.g. `head -c 32 /dev/urandom > {Path(path).name}`)"
     )
+
+
+def load_key_env(name: str) -> bytes:
+    """The key (64 hex digits) in environment variable ``name``; ValueError with one line."""
+    flag = f"--signing-key-env {name}"
+    value = os.environ.get(name)
+    if value is None:
+        raise ValueError(f"{flag}: the variable is not set; export it (64 hex digits)")
+    try:
+        key = bytes.fromhex(value.strip())
+    except ValueError:
+        key = b""
+    if len(key) != KEY_BYTES:
+        raise ValueError(f"{flag}: not 64 hex digits (a 32-byte key)")
+    return key
 
 
 def sign_outgoing(codec: Any, key: bytes, link_id: int = 0) -> None:

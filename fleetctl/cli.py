@@ -423,13 +423,18 @@ def mission_fly(
     from mission.errors import MissionError
 
     faults: list = []
+    signing: dict[str, bytes | None] = {"key": None}
 
     def check_faults(fleet: Fleet) -> None:
-        """The faulted vehicles are in the fleet (before the planning: a typo fails at once)."""
+        """The faulted vehicles are in the fleet and its signing key is at hand (before the
+        planning: a typo fails at once)."""
+        from fleetctl.signing import SigningError, fleet_key
+
         try:
             ids = [v.id for v in fleet.vehicles]
             faults[:] = [parse_sim_fault(t, ids) for t in sim_fault or []]
-        except SimFaultError as exc:
+            signing["key"] = fleet_key(fleet)
+        except (SimFaultError, SigningError) as exc:
             raise _Failure(str(exc)) from None
 
     try:
@@ -505,6 +510,7 @@ def mission_fly(
             replan=replan,
             geofence=geofence,
             sim_flags=("--loss", str(sim_loss)) if sim_loss else (),
+            signing_key=signing["key"],
             chemistry=chem if chemistry else None,
             sim_faults=faults,
             replanning=in_flight_replanning,
@@ -613,12 +619,14 @@ def fleet_status(
     """
     if not (math.isfinite(timeout) and 0.0 < timeout <= 600.0):
         _fail(f"--timeout {timeout}: must be in (0, 600] seconds")
+    from fleetctl.signing import SigningError, fleet_key
     from mission.errors import MissionError
     from mission.recipes import parse_fleet
 
     try:
         parsed = parse_fleet(_read_text(fleet, "fleet"), str(fleet))
-    except (MissionError, _Failure) as exc:
+        key = fleet_key(parsed)
+    except (MissionError, _Failure, SigningError) as exc:
         _fail(str(exc))
 
     import asyncio
@@ -634,7 +642,7 @@ def fleet_status(
     )
 
     try:
-        rows = asyncio.run(collect_status(parsed, sim=sim, timeout_s=timeout))
+        rows = asyncio.run(collect_status(parsed, sim=sim, timeout_s=timeout, signing_key=key))
     except (LinkError, SimError) as exc:
         _fail(str(exc))
     except StatusInterrupted as exc:

@@ -47,6 +47,7 @@ from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
 from fleetctl.prompt import ask
 from fleetctl.replanning import ReplanLog, ReplanRecord
 from fleetctl.runner import ArmRefused, FlightControl, VehicleFlight, fly, remaining_scan_s
+from fleetctl.signing import sim_signing
 from fleetctl.sim import SimError, SimFleet
 from fleetctl.sim_faults import FaultInjector, FaultTarget, SimFault
 from fleetctl.vehicle import Vehicle
@@ -446,6 +447,7 @@ async def fly_mission(
     sim_faults: Sequence[SimFault] = (),
     replanning: bool = True,
     bus: MissionBus | None = None,
+    signing_key: bytes | None = None,
 ) -> int:
     """Fly ``plan``; the exit code: 0 done, 3 preflight refused or arming refused and aborted,
     4 a vehicle failed (or was lost before the target coverage), 130 interrupted (SIGINT/SIGTERM).
@@ -460,10 +462,14 @@ async def fly_mission(
     simulated vehicles, fired as the measured coverage grows (``fleetctl.sim_faults``).
     ``replanning``: a lost or low-battery vehicle's remaining work goes to the others in
     flight (``fleetctl.replanning``); the re-plans are in ``report.json`` under ``replans``.
-    ``bus``: publish the mission on it and take operator commands from it (module doc)."""
+    ``bus``: publish the mission on it and take operator commands from it (module doc).
+    ``signing_key``: MAVLink 2 signing with the fleet's key (``fleetctl.signing``): every frame
+    sent is signed, unsigned or stale vehicle traffic dropped; simulated vehicles sign too."""
     fleet = plan.fleet
     sim_fleet: SimFleet | None = None
-    network = MavNetwork()
+    network = MavNetwork(signing_key=signing_key)
+    signing_flags, sim_env = sim_signing(signing_key)
+    sim_flags = (*sim_flags, *signing_flags)
     loop = asyncio.get_running_loop()
     control = FlightControl()
     operator = _Operator(interactive, control)
@@ -505,6 +511,7 @@ async def fly_mission(
                 speedup=speedup,
                 extra_flags=sim_flags,
                 per_vehicle=sim_per_vehicle,
+                env=sim_env,
             )
         injector = None
         if sim_fleet is not None:

@@ -43,6 +43,8 @@ from urllib.parse import urlsplit
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from fleetctl.signing import Verifier, signing_time
+
 __all__ = [
     "GCS_COMPID",
     "GCS_SYSID",
@@ -114,6 +116,10 @@ class _Endpoint(asyncio.DatagramProtocol):
         self.parser = mav.MAVLink(None)
         self.parser.robust_parsing = True
         self.codec = mav.MAVLink(self, srcSystem=network.gcs_sysid, srcComponent=network.gcs_compid)
+        if network.signing_key is not None:
+            self.codec.signing.secret_key = network.signing_key
+            self.codec.signing.timestamp = signing_time()
+            self.codec.signing.sign_outgoing = True
         self.fixed_peer = None if url.listen else (url.host, url.port)
         self._out_addr: tuple[str, int] | None = None
         self.bad_datagrams = 0
@@ -124,11 +130,15 @@ class _Endpoint(asyncio.DatagramProtocol):
             with contextlib.suppress(OSError):
                 self.transport.sendto(data, self._out_addr)
 
-    def send(self, msg: Any, addr: tuple[str, int] | None) -> bool:
+    def send(self, msg: Any, addr: tuple[str, int] | None, link_id: int = 0) -> bool:
         target = addr or self.fixed_peer
         if target is None or self.transport is None or self.transport.is_closing():
             return False
         self._out_addr = target
+        signing = self.codec.signing
+        if signing.sign_outgoing:  # one link id per vehicle; the clock never goes back
+            signing.link_id = link_id & 0xFF
+            signing.timestamp = max(signing.timestamp, signing_time())
         self.codec.send(msg)
         return True
 
@@ -152,9 +162,13 @@ class _Endpoint(asyncio.DatagramProtocol):
         except Exception:  # pymavlink raises assorted errors on hostile input
             self.bad_datagrams += 1
             return
+        verifier = self.network.verifier
         for msg in msgs:
             if isinstance(msg, mav.MAVLink_bad_data):
                 self.bad_datagrams += 1
+                continue
+            if verifier is not None and verifier.reason_to_drop(msg) is not None:
+                self.network.unsigned_dropped[msg.get_srcSystem()] += 1
                 continue
             self.network._dispatch(msg, self, addr)
 
@@ -228,7 +242,7 @@ class VehicleLink:
         """Send ``msg`` to this vehicle; False if its address is not known yet."""
         if self.endpoint is None:
             return False
-        ok = self.endpoint.send(msg, self.addr)
+        ok = self.endpoint.send(msg, self.addr, link_id=self.sysid)
         if ok:
             self.sent += 1
             self._log(msg)
@@ -341,9 +355,18 @@ class VehicleLink:
 class MavNetwork:
     """Every endpoint and vehicle link of one orchestrator."""
 
-    def __init__(self, gcs_sysid: int = GCS_SYSID, gcs_compid: int = GCS_COMPID) -> None:
+    def __init__(
+        self,
+        gcs_sysid: int = GCS_SYSID,
+        gcs_compid: int = GCS_COMPID,
+        signing_key: bytes | None = None,
+    ) -> None:
         self.gcs_sysid = gcs_sysid
         self.gcs_compid = gcs_compid
+        # MAVLink 2 signing (fleetctl.signing): sign all we send, take in only signed frames
+        self.signing_key = signing_key
+        self.verifier = Verifier(signing_key) if signing_key is not None else None
+        self.unsigned_dropped: defaultdict[int, int] = defaultdict(int)  # by claimed sysid
         self.endpoints: dict[ConnectionUrl, _Endpoint] = {}
         self.vehicles: dict[int, VehicleLink] = {}
         self.on_new_vehicle: Callable[[VehicleLink], None] | None = None

@@ -17,7 +17,7 @@ import random
 import signal
 import socket
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -118,8 +118,10 @@ class SimFleet:
         speedup: float = 1.0,
         extra_flags: Sequence[str] = (),
         per_vehicle: dict[str, dict[str, Any]] | None = None,
+        env: Mapping[str, str] | None = None,
     ) -> SimFleet:
-        """Start the fleet's simulators; ``per_vehicle`` adds fakevehicle config keys by id."""
+        """Start the fleet's simulators; ``per_vehicle`` adds fakevehicle config keys by id;
+        ``env``: their environment (None: this process's)."""
         work_dir.mkdir(parents=True, exist_ok=True)
         groups: dict[str, list[tuple[int, VehicleSpec]]] = {}
         for index, spec in enumerate(fleet.vehicles):
@@ -129,7 +131,7 @@ class SimFleet:
         try:
             for stack, members in groups.items():
                 await sim._start_group(
-                    fleet, stack, members, work_dir, speedup, extra_flags, per_vehicle or {}
+                    fleet, stack, members, work_dir, speedup, extra_flags, per_vehicle or {}, env
                 )
         except BaseException:
             await sim.stop()
@@ -146,6 +148,7 @@ class SimFleet:
         speedup: float,
         extra_flags: Sequence[str],
         per_vehicle: dict[str, dict[str, Any]],
+        env: Mapping[str, str] | None = None,
     ) -> None:
         # fakevehicle numbers a process's vehicles first_sysid, first_sysid+1, ...: give each
         # vehicle its own process when the sysids of a stack are not consecutive
@@ -200,6 +203,7 @@ class SimFleet:
                 stdout=asyncio.subprocess.PIPE,
                 stderr=asyncio.subprocess.PIPE,
                 start_new_session=True,  # Ctrl-C at the terminal goes to fleetctl, not to them
+                env=None if env is None else dict(env),
             )
             self.processes.append(proc)
             self.truth_logs.append(truth)

@@ -31,6 +31,7 @@ from fleetctl.client.command import CommandError
 from fleetctl.connect import heard_sysids, open_connections
 from fleetctl.link import LinkError, MavNetwork
 from fleetctl.preflight import vehicle_problems
+from fleetctl.signing import sim_signing
 from fleetctl.sim import SimFleet
 from fleetctl.vehicle import Vehicle
 from mission.recipes import Fleet
@@ -190,7 +191,9 @@ async def _poll(
         await asyncio.gather(*tasks, return_exceptions=True)
 
 
-async def collect_status(fleet: Fleet, *, sim: bool, timeout_s: float) -> list[StatusRow]:
+async def collect_status(
+    fleet: Fleet, *, sim: bool, timeout_s: float, signing_key: bytes | None = None
+) -> list[StatusRow]:
     """One ``StatusRow`` per vehicle of ``fleet`` (fleet order), waiting up to ``timeout_s``
     wall seconds; with ``sim`` against fakevehicle processes started and stopped here.
 
@@ -209,13 +212,14 @@ async def collect_status(fleet: Fleet, *, sim: bool, timeout_s: float) -> list[S
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, interrupt)
-    network = MavNetwork()
+    network = MavNetwork(signing_key=signing_key)
     sim_fleet: SimFleet | None = None
     try:
         with tempfile.TemporaryDirectory(prefix="fleetctl-status-") as work:
             try:
                 if sim:
-                    sim_fleet = await SimFleet.start(fleet, Path(work))
+                    flags, env = sim_signing(signing_key)
+                    sim_fleet = await SimFleet.start(fleet, Path(work), extra_flags=flags, env=env)
                     specs = {spec.id: spec for spec in fleet.vehicles}
                     connections = [
                         (v.vehicle_id, v.connection, v.sysid, specs[v.vehicle_id].autopilot)

@@ -383,6 +383,29 @@ class VehicleEntry(_Model):
     ] = None
 
 
+_ENV_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+class SigningEntry(_Model):
+    """``signing:`` of the fleet file: where the fleet's MAVLink 2 signing key is (exactly one
+    of a file, relative to the fleet file, or an environment variable; never the key itself)."""
+
+    key_file: Annotated[
+        str | None, _text(), Field(description="file with the 32-byte key (raw or 64 hex digits)")
+    ] = None
+    key_env: Annotated[
+        str | None,
+        _text(_ENV_NAME, "an environment variable name (letters, digits, '_')"),
+        Field(description="environment variable holding the key as 64 hex digits"),
+    ] = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> SigningEntry:
+        if (self.key_file is None) == (self.key_env is None):
+            raise _Problem((), _NO_VALUE, "needs exactly one of key_file and key_env")
+        return self
+
+
 class FleetFile(_Model):
     """The whole fleet YAML file."""
 
@@ -412,6 +435,10 @@ class FleetFile(_Model):
         list[VehicleEntry],
         Field(min_length=1, description="list of {id, recipe, connection}"),
     ]
+    signing: Annotated[
+        SigningEntry | None,
+        Field(description="{key_file: PATH} or {key_env: NAME}: every vehicle signs (MAVLink 2)"),
+    ] = None
 
     @model_validator(mode="after")
     def _check_vehicles(self) -> FleetFile:
@@ -544,6 +571,10 @@ class Fleet:
     sidelap: float
     recipes: Mapping[str, Recipe]
     vehicles: tuple[VehicleSpec, ...]
+    signing_key_file: str | None = None
+    """MAVLink 2 signing: the key's file (as written, relative to the fleet file), if any."""
+    signing_key_env: str | None = None
+    """... or the environment variable holding it (64 hex digits); None: no signing."""
 
     @property
     def home_lonlat(self) -> tuple[float, float]:
@@ -776,4 +807,6 @@ def parse_fleet(text: str, source: str) -> Fleet:
         sidelap=model.sidelap,
         recipes=dict(model.recipes),
         vehicles=vehicles,
+        signing_key_file=model.signing.key_file if model.signing is not None else None,
+        signing_key_env=model.signing.key_env if model.signing is not None else None,
     )
