@@ -21,6 +21,7 @@ os.environ["MAVLINK20"] = "1"
 # leave the simulators seconds behind, and the flights' waits fail for the machine's sake.
 HEAVY_FILES = frozenset(
     {
+        "test_fly_bus.py",
         "test_fly_cli.py",
         "test_fly_operator.py",
         "test_fly_chemistry.py",
@@ -29,10 +30,6 @@ HEAVY_FILES = frozenset(
         "test_optimize_cli.py",
     }
 )
-
-
-# files of one long test that runs beside the heavy chain (in its own group)
-LONG_ALONE_FILES = frozenset({"test_fly_bus.py"})
 
 
 # xdist hands each worker two groups to start with: the worker that takes the heavy chain gets
@@ -69,8 +66,6 @@ def pytest_collection_modifyitems(config, items) -> None:  # type: ignore[no-unt
         heavy = item.path.name in HEAVY_FILES or item.originalname in HEAVY_TESTS
         item.add_marker(pytest.mark.xdist_group("heavy" if heavy else str(item.path)))
         if heavy:
-            rank[item.nodeid] = -3
-        elif item.path.name in LONG_ALONE_FILES:
             rank[item.nodeid] = -2
         elif item.path.name == SHORT_SECOND_FILE:
             rank[item.nodeid] = -1
@@ -78,9 +73,10 @@ def pytest_collection_modifyitems(config, items) -> None:  # type: ignore[no-unt
             rank[item.nodeid] = LONG_FILES.index(item.path.name)
         else:
             rank[item.nodeid] = len(LONG_FILES)
-    # The heavy chain first, on one worker; the long single flight next, on the other; then
-    # the rest, which both share, the longest files first (a short tail). xdist, with
-    # --no-loadscope-reorder in pyproject.toml, hands the groups out in this order; its
-    # default (most tests first) left the one-test bus flight for last, to run for a minute
-    # and a half after everything else was done.
+    # The heavy chain first, on one worker (about half the suite's time); the rest on the
+    # other, which both share once the chain is done, the longest files first (a short tail).
+    # xdist, with --no-loadscope-reorder in pyproject.toml, hands the groups out in this order;
+    # its default (most tests first) left the one-test bus flight, then a group of its own, to
+    # run alone at the end; run beside the chain instead, it starved the ArduPilot pentagon
+    # flight (an arming command unanswered four times), so it is in the chain now.
     items.sort(key=lambda item: rank[item.nodeid])
