@@ -199,12 +199,15 @@ class MissionExecutor:
         nxt = self._next_target
         if nxt is None:
             return 0.0
-        a = target[:2] - self.v.pos_ned[:2]
-        b = nxt[:2] - target[:2]
-        na, nb = float(np.hypot(*a)), float(np.hypot(*b))
+        # plain floats: this runs every physics step of every vehicle
+        pn, pe = float(self.v.pos_ned[0]), float(self.v.pos_ned[1])
+        tn, te = float(target[0]), float(target[1])
+        an, ae = tn - pn, te - pe
+        bn, be = float(nxt[0]) - tn, float(nxt[1]) - te
+        na, nb = math.hypot(an, ae), math.hypot(bn, be)
         if na < 1e-3 or nb < 1e-3:
             return 0.0
-        cos_turn = float(np.dot(a, b) / (na * nb))
+        cos_turn = (an * bn + ae * be) / (na * nb)
         factor = ((1.0 + cos_turn) / 2.0) ** 2
         return factor * float(self.v.world.cruise_mps[self.v.i])
 
@@ -269,10 +272,12 @@ class MissionExecutor:
             return t - self._phase_t >= max(item.param1 if math.isfinite(item.param1) else 0, 0)
         # waypoints and loiters
         if self._phase == "go":
-            self._follow_leg(target, self._acceptance_m(item))
-            dist_h = math.hypot(*(v.pos_ned[:2] - target[:2]))
-            dist_v = abs(v.pos_ned[2] - target[2])
-            if dist_h <= self._acceptance_m(item) and dist_v <= max(2.0, self._acceptance_m(item)):
+            accept = self._acceptance_m(item)
+            self._follow_leg(target, accept)
+            pos = v.pos_ned
+            dist_h = math.hypot(float(pos[0] - target[0]), float(pos[1] - target[1]))
+            dist_v = abs(float(pos[2] - target[2]))
+            if dist_h <= accept and dist_v <= max(2.0, accept):
                 self._phase, self._phase_t = "hold", t
             else:
                 return False
@@ -294,24 +299,33 @@ class MissionExecutor:
         v = self.v
         start = self._leg_start
         pass_speed = self._corner_speed(target)
-        seg = target[:2] - start[:2] if start is not None else None
-        length = float(np.hypot(*seg)) if seg is not None else 0.0
-        if start is None or length < 1.0:
+        if start is None:
             v.fly_to(target, pass_speed)
             return
-        unit = seg / length
-        rel = v.pos_ned[:2] - start[:2]
-        along = float(np.clip(np.dot(rel, unit), 0.0, length))
-        cross = abs(float(unit[0] * rel[1] - unit[1] * rel[0]))
-        to_target = float(np.hypot(*(target[:2] - v.pos_ned[:2])))
+        # plain floats: this runs every physics step of every vehicle
+        sn, se = float(start[0]), float(start[1])
+        tn, te = float(target[0]), float(target[1])
+        dn, de = tn - sn, te - se
+        length = math.hypot(dn, de)
+        if length < 1.0:
+            v.fly_to(target, pass_speed)
+            return
+        un, ue = dn / length, de / length
+        pos, vel = v.pos_ned, v.vel_ned
+        pn, pe = float(pos[0]), float(pos[1])
+        rn, re = pn - sn, pe - se
+        along = min(max(rn * un + re * ue, 0.0), length)
+        cross = abs(un * re - ue * rn)
+        to_target = math.hypot(tn - pn, te - pe)
         if along >= length - 1e-6 or cross > accept_m:
             # overshot the waypoint (a turn too tight for the speed) or far off the line:
             # come back and stop there, as the stacks do, instead of circling it at speed
             pass_speed = 0.0
-        speed = float(np.hypot(*v.vel_ned[:2]))
+        speed = math.hypot(float(vel[0]), float(vel[1]))
         ahead = min(along + max(_LOOKAHEAD_MIN_M, _LOOKAHEAD_S * speed), length)
         carrot = target.copy()
-        carrot[:2] = start[:2] + unit * ahead
+        carrot[0] = sn + un * ahead
+        carrot[1] = se + ue * ahead
         v.fly_to(carrot, pass_speed, path_remaining_m=max(length - along, to_target))
 
     def _run_do(self, item: StoredItem) -> None:

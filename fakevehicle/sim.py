@@ -3,13 +3,16 @@
 The loop wakes every ``tick_s`` wall seconds, advances simulated time in physics steps of at
 most ``PHYSICS_DT_S`` (so at ``--speedup 20`` one wall tick runs many steps), lets every vehicle's
 flight logic write its controls before each step, then runs the services' periodic work
-(telemetry due, protocol timers) once, and writes the truth log.
+(telemetry due, protocol timers) once, and writes the truth log. A wake-up runs physics for
+at most ``MAX_BURST_WALL_S``: overloaded, simulated time slips behind (see ``fakevehicle.clock``)
+rather than bursting while received commands wait.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import os
 import time
 from collections.abc import Sequence
@@ -33,6 +36,7 @@ from fakevehicle.vehicle import Vehicle
 from fakevehicle.world import World
 
 PHYSICS_DT_S = 0.05  # simulated seconds per physics step
+MAX_BURST_WALL_S = 0.05  # wall seconds of physics one wake-up may run (then the clock slips)
 SPACING_M = 5.0  # vehicles start this far apart, in rows of 10 going east then north
 
 
@@ -191,7 +195,10 @@ class Simulation:
         next_wall = time.monotonic()
         next_parent_check = next_wall
         while not stop.is_set():
-            self.step_to(self.clock.now_s())
+            target = self.clock.now_s()
+            self.step_to(target, time.monotonic() + MAX_BURST_WALL_S)
+            if self.t < target - 1e-9:  # overloaded: the rest is given up, not caught up
+                self.clock.slip(target - self.t)
             if o.duration_s is not None and self.t >= o.duration_s:
                 break
             if o.exit_with_pid is not None and time.monotonic() >= next_parent_check:
@@ -206,10 +213,14 @@ class Simulation:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), timeout=max(delay, 0.0))
 
-    def step_to(self, target_t: float) -> None:
-        """Advance simulated time to ``target_t``; then periodic work."""
+    def step_to(self, target_t: float, wall_deadline: float = math.inf) -> None:
+        """Advance simulated time to ``target_t``, or as far as it gets by the monotonic wall
+        time ``wall_deadline``; then periodic work."""
         wall = self.clock.wall_s()
+        first = self.steps
         while self.t < target_t - 1e-9:
+            if self.steps > first and time.monotonic() > wall_deadline:
+                break
             dt = min(PHYSICS_DT_S, target_t - self.t)
             t_next = self.t + dt
             if self.scheduled:

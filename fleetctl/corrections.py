@@ -250,8 +250,9 @@ def path_velocity(
 ) -> tuple[np.ndarray, float, bool]:
     """Desired horizontal velocity (2,) to fly a leg from ``a`` to ``b`` (ENU metres) at
     ``speed`` without leaving any part of it unflown: on the line (within ``tol``) at or beyond
-    ``s_exit`` (metres along the leg already flown), follow it; elsewhere fly back to the point
-    ``s_exit`` along the leg, where the vehicle left it. Returns the velocity, the updated
+    ``s_exit`` (metres along the leg already flown), follow it, slowing to stop at ``b``;
+    elsewhere fly back to the point ``s_exit`` along the leg, where the vehicle left it (at most
+    ``b``). Returns the velocity, the updated
     ``s_exit`` and whether the vehicle is on the line."""
     seg = b - a
     length = float(np.hypot(*seg))
@@ -268,7 +269,10 @@ def path_velocity(
     on_line = e <= tol and s >= s_exit - tol
     if on_line:
         s_exit = min(max(s_exit, s), length)
-        return u * speed - 0.5 * cross, s_exit, True
+        # brake for the leg's end: past it lies what the mission, not the correction, flies
+        # (beyond the last leg's end, home, may lie the fence)
+        along = max(min(speed, 0.5 * (length - s)), -speed)  # past it: back to it
+        return u * along - 0.5 * cross, s_exit, True
     target = a + u * min(max(s_exit, 0.0), length)
     to = target - pos
     dist = float(np.hypot(*to))

@@ -274,7 +274,8 @@ class ChemistryPilot:
     # ------------------------------------------------------------------------- re-plans
     def hand_over(self, vid: str) -> None:
         """Let go of ``vid`` while its mission is replaced: a correction in progress ends
-        without resuming the old mission, and none starts until ``take_over``."""
+        without resuming the old mission (a resume still retrying after the correction's
+        bound is cancelled too), and none starts until ``take_over``."""
         if vid not in self.ids:
             return
         i = self.ids.index(vid)
@@ -286,7 +287,12 @@ class ChemistryPilot:
             act.log.ended = "re-planned"
             last = act.last_vt if math.isfinite(act.last_vt) else act.start_vt
             act.log.duration_s = last - act.start_vt
-        self._late = [a for a in self._late if a.index != i]
+        for late in [a for a in self._late if a.index == i]:
+            # a resume still retrying after the bound would put the old mission back over
+            # what replaces it (an RTL: the vehicle would fly its mission again)
+            if late.task is not None and not late.task.done():
+                late.task.cancel()
+            self._late.remove(late)
         self._abandoned.pop(i, None)
 
     def _release_orphans(self) -> None:

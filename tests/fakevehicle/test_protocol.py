@@ -339,6 +339,30 @@ def test_time_follows_speedup() -> None:
         )
 
 
+def test_overloaded_the_clock_slips_and_commands_are_answered_at_once() -> None:
+    """60 vehicles at 1000x cannot be simulated on one core (60 000 vehicle steps of physics a
+    wall second): simulated time slips behind wall x speedup, and a command is still answered
+    within a fraction of a second (a burst catching up would leave it waiting ever longer)."""
+    with vehicle_and_gcs("--autopilot", "px4", "--speedup", "1000", count=60) as (_, gcs, _):
+        gcs.catch_up()
+        a = gcs.wait("SYSTEM_TIME", cond=lambda m: m.get_srcSystem() == 1)
+        wall_a = time.monotonic()
+        worst = 0.0
+        for _ in range(5):
+            gcs.catch_up()
+            sent = time.monotonic()
+            result = gcs.command(
+                1, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            )
+            assert result == mav.MAV_RESULT_ACCEPTED
+            worst = max(worst, time.monotonic() - sent)
+        gcs.catch_up()
+        b = gcs.wait("SYSTEM_TIME", cond=lambda m: m.get_srcSystem() == 1)
+        ratio = (b.time_boot_ms - a.time_boot_ms) / 1000.0 / (time.monotonic() - wall_a)
+        assert ratio < 900, ratio  # slipped
+        assert worst < 0.5, worst
+
+
 # --------------------------------------------------------------------- links, plans, physics
 def test_listen_mode_answers_whoever_talks() -> None:
     from tests.fakevehicle.conftest import FakeVehicleProcess, free_udp_ports

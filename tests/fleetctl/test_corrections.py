@@ -89,6 +89,17 @@ def test_path_velocity_goes_back_to_where_it_left_the_leg() -> None:
     assert np.allclose(v / np.linalg.norm(v), direction / np.linalg.norm(direction))
 
 
+def test_path_velocity_stops_at_the_end_of_the_leg() -> None:
+    """Past the leg's end lies what the mission flies next (or, after the last leg, home at
+    the fence's edge): the correction brakes for the end and comes back to it if past."""
+    a, b = np.array([0.0, 0.0]), np.array([100.0, 0.0])
+    speeds = [path_velocity(np.array([x, 0.0]), a, b, 0.0, 10.0, tol=3.0)[0][0] for x in
+              (50.0, 90.0, 98.0, 100.0, 104.0)]  # fmt: skip
+    assert speeds[0] == pytest.approx(10.0) and speeds[1] == pytest.approx(5.0)
+    assert speeds[2] == pytest.approx(1.0) and speeds[3] == pytest.approx(0.0)
+    assert speeds[4] == pytest.approx(-2.0)  # beyond it: back
+
+
 def _crossing(offset: float) -> tuple[np.ndarray, ...]:
     pos_i = np.array([[0.0, -120.0 - offset]])
     vel_i = np.array([[0.0, 12.0]])
