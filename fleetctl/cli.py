@@ -425,9 +425,12 @@ def mission_fly(
     faults: list = []
     signing: dict[str, bytes | None] = {"key": None}
 
+    fleet_path_text = str(fleet)
+
     def check_faults(fleet: Fleet) -> None:
-        """The faulted vehicles are in the fleet and its signing key is at hand (before the
-        planning: a typo fails at once)."""
+        """The faulted vehicles are in the fleet, its signing key is at hand and every
+        vehicle's connection can be opened (before the planning: a typo fails at once)."""
+        from fleetctl.link import LinkError, check_connection
         from fleetctl.signing import SigningError, fleet_key
 
         try:
@@ -436,6 +439,16 @@ def mission_fly(
             signing["key"] = fleet_key(fleet)
         except (SimFaultError, SigningError) as exc:
             raise _Failure(str(exc)) from None
+        if not sim:  # --sim gives every vehicle a connection of its own
+            checked: set[str] = set()
+            for vehicle in fleet.vehicles:
+                if vehicle.connection in checked:
+                    continue  # vehicles behind one router share it
+                try:
+                    check_connection(vehicle.connection)
+                except LinkError as exc:
+                    raise _Failure(f"{fleet_path_text}: vehicle {vehicle.id}: {exc}") from None
+                checked.add(vehicle.connection)
 
     try:
         plan, _ = _plan_and_write(

@@ -14,7 +14,7 @@ import asyncio
 import time
 from collections.abc import Iterable
 
-from fleetctl.link import ConnectionUrl, MavNetwork
+from fleetctl.link import ConnectionUrl, LinkError, MavNetwork
 
 __all__ = ["CONNECT_TIMEOUT_S", "Connection", "attach_links", "heard_sysids", "open_connections"]
 
@@ -34,7 +34,10 @@ async def open_connections(
     urls = {}
     for vehicle_id, connection, sysid in connections:
         if connection not in opened:
-            opened[connection] = await network.open(connection)
+            try:
+                opened[connection] = await network.open(connection)
+            except LinkError as exc:
+                raise LinkError(f"vehicle {vehicle_id}: {exc}") from None
         urls[vehicle_id] = (opened[connection], sysid)
     return urls
 

@@ -23,6 +23,7 @@ import dataclasses
 import json
 import math
 import signal
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -666,7 +667,7 @@ async def fly_mission(
         console.print("interrupted before takeoff: nothing was flown")
         return EXIT_INTERRUPTED
     except (LinkError, SimError) as exc:
-        console.print(f"error: {exc}")
+        print(f"error: {exc}", file=sys.stderr)  # one line, never wrapped
         return 2
     finally:
         if commands_task is not None and not commands_task.done():

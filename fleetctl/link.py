@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import socket
 import struct
 import time
@@ -104,6 +105,42 @@ class ConnectionUrl:
 
     def __str__(self) -> str:
         return f"{'udpin' if self.listen else 'udpout'}://{self.host}:{self.port}"
+
+
+def _resolve_error(url: ConnectionUrl, exc: OSError) -> LinkError:
+    return LinkError(
+        f"{url}: cannot resolve host '{url.host}' ({exc.strerror or exc}); check the "
+        "connection's host name or give an IP address"
+    )
+
+
+def _socket_error(url: ConnectionUrl, exc: OSError) -> LinkError:
+    hint = (
+        "another program (a ground station?) holds that port: close it or give the vehicle "
+        "another port"
+        if exc.errno == errno.EADDRINUSE
+        else "check the connection's address and port"
+    )
+    return LinkError(f"{url}: cannot open the UDP socket ({exc.strerror or exc}); {hint}")
+
+
+def check_connection(text: str) -> ConnectionUrl:
+    """The connection string parsed, its host resolved (udpout) or its port free to listen on
+    (udpin), without keeping a socket: a bad connection fails at once, before any planning.
+    LinkError (one line) otherwise. Blocking (name resolution): call it outside the loop."""
+    url = ConnectionUrl.parse(text)
+    try:
+        if not url.listen:
+            socket.getaddrinfo(url.host, url.port, type=socket.SOCK_DGRAM)
+    except OSError as exc:
+        raise _resolve_error(url, exc) from None
+    if url.listen:
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+                probe.bind((url.host, url.port))
+        except OSError as exc:
+            raise _socket_error(url, exc) from None
+    return url
 
 
 class _Endpoint(asyncio.DatagramProtocol):
@@ -383,6 +420,11 @@ class MavNetwork:
         if url in self.endpoints:
             return url
         loop = asyncio.get_running_loop()
+        if not url.listen:  # a host that does not resolve would swallow every datagram
+            try:
+                await loop.getaddrinfo(url.host, url.port, type=socket.SOCK_DGRAM)
+            except OSError as exc:
+                raise _resolve_error(url, exc) from None
         try:
             if url.listen:
                 _, endpoint = await loop.create_datagram_endpoint(
@@ -393,7 +435,7 @@ class MavNetwork:
                     lambda: _Endpoint(self, url), local_addr=("0.0.0.0", 0)
                 )
         except OSError as exc:
-            raise LinkError(f"{url}: cannot open the UDP socket ({exc.strerror or exc})") from None
+            raise _socket_error(url, exc) from None
         self.endpoints[url] = endpoint
         if self._heartbeat_task is None:
             self._heartbeat_task = asyncio.create_task(self._heartbeats(), name="gcs-heartbeat")

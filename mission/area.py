@@ -28,7 +28,7 @@ from shapely.geometry.polygon import orient
 from shapely.ops import nearest_points
 
 from mission.errors import AreaError
-from mission.geo import LocalFrame
+from mission.geo import LocalFrame, straddles_antimeridian
 from mission.recipes import Fleet
 
 __all__ = [
@@ -352,6 +352,15 @@ def _check_ring_coords(pts: np.ndarray, loc: _RingLoc, source: str, role: str) -
             f"{source}: {role} position {loc.point(i)} = [{_fmt_num(lon[i])}, {_fmt_num(lat[i])}]"
             " is outside lon ±180 / lat ±90; GeoJSON positions are [lon, lat] in WGS84 degrees"
         )
+    jumps = np.abs(np.diff(lon)) > 180  # an edge the short way round crosses ±180°
+    if jumps.any():
+        i = int(np.argmax(jumps))
+        raise AreaError(
+            f"{source}: {role} ring {loc} crosses the antimeridian (longitude ±180°) between "
+            f"{loc.point(i)} (lon {_fmt_num(lon[i])}) and {loc.point(i + 1)} "
+            f"(lon {_fmt_num(lon[i + 1])}); split it there into two polygons, one each side, "
+            "as GeoJSON (RFC 7946 §3.1.9) asks"
+        )
     distinct = len(np.unique(pts, axis=0))
     if distinct < 3:
         raise AreaError(
@@ -530,6 +539,15 @@ def _check_not_swapped(
 # --------------------------------------------------------------------------- building
 
 
+def _to_en(frame: LocalFrame, geom_lonlat: MultiPolygon) -> BaseGeometry:
+    """Polygons in lon/lat → the local frame (metres); parts split at the antimeridian, as
+    GeoJSON asks, are joined again along it (in lon/lat they lie 360° apart)."""
+    geom_en = frame.geometry_to_en(geom_lonlat)
+    if straddles_antimeridian(geom_lonlat):
+        geom_en = shapely.union_all(_polygons_of(geom_en), grid_size=None)
+    return geom_en
+
+
 def build_area(
     area_lonlat: Polygon | MultiPolygon,
     no_fly_lonlat: Polygon | MultiPolygon | None = None,
@@ -564,11 +582,9 @@ def build_area(
             _check_not_swapped(no_fly_ll, ref, nf_source, "no-fly zone")
 
     frame = LocalFrame.around(area_ll)
-    boundary_en = _clean(frame.geometry_to_en(area_ll))
+    boundary_en = _clean(_to_en(frame, area_ll))
     no_fly_en = (
-        _as_multi(_clean(frame.geometry_to_en(no_fly_ll)))
-        if not no_fly_ll.is_empty
-        else (MultiPolygon())
+        _as_multi(_clean(_to_en(frame, no_fly_ll))) if not no_fly_ll.is_empty else MultiPolygon()
     )
     scan = boundary_en.difference(no_fly_en) if not no_fly_en.is_empty else boundary_en
     scan_en = _clean(scan, min_part_area=MIN_SCAN_AREA_M2, min_part_width=MIN_PART_WIDTH_M)

@@ -42,6 +42,19 @@ def _transformer(origin_lon_deg: float, origin_lat_deg: float) -> Transformer:
     return Transformer.from_pipeline(pipeline)
 
 
+def straddles_antimeridian(geom_lonlat: BaseGeometry) -> bool:
+    """True when the geometry (WGS84 lon/lat degrees) has parts on both sides of ±180°
+    longitude and lies nearer to it than to 0°: its lon/lat bounds span more than 180°."""
+    if geom_lonlat.is_empty:
+        return False
+    min_lon, _, max_lon, _ = geom_lonlat.bounds
+    if max_lon - min_lon <= 180.0:
+        return False
+    lon = shapely.get_coordinates(geom_lonlat)[:, 0]
+    east = np.where(lon < 0.0, lon + 360.0, lon)
+    return float(east.max() - east.min()) < max_lon - min_lon
+
+
 @dataclass(frozen=True)
 class LocalFrame:
     """Local metric frame: east/north metres (ENU, x=east, y=north) around a WGS84 origin.
@@ -64,11 +77,20 @@ class LocalFrame:
 
     @classmethod
     def around(cls, geom_lonlat: BaseGeometry) -> LocalFrame:
-        """The frame whose origin is the centre of the geometry's lon/lat bounds (degrees)."""
+        """The frame whose origin is the centre of the geometry's lon/lat bounds (degrees).
+
+        Parts either side of the antimeridian (split there, as GeoJSON asks) are centred
+        across it, not on the far side of the globe."""
         if geom_lonlat.is_empty:
             raise ValueError("cannot centre a LocalFrame on an empty geometry")
         min_lon, min_lat, max_lon, max_lat = geom_lonlat.bounds
-        return cls((min_lon + max_lon) / 2.0, (min_lat + max_lat) / 2.0)
+        lat0 = (min_lat + max_lat) / 2.0
+        if straddles_antimeridian(geom_lonlat):
+            lon = shapely.get_coordinates(geom_lonlat)[:, 0]
+            east = np.where(lon < 0.0, lon + 360.0, lon)  # 0..360: continuous across ±180°
+            lon0 = (float(east.min()) + float(east.max())) / 2.0
+            return cls(lon0 - 360.0 if lon0 > 180.0 else lon0, lat0)
+        return cls((min_lon + max_lon) / 2.0, lat0)
 
     @property
     def _tf(self) -> Transformer:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import socket
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -221,6 +222,14 @@ BAD_INPUTS: dict[str, Case] = {
         no_fly=polygon(AROUND_HOME),
         words=("home", "inside a no-fly zone"),
     ),
+    "ring across the antimeridian": Case(
+        area=polygon([[179.99, -16.5], [-179.99, -16.5], [-179.99, -16.49], [179.99, -16.5]]),
+        words=("crosses the antimeridian", "coordinates[0][0]", "split it there"),
+    ),
+    "absurd vehicle speed": Case(
+        fleet=fleet_with("{min: 6, max: 12, default: 10}", "{min: 6, max: 1200, default: 10}"),
+        words=("recipes.wide.speed_mps.max = 1200",),
+    ),
 }
 
 
@@ -230,6 +239,35 @@ def test_bad_input_gives_one_line_error_and_exit_2(name: str, corpus: Corpus) ->
     proc = run_cli(*corpus.args(case))
     assert_one_line_error(proc, *case.words)
     assert not (corpus.root / "out").exists()  # nothing is written for a rejected input
+
+
+# ------------------------------------------------------------------ mission fly: connections
+def _fly_args(corpus: Corpus, first: str, second: str) -> list[str | Path]:
+    fleet = FLEET.replace('"udpin://0.0.0.0:14541"', f'"{first}"').replace(
+        '"udpin://0.0.0.0:14542"', f'"{second}"'
+    )
+    args = corpus.args(Case(fleet=fleet))
+    args[1] = "fly"
+    return args
+
+
+def test_fly_with_a_port_already_in_use_is_one_line_before_planning(corpus: Corpus) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("127.0.0.1", 0))
+        port = holder.getsockname()[1]
+        args = _fly_args(corpus, f"udpin://127.0.0.1:{port}", "udpout://127.0.0.1:9")
+        line = assert_one_line_error(run_cli(*args), "vehicle uav1", f"127.0.0.1:{port}")
+    assert "Address already in use" in line and "another port" in line
+    assert not (corpus.root / "out").exists()  # failed before the planning
+
+
+def test_fly_with_a_host_that_does_not_resolve_is_one_line_before_planning(
+    corpus: Corpus,
+) -> None:
+    args = _fly_args(corpus, "udpout://127.0.0.1:9", "udpout://no-such-host.invalid:14550")
+    line = assert_one_line_error(run_cli(*args), "vehicle uav2", "cannot resolve host")
+    assert "no-such-host.invalid" in line
+    assert not (corpus.root / "out").exists()
 
 
 # ------------------------------------------------------------------------ file problems

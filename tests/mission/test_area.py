@@ -6,6 +6,7 @@ import json
 import pickle
 from typing import Any
 
+import pyproj
 import pytest
 import shapely
 from hypothesis import given, settings
@@ -242,6 +243,30 @@ def test_zero_area_ring() -> None:
     assert "no area" in msg and "collinear" in msg
     msg = error_of(json.dumps(polygon(SQ, collinear)))
     assert "hole 1" in msg and "no area" in msg
+
+
+def test_ring_across_the_antimeridian_is_asked_to_be_split() -> None:
+    # 179.996 E to 179.996 W the short way (900 m), but as one ring it is ambiguous: GeoJSON
+    # (RFC 7946 §3.1.9) reads it as going round the globe the long way
+    ring = [[179.996, -16.5], [-179.996, -16.5], [-179.996, -16.495], [179.996, -16.495],
+            [179.996, -16.5]]  # fmt: skip
+    msg = error_of(json.dumps(polygon(ring)))
+    assert "crosses the antimeridian" in msg and "coordinates[0][0]" in msg
+    assert "split it there into two polygons" in msg
+
+
+def test_area_split_at_the_antimeridian_is_one_area_across_it() -> None:
+    west = Polygon([(179.996, -16.5), (180, -16.5), (180, -16.495), (179.996, -16.495)])
+    east = Polygon([(-180, -16.5), (-179.996, -16.5), (-179.996, -16.495), (-180, -16.495)])
+    area = build_area(MultiPolygon([west, east]), reference_lonlat=(179.999, -16.497))
+    assert abs(abs(area.frame.origin_lon_deg) - 180.0) < 0.01  # not on the far side (0°)
+    # one 855 m × 553 m rectangle, the seam fused (a geodesic check of the projection)
+    assert area.scan_en.geom_type == "Polygon", area.scan_en
+    geod = pyproj.Geod(ellps="WGS84")
+    expected = sum(abs(geod.geometry_area_perimeter(p)[0]) for p in (west, east))
+    assert area.scan_en.area == pytest.approx(expected, rel=1e-3)
+    min_e, _, max_e, _ = area.scan_en.bounds
+    assert max_e - min_e == pytest.approx(855.0, abs=5.0)
 
 
 def test_self_intersecting_ring_names_point_and_ring() -> None:
