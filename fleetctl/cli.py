@@ -331,6 +331,14 @@ def mission_fly(
         float,
         typer.Option("--sim-loss", help="With --sim: packet loss on every link, both ways (0..1)."),
     ] = 0.0,
+    sim_link: Annotated[
+        str | None,
+        typer.Option(
+            "--sim-link",
+            help="With --sim: every link's radio, e.g. loss=0.3,latency=0.2,jitter=0.02,"
+            "dup=0.05,reorder=0.05 (shares; seconds of wall time, each way).",
+        ),
+    ] = None,
     chemistry: Annotated[
         bool,
         typer.Option(
@@ -391,6 +399,14 @@ def mission_fly(
         _fail(f"--sim-loss {sim_loss}: must be in [0, 1)")
     if sim_loss and not sim:
         _fail("--sim-loss needs --sim: it sets the simulated links' packet loss")
+    if sim_link is not None and not sim:
+        _fail("--sim-link needs --sim: it sets the simulated links' radio")
+    from fleetctl.sim_link import LinkSpecError, parse_sim_link
+
+    try:
+        link_settings = parse_sim_link(sim_link or "", loss=sim_loss)
+    except LinkSpecError as exc:
+        _fail(str(exc))
     from fleetctl.corrections import ChemistryConfig, ChemistryConfigError
 
     try:
@@ -522,7 +538,7 @@ def mission_fly(
             if_arm_refused=if_arm_refused.value,
             replan=replan,
             geofence=geofence,
-            sim_flags=("--loss", str(sim_loss)) if sim_loss else (),
+            sim_flags=link_settings.flags(),
             signing_key=signing["key"],
             chemistry=chem if chemistry else None,
             sim_faults=faults,

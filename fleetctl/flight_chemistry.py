@@ -6,6 +6,8 @@ times faster in wall time under ``--sim``). Each tick it reads every vehicle's t
 ``fleetctl.corrections`` who needs a correction — a predicted loss of separation in the same
 altitude layer, or a vehicle out of the swarm's communication range — and for every vehicle
 being corrected sends one velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, velocity only).
+A correction starts only over a good link (under ``CORRECTION_MAX_LOSS`` lost, a round trip
+under ``CORRECTION_MAX_RTT_S``): over a worse one the vehicle flies its mission by itself.
 
 A correction, per vehicle:
 
@@ -76,6 +78,8 @@ _MAX_WALL_HZ = 200.0  # the loop's wall rate at most (a simulator's speedup mult
 _RESUME_WALL_S = 0.5  # wall seconds the resume is given at least before the bound
 _IMMINENT_S = 3.0  # vehicle seconds to the closest approach that make it imminent
 _CHEM_TAU_S = 1.0  # the chemistry's acceleration is applied over this response time
+CORRECTION_MAX_LOSS = 0.2  # a link losing more than this share is not used for corrections
+CORRECTION_MAX_RTT_S = 0.5  # nor one whose round trip (wall s) is longer
 
 
 def _spawn(coro: Any, name: str) -> asyncio.Task:
@@ -270,6 +274,7 @@ class ChemistryPilot:
         # stopped; it is sent back to its mission then. index -> (seq, wall time given up)
         self._abandoned: dict[int, tuple[int, float]] = {}
         self.held: set[int] = set()  # vehicles whose mission is being replaced: not corrected
+        self._bad_link_noted: set[int] = set()
 
     # ------------------------------------------------------------------------- re-plans
     def hand_over(self, vid: str) -> None:
@@ -379,7 +384,11 @@ class ChemistryPilot:
         managed[list(self.active)] = True
         held = np.zeros(n, dtype=bool)
         held[list(self.held)] = True
-        correctable = valid & ~held & ((in_mission & on_waypoint) | managed)
+        # a correction starts only over a good link: in guided mode the vehicle depends on the
+        # stream of setpoints and on the commands that end it, where in its mission it flies on
+        # by itself (a degraded link left vehicles holding, their mission abandoned)
+        link_ok = np.array([self._link_ok(i) for i in range(n)], dtype=bool)
+        correctable = valid & ~held & ((in_mission & on_waypoint & link_ok) | managed)
         return {
             "pos": pos,
             "vel": vel,
@@ -390,6 +399,21 @@ class ChemistryPilot:
             "seq": seq,
             "vt": vt,
         }
+
+    def _link_ok(self, i: int) -> bool:
+        """The vehicle's link is good enough for velocity control: under
+        ``CORRECTION_MAX_LOSS`` lost and a round trip under ``CORRECTION_MAX_RTT_S``. The first
+        refusal is noted in the vehicle's events."""
+        link = self.vehicles[i].link
+        loss, rtt = link.loss_fraction(), link.rtt_s
+        ok = loss < CORRECTION_MAX_LOSS and (rtt is None or rtt < CORRECTION_MAX_RTT_S)
+        if not ok and i not in self._bad_link_noted:
+            self._bad_link_noted.add(i)
+            self.records[self.ids[i]].event(
+                f"chemistry: no corrections over this link (loss {loss:.0%}, round trip "
+                f"{(rtt or 0.0) * 1000:.0f} ms): it flies its mission"
+            )
+        return ok
 
     def tick(self) -> None:
         """One step: detect, start, steer, end corrections (never awaits)."""

@@ -32,6 +32,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import errno
+import math
 import socket
 import struct
 import time
@@ -141,6 +142,23 @@ def check_connection(text: str) -> ConnectionUrl:
         except OSError as exc:
             raise _socket_error(url, exc) from None
     return url
+
+
+MAX_RETRIES = 15  # retries of one request on the lossiest link
+MISS_ODDS = 1e-4  # the chance of a request going unanswered that the retries aim for
+
+
+def retries_for_loss(base: int, loss: float) -> int:
+    """Retries of a request (a command, a parameter) on a link losing ``loss`` (0..1) of its
+    packets each way: a round trip fails with 1 - (1 - loss)², so enough tries that all of
+    them fail less often than ``MISS_ODDS``; at least ``base``, at most ``MAX_RETRIES``
+    (10 % loss: 5, 30 %: 13). Four tries on a 10 % link leave one command in 770 unanswered:
+    a few in a flight of five vehicles."""
+    fail = 1.0 - (1.0 - min(max(loss, 0.0), 0.95)) ** 2
+    if fail <= 0.0:
+        return base
+    tries = math.ceil(math.log(MISS_ODDS) / math.log(fail))
+    return min(max(tries - 1, base), max(MAX_RETRIES, base))
 
 
 class _Endpoint(asyncio.DatagramProtocol):
@@ -269,6 +287,11 @@ class VehicleLink:
         now = time.monotonic()
         return sum(1 for t in self.sources.values() if now - t <= window_s)
 
+    def retries(self, base: int) -> int:
+        """Retries for a request on this link: ``base``, more once it is measured lossy
+        (``retries_for_loss``)."""
+        return retries_for_loss(base, self.loss_fraction())
+
     def loss_fraction(self) -> float:
         """Share of this vehicle's packets lost on the way in (from sequence gaps)."""
         total = self.received + self.lost
@@ -368,11 +391,12 @@ class VehicleLink:
         comp = msg.get_srcComponent()
         seq = msg.get_seq()
         last = self._last_seq.get(comp)
-        if last is not None:
-            gap = (seq - last - 1) % 256
-            if gap < 128:  # larger "gaps" are reordering or a restarted sender
-                self.lost += gap
-        self._last_seq[comp] = seq
+        gap = 0 if last is None else (seq - last - 1) % 256
+        if gap < 128:  # ahead: what it skipped is lost (for now)
+            self.lost += gap
+            self._last_seq[comp] = seq
+        elif gap != 255 and self.lost > 0:  # behind: one overtaken (at 10x telemetry, by
+            self.lost -= 1  # dozens), counted lost when they did; 255: a duplicate
         msg_type = msg.get_type()
         if msg_type == "HEARTBEAT" and comp == self.compid:
             self.heartbeat = msg

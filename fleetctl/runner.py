@@ -313,10 +313,12 @@ async def upload_fence(vehicle: Vehicle, items: list[MissionItem]) -> int:
     return result.retransmissions
 
 
-async def _arm(vehicle: Vehicle, record: VehicleFlight) -> str | None:
-    """Phase 2 for one vehicle: hold mode and armed; None, or the reason it refused."""
+async def _arm(vehicle: Vehicle, record: VehicleFlight, hold_first: bool = True) -> str | None:
+    """Phase 2 for one vehicle: hold mode (unless not ``hold_first``) and armed; None, or
+    the reason it refused."""
     try:
-        await vehicle.set_mode(HOLD)
+        if hold_first:
+            await vehicle.set_mode(HOLD)
         await vehicle.arm()
         await vehicle.wait_until(lambda s: s.armed, 10.0, "armed")
     except CommandDenied as exc:
@@ -342,11 +344,19 @@ async def _fly_armed(
         if not state.armed:
             # both stacks disarm a vehicle that does not take off within seconds of arming
             # (PX4 COM_DISARM_PRFLT, ArduPilot DISARM_DELAY: 10 s of vehicle time, 0.5 s of
-            # wall time at 20x), e.g. while the others were still arming: arm it again
-            reason = await _arm(vehicle, record)
+            # wall time at 20x), e.g. while the others were still arming: arm it again. PX4
+            # is put in its mission mode first: armed there it takes off at once, leaving no
+            # time to disarm in (a slow, lossy link took longer than that to start it)
+            in_mission_first = vehicle.autopilot.takes_off_when_armed_in_mission
+            if in_mission_first:
+                await vehicle.start_mission()
+            reason = await _arm(vehicle, record, hold_first=not in_mission_first)
             if reason is not None:
                 raise FlightError(f"{record.vehicle_id}: refused to arm again: {reason}")
-        await vehicle.start_mission()
+            if not in_mission_first:
+                await vehicle.start_mission()
+        else:
+            await vehicle.start_mission()
         await vehicle.wait_until(lambda s: s.in_air or not s.armed, 30.0, "the takeoff")
         if state.in_air:
             break

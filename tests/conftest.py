@@ -26,7 +26,6 @@ HEAVY_FILES = frozenset(
         "test_fly_operator.py",
         "test_fly_chemistry.py",
         "test_sim_faults.py",
-        "test_robustness.py",
         "test_optimize_cli.py",
     }
 )
@@ -39,6 +38,7 @@ SHORT_SECOND_FILE = "test_geo.py"
 
 # the other files that take longest (20 to 90 s each in a local run), longest first
 LONG_FILES = (
+    "test_fly_lossy.py",
     "test_protocol.py",
     "test_plan_properties.py",
     "test_faults_cli.py",
@@ -50,12 +50,20 @@ LONG_FILES = (
     "test_preflight.py",
     "test_client_mission.py",
     "test_mission_swap.py",
+    "test_robustness.py",
 )
 
 
-# single tests that measure the simulator's pace against the wall clock: next to a fleet flight
-# the simulator is starved and its clock falls behind, so they run in the heavy group too
-HEAVY_TESTS = frozenset({"test_time_follows_speedup"})
+# single tests that load the machine as hard (the fuzzer's flight, a simulator overloaded on
+# purpose), or that measure the simulator's pace against the wall clock (next to a fleet flight
+# the simulator is starved and its clock falls behind): they run in the heavy group too
+HEAVY_TESTS = frozenset(
+    {
+        "test_time_follows_speedup",
+        "test_fuzz_then_fly",
+        "test_overloaded_the_clock_slips_and_commands_are_answered_at_once",
+    }
+)
 
 
 def pytest_collection_modifyitems(config, items) -> None:  # type: ignore[no-untyped-def]

@@ -60,6 +60,9 @@ class Autopilot(ABC):
     # wall seconds a velocity setpoint lasts on board without a new one (then the vehicle stops
     # or fails over); the stream must be much faster than this
     setpoint_timeout_s: ClassVar[float] = 1.0
+    # armed in its mission mode, the vehicle takes off and flies the mission at once (PX4);
+    # ArduPilot waits for MISSION_START
+    takes_off_when_armed_in_mission: ClassVar[bool] = False
 
     def send_velocity(
         self, link: VehicleLink, vel_ned_mps: tuple[float, float, float], time_boot_ms: int

@@ -38,6 +38,7 @@ class Px4(Autopilot):
     # COM_OF_LOSS_T (default 1 s) it fails over to Hold
     setpoints_before_guided = 3
     setpoint_timeout_s = 1.0
+    takes_off_when_armed_in_mission = True
     # PX4's default UDP streams already carry most of these; ask for what fleetctl relies on
     streams_hz: ClassVar[dict[int, float]] = {
         mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,

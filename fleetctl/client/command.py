@@ -2,7 +2,8 @@
 
 Each command is sent, then retransmitted after ``ack_timeout_s`` (at least three measured round
 trips: ``VehicleLink.answer_timeout``) without a COMMAND_ACK, up to
-``retries`` times (COMMAND_LONG's ``confirmation`` counts the resends). IN_PROGRESS stops the
+``retries`` times, more on a link measured lossy (``VehicleLink.retries``; COMMAND_LONG's
+``confirmation`` counts the resends). IN_PROGRESS stops the
 resends and waits up to ``in_progress_timeout_s`` for the final result. ACCEPTED returns; any
 other result raises ``CommandDenied`` carrying the MAV_RESULT and the STATUSTEXT the autopilot
 sent around it ("Arm: Need Position Estimate", "Arming denied: ..."), which is what the
@@ -131,7 +132,8 @@ class CommandClient:
         def is_ack(msg: Any) -> bool:
             return msg.command == command
 
-        for attempt in range(policy.retries + 1):
+        retries = link.retries(policy.retries)
+        for attempt in range(retries + 1):
             if attempt:
                 self.retransmissions += 1
             link.send(build(attempt))
@@ -165,5 +167,5 @@ class CommandClient:
             link.sysid,
             command,
             f"vehicle {link.sysid}: {command_name(command)} not acknowledged "
-            f"({policy.retries + 1} tries, {policy.ack_timeout_s:g} s each)",
+            f"({retries + 1} tries, {policy.ack_timeout_s:g} s each)",
         )

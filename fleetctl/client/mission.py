@@ -4,7 +4,8 @@ and rally plans over a lossy link, on PX4 and ArduPilot.
 Upload (``upload``). The vehicle is the server and pulls the items; fleetctl only answers:
 
 1. ``MISSION_COUNT(count, mission_type)``. Re-sent after ``count_timeout_s`` (1.5 s) of silence,
-   ``count_retries`` (5) times in a row, while the vehicle has not started pulling, and again
+   ``count_retries`` (5, more on a link measured lossy: ``VehicleLink.retries``) times in a row,
+   while the vehicle has not started pulling, and again
    when the last item was served but no ``MISSION_ACK`` came (a lost final ACK: the re-sent
    COUNT restarts the transfer, which both stacks allow from the same ground station).
 2. Every ``MISSION_REQUEST_INT`` (PX4) *and* legacy ``MISSION_REQUEST`` (ArduPilot pulls with
@@ -523,6 +524,7 @@ async def upload(
     started = False  # the vehicle asked for seq 0 since our latest COUNT
     round_done = False  # the last item went out since our latest COUNT: waiting for the ACK
     count_in_row = 0  # COUNTs sent since the vehicle last asked for an item
+    count_retries = link.retries(policy.count_retries)
     last_event = start  # last COUNT sent or mission message of ours received
 
     def send_count() -> None:
@@ -538,7 +540,7 @@ async def upload(
         while True:
             # before the vehicle pulls, and after the last item without an ACK: re-send COUNT;
             # mid-transfer the vehicle re-requests by itself, so only wait
-            resend = (not started or round_done) and count_in_row <= policy.count_retries
+            resend = (not started or round_done) and count_in_row <= count_retries
             timeout_s = link.answer_timeout(
                 policy.count_timeout_s if resend else policy.idle_timeout_s
             )
@@ -607,7 +609,8 @@ async def upload(
 async def _request_count(
     box: _Inbox, link: VehicleLink, mission_type: int, policy: TransferPolicy
 ) -> int:
-    for _attempt in range(policy.count_retries + 1):
+    retries = link.retries(policy.count_retries)
+    for _attempt in range(retries + 1):
         link.send(link.mav.mission_request_list_encode(link.sysid, link.compid, mission_type))
         deadline = time.monotonic() + link.answer_timeout(policy.count_timeout_s)
         while (left := deadline - time.monotonic()) > 0:
@@ -625,14 +628,15 @@ async def _request_count(
         mission_type,
         None,
         policy,
-        f"no MISSION_COUNT after {policy.count_retries + 1} MISSION_REQUEST_LIST",
+        f"no MISSION_COUNT after {retries + 1} MISSION_REQUEST_LIST",
     )
 
 
 async def _request_item(
     box: _Inbox, link: VehicleLink, mission_type: int, seq: int, policy: TransferPolicy
 ) -> WireItem:
-    for _attempt in range(policy.item_retries + 1):
+    retries = link.retries(policy.item_retries)
+    for _attempt in range(retries + 1):
         link.send(link.mav.mission_request_int_encode(link.sysid, link.compid, seq, mission_type))
         deadline = time.monotonic() + link.answer_timeout(policy.item_timeout_s)
         while (left := deadline - time.monotonic()) > 0:
@@ -652,7 +656,7 @@ async def _request_item(
         mission_type,
         None,
         policy,
-        f"no item {seq} after {policy.item_retries + 1} MISSION_REQUEST_INT",
+        f"no item {seq} after {retries + 1} MISSION_REQUEST_INT",
     )
 
 
@@ -700,8 +704,9 @@ async def clear(
     """
     policy = policy or TransferPolicy()
     _require_link(link)
+    retries = link.retries(policy.count_retries)
     with _inbox(link) as box:
-        for _attempt in range(policy.count_retries + 1):
+        for _attempt in range(retries + 1):
             link.send(link.mav.mission_clear_all_encode(link.sysid, link.compid, mission_type))
             deadline = time.monotonic() + link.answer_timeout(policy.count_timeout_s)
             while (left := deadline - time.monotonic()) > 0:
@@ -720,7 +725,7 @@ async def clear(
             mission_type,
             None,
             policy,
-            f"no MISSION_ACK after {policy.count_retries + 1} MISSION_CLEAR_ALL",
+            f"no MISSION_ACK after {retries + 1} MISSION_CLEAR_ALL",
         )
 
 

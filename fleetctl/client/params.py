@@ -62,7 +62,8 @@ class ParamsClient:
         return struct.unpack("<f", struct.pack("<i", int(value)))[0]
 
     async def _exchange(self, name: str, send: Any) -> Any:
-        for attempt in range(self.policy.retries + 1):
+        retries = self.link.retries(self.policy.retries)
+        for attempt in range(retries + 1):
             if attempt:
                 self.retransmissions += 1
             send()
@@ -76,7 +77,7 @@ class ParamsClient:
                 continue
         raise ParamError(
             f"vehicle {self.link.sysid}: parameter {name} not answered "
-            f"({self.policy.retries + 1} tries); is it a parameter of this autopilot?"
+            f"({retries + 1} tries); is it a parameter of this autopilot?"
         )
 
     async def get(self, name: str) -> float:

@@ -34,3 +34,16 @@ async def test_command_ack_wait_stretches_to_measured_round_trips() -> None:
         assert await client.long(mav.MAV_CMD_DO_SET_MODE, 1, 4) == mav.MAV_RESULT_ACCEPTED
         assert client.sent == sent + 1
         late.cancel()
+
+
+def test_retries_grow_with_the_measured_loss_so_few_commands_go_unanswered() -> None:
+    from fleetctl.link import MAX_RETRIES, MISS_ODDS, retries_for_loss
+
+    assert retries_for_loss(3, 0.0) == retries_for_loss(3, 0.02) == 3
+    for loss in (0.1, 0.2, 0.3):
+        tries = retries_for_loss(3, loss) + 1
+        round_trip_fails = 1 - (1 - loss) ** 2
+        assert round_trip_fails**tries <= MISS_ODDS  # all tries lost: rare
+        assert round_trip_fails ** (tries - 1) > MISS_ODDS  # and no more tries than that
+    assert retries_for_loss(3, 0.9) == MAX_RETRIES
+    assert retries_for_loss(20, 0.3) == 20  # a caller's own larger count stays

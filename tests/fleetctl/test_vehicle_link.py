@@ -110,16 +110,18 @@ def test_arm_refusal_carries_the_autopilots_reason(autopilot: str, result: int, 
     assert str(denial).startswith("vehicle 1: COMPONENT_ARM_DISARM")
 
 
-def test_lossy_link_counts_loss_and_retransmits() -> None:
-    proc, port = _fake("--autopilot", "px4", "--loss", "0.2", "--seed", "3")
+def _over_impaired_link(
+    flags: tuple[str, ...], requests: int, policy: CommandPolicy | None = None
+) -> Vehicle:
+    """A PX4 fake with link ``flags``: prepared, ``requests`` REQUEST_MESSAGE commands sent,
+    then 2 s more of telemetry; the vehicle (its link's counters) after."""
+    proc, port = _fake("--autopilot", "px4", *flags)
 
     async def run() -> Vehicle:
-        network, (vehicle,) = await _connect(
-            port, {1}, policy=CommandPolicy(ack_timeout_s=0.3, retries=8)
-        )
+        network, (vehicle,) = await _connect(port, {1}, policy=policy)
         try:
             await vehicle.prepare()
-            for _ in range(12):
+            for _ in range(requests):
                 await vehicle.commands.long(
                     mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
                 )
@@ -129,11 +131,24 @@ def test_lossy_link_counts_loss_and_retransmits() -> None:
             await network.close()
 
     try:
-        vehicle = asyncio.run(asyncio.wait_for(run(), 90))
+        return asyncio.run(asyncio.wait_for(run(), 90))
     finally:
         proc.stop()
+
+
+def test_lossy_link_counts_loss_and_retransmits() -> None:
+    policy = CommandPolicy(ack_timeout_s=0.3, retries=8)
+    vehicle = _over_impaired_link(("--loss", "0.2", "--seed", "3"), 12, policy)
     assert 0.1 < vehicle.link.loss_fraction() < 0.3
     assert vehicle.retransmissions > 0
+
+
+def test_reordered_and_duplicated_packets_are_not_counted_lost() -> None:
+    """10 % lost, 20 % reordered and 10 % duplicated: the link measures 10 %, not the 37 % that
+    counting every overtaken packet as lost (twice) gave; the retries follow that figure."""
+    flags = ("--loss", "0.1", "--reorder", "0.2", "--duplicate", "0.1", "--seed", "5")
+    vehicle = _over_impaired_link(flags, 1)
+    assert 0.06 < vehicle.link.loss_fraction() < 0.14, vehicle.link.loss_fraction()
 
 
 def test_udpout_reaches_a_listening_vehicle() -> None:
