@@ -68,6 +68,22 @@ TIMESYNC_REPLY_TIMEOUT_S = 5.0  # a TIMESYNC reply later than this is not counte
 RTT_SMOOTHING = 0.25  # weight of a new round-trip sample in the moving average
 RTT_TIMEOUT_FACTOR = 3.0
 """A wait for an answer lasts at least this many measured round trips (TIMESYNC)."""
+_NEW, _LATE, _DUPLICATE = "new", "late", "duplicate"
+REORDER_WINDOW_S = 2.0
+"""A frame behind the newest is late (or a duplicate) only this soon (wall s) after the number
+was skipped (or received): later, the sender restarted (a reboot)."""
+STREAMED = frozenset(
+    {
+        "HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "GPS_RAW_INT", "GLOBAL_POSITION_INT",
+        "LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD", "BATTERY_STATUS", "HOME_POSITION",
+        "MISSION_CURRENT", "SYSTEM_TIME",
+    }
+)  # fmt: skip
+"""Periodic telemetry: a sample overtaken by a newer one is stale and dropped (a late
+HEARTBEAT from before the arming read as disarmed again)."""
+IDEMPOTENT_ROUND_TRIPS = 1.5
+"""The same for a request that does no harm when answered twice: over a slow, lossy radio a
+mission download at three round trips per lost request took 3 s an item."""
 _ANY = "*"
 _RECEIVE_BUFFER_BYTES = 4 << 20
 
@@ -247,6 +263,7 @@ class VehicleLink:
         self.first_heard_wall: float | None = None
         self.received = 0
         self.lost = 0
+        self.duplicates = 0  # packets received twice (a radio's retransmission, a loop)
         self.sent = 0
         self.sources: dict[tuple[str, int], float] = {}  # address -> last heard (wall s)
         self.handler_errors = 0
@@ -256,6 +273,9 @@ class VehicleLink:
         self.rtt_s: float | None = None  # smoothed TIMESYNC round trip (wall s), None: unmeasured
         self.rtt_samples = 0
         self._last_seq: dict[int, int] = {}
+        # per component: sequence numbers skipped, and received (the newest 128), with when
+        self._missing: dict[int, dict[int, float]] = {}
+        self._seen: dict[int, dict[int, float]] = {}
         self._timesync_ts1 = 0  # ts1 (ns) of the newest reply counted
         self._handlers: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
 
@@ -265,14 +285,16 @@ class VehicleLink:
         """MAV_AUTOPILOT from the last HEARTBEAT (None before one arrived)."""
         return None if self.heartbeat is None else self.heartbeat.autopilot
 
-    def answer_timeout(self, timeout_s: float) -> float:
+    def answer_timeout(self, timeout_s: float, round_trips: float = RTT_TIMEOUT_FACTOR) -> float:
         """``timeout_s`` (wall s), longer on a link whose measured round trip needs it: a slow
         radio, or a vehicle (or this process) lagging behind its queue, answers after the
         protocol's nominal timeout, and resending at that pace only adds traffic until the
-        retries run out. At least ``RTT_TIMEOUT_FACTOR`` measured round trips (TIMESYNC)."""
+        retries run out. At least ``round_trips`` measured round trips (TIMESYNC): by default
+        ``RTT_TIMEOUT_FACTOR``; a request that does no harm twice (a mission item asked for
+        again) may use ``IDEMPOTENT_ROUND_TRIPS``."""
         if self.rtt_s is None:
             return timeout_s
-        return max(timeout_s, RTT_TIMEOUT_FACTOR * self.rtt_s)
+        return max(timeout_s, round_trips * self.rtt_s)
 
     def connected(self, now: float | None = None) -> bool:
         """Heard from within ``HEARTBEAT_TIMEOUT_S`` (any message counts, as libmav does)."""
@@ -294,8 +316,8 @@ class VehicleLink:
 
     def loss_fraction(self) -> float:
         """Share of this vehicle's packets lost on the way in (from sequence gaps)."""
-        total = self.received + self.lost
-        return self.lost / total if total else 0.0
+        total = self.received - self.duplicates + self.lost
+        return self.lost / total if total > 0 else 0.0
 
     # ---------------------------------------------------------------------------- traffic
     def send(self, msg: Any) -> bool:
@@ -379,6 +401,39 @@ class VehicleLink:
             self.rtt_s += RTT_SMOOTHING * (sample - self.rtt_s)
         self.rtt_samples += 1
 
+    def _sequence(self, comp: int, seq: int, now: float) -> str:
+        """Where a frame's sequence number falls for its component: ``_NEW`` (ahead: what it
+        skipped is lost, unless it comes late), ``_LATE`` (one overtaken, within
+        ``REORDER_WINDOW_S``: at 10x telemetry by dozens; no longer lost), ``_DUPLICATE``
+        (received within that window). Anything else behind is a restarted sender: new."""
+        last = self._last_seq.get(comp)
+        missing = self._missing.setdefault(comp, {})
+        seen = self._seen.setdefault(comp, {})
+        gap = 0 if last is None else (seq - last - 1) % 256
+        if gap < 128:
+            self.lost += gap
+            for k in range(gap):
+                missing[(seq - 1 - k) % 256] = now
+            # half the sequence space behind now: never coming, and soon a new number
+            for k in range(gap + 1):
+                missing.pop((seq - 128 - k) % 256, None)
+                seen.pop((seq - 128 - k) % 256, None)
+            seen[seq] = now
+            self._last_seq[comp] = seq
+            return _NEW
+        if now - missing.get(seq, -math.inf) <= REORDER_WINDOW_S:
+            del missing[seq]
+            seen[seq] = now
+            self.lost -= 1
+            return _LATE
+        if now - seen.get(seq, -math.inf) <= REORDER_WINDOW_S:
+            return _DUPLICATE
+        missing.clear()
+        seen.clear()
+        seen[seq] = now
+        self._last_seq[comp] = seq
+        return _NEW
+
     def _receive(self, msg: Any, endpoint: _Endpoint, addr: tuple[str, int]) -> None:
         now = time.monotonic()
         self.endpoint = endpoint
@@ -388,16 +443,16 @@ class VehicleLink:
             self.first_heard_wall = now
         self.last_heard_wall = now
         self.received += 1
-        comp = msg.get_srcComponent()
-        seq = msg.get_seq()
-        last = self._last_seq.get(comp)
-        gap = 0 if last is None else (seq - last - 1) % 256
-        if gap < 128:  # ahead: what it skipped is lost (for now)
-            self.lost += gap
-            self._last_seq[comp] = seq
-        elif gap != 255 and self.lost > 0:  # behind: one overtaken (at 10x telemetry, by
-            self.lost -= 1  # dozens), counted lost when they did; 255: a duplicate
         msg_type = msg.get_type()
+        comp = msg.get_srcComponent()
+        order = self._sequence(comp, msg.get_seq(), now)
+        if order == _DUPLICATE:  # the same frame again (a radio's retry, a loop): done
+            self.duplicates += 1
+            self._log(msg)
+            return
+        if order == _LATE and msg_type in STREAMED:  # overtaken by a newer sample: stale
+            self._log(msg)
+            return
         if msg_type == "HEARTBEAT" and comp == self.compid:
             self.heartbeat = msg
             self.last_heartbeat_wall = now

@@ -325,7 +325,9 @@ async def _arm(vehicle: Vehicle, record: VehicleFlight, hold_first: bool = True)
         return exc.reason or str(exc)
     except (CommandError, LinkTimeout) as exc:
         return str(exc)
-    record.armed_at_s = vehicle.state.vehicle_time_s
+    # when it armed: armed in its mission mode a PX4 may be flying it before the ACK arrives
+    since = vehicle.state.armed_since_s
+    record.armed_at_s = since if since is not None else vehicle.state.vehicle_time_s
     record.battery_start_pct = vehicle.state.battery_remaining_pct
     record.event("armed")
     return None

@@ -58,7 +58,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from fleetctl.link import VehicleLink
+from fleetctl.link import IDEMPOTENT_ROUND_TRIPS, VehicleLink
 from fleetctl.mission_items import MissionItem
 
 __all__ = [
@@ -638,7 +638,9 @@ async def _request_item(
     retries = link.retries(policy.item_retries)
     for _attempt in range(retries + 1):
         link.send(link.mav.mission_request_int_encode(link.sysid, link.compid, seq, mission_type))
-        deadline = time.monotonic() + link.answer_timeout(policy.item_timeout_s)
+        deadline = time.monotonic() + link.answer_timeout(
+            policy.item_timeout_s, IDEMPOTENT_ROUND_TRIPS
+        )
         while (left := deadline - time.monotonic()) > 0:
             msg = await box.get(left)
             if msg is None or _mission_type_of(msg) != mission_type:

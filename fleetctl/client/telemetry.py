@@ -36,6 +36,9 @@ class VehicleState:
     vel_ned_mps: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     heading_deg: float = math.nan
     armed: bool = False
+    # vehicle seconds (time_boot_ms of the latest sample) when a HEARTBEAT first showed it
+    # armed, None while disarmed: when it armed, however late the ARM's ACK came
+    armed_since_s: float | None = None
     custom_mode: int | None = None
     mode: str = "?"
     mode_role: str | None = None
@@ -113,7 +116,12 @@ class TelemetryClient:
         if msg.get_srcComponent() != self.link.compid:
             return
         s = self.state
-        s.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        if armed and not s.armed:
+            s.armed_since_s = s.vehicle_time_s
+        elif not armed:
+            s.armed_since_s = None
+        s.armed = armed
         s.custom_mode = msg.custom_mode
         s.mode = self.autopilot.mode_name(msg.custom_mode)
         s.mode_role = self.autopilot.mode_role(msg.custom_mode)

@@ -1,9 +1,10 @@
 """``mission fly --sim --sim-link``: a mission over bad radios on every link (issue 7).
 
-30 % of the packets lost each way, 200 ms of latency, 5 % duplicated and 5 % reordered on all
-four links (the heterogeneous fleet without its scout): every request is retried often enough to get through (the retries follow each
-link's measured loss), the chemistry leaves the vehicles to their missions on links that bad,
-and the mission completes with >= 95 % coverage from telemetry and by ground truth. At 10x (the
+30 % of the packets lost each way, 200 ms of latency, 5 % duplicated and 5 % reordered on every
+link of the heterogeneous fleet without its scout (four vehicles): every request is retried
+often enough to get through (the retries follow each link's measured loss), stale telemetry
+is dropped, the chemistry leaves the vehicles to their missions on links that bad, and the
+mission completes with >= 95 % coverage from telemetry and by ground truth. At 10x (the
 latency is wall time: 2 s of vehicle time here); most of the wall time is the mission
 transfers, item by item over the bad links.
 """
@@ -23,8 +24,9 @@ LINK = "loss=0.3,latency=0.2,dup=0.05,reorder=0.05"
 
 @pytest.mark.slow
 def test_mission_completes_over_lossy_slow_duplicating_reordering_links(tmp_path: Path) -> None:
+    # without the narrow scout: its 16 items took longest to get through (the transfers,
+    # item by item over these links, take most of the wall time)
     area = _small_area(tmp_path / "area.geojson")
-    # without the narrow scout: its 16 items took longest to get through, item by item
     fleet = tmp_path / "fleet.yaml"
     fleet.write_text(
         "".join(line for line in FLEET.read_text().splitlines(True) if "id: uav1," not in line)

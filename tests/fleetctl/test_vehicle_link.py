@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import random
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from fleetctl.client.command import CommandDenied, CommandPolicy
-from fleetctl.link import LinkError, MavNetwork
+from fleetctl.link import LinkError, MavNetwork, VehicleLink
 from fleetctl.vehicle import Vehicle
 from tests.fakevehicle.conftest import FakeVehicleProcess, free_udp_ports
 
@@ -147,6 +148,7 @@ def test_reordered_and_duplicated_packets_are_not_counted_lost() -> None:
     """10 % lost, 20 % reordered and 10 % duplicated: the link measures 10 %, not the 37 % that
     counting every overtaken packet as lost (twice) gave; the retries follow that figure."""
     flags = ("--loss", "0.1", "--reorder", "0.2", "--duplicate", "0.1", "--seed", "5")
+    flags += ("--speedup", "5")  # five times the telemetry: a steadier figure
     vehicle = _over_impaired_link(flags, 1)
     assert 0.06 < vehicle.link.loss_fraction() < 0.14, vehicle.link.loss_fraction()
 
@@ -221,3 +223,63 @@ def test_round_trip_from_timesync(
         proc.stop()
     for sysid, rtt in rtts.items():
         assert rtt is not None and low_s < rtt < high_s, (sysid, rtt)
+
+
+class _Frame:
+    """Just what the link reads of a received frame: type, component, sequence number."""
+
+    def __init__(self, seq: int, msg_type: str = "GLOBAL_POSITION_INT") -> None:
+        self.seq, self.msg_type = seq, msg_type
+
+    def get_srcComponent(self) -> int:
+        return 1
+
+    def get_seq(self) -> int:
+        return self.seq
+
+    def get_type(self) -> str:
+        return self.msg_type
+
+
+def _bare_link() -> VehicleLink:
+    link = VehicleLink(MavNetwork(), 1, None)
+    link._log = lambda msg: None  # type: ignore[method-assign]
+    return link
+
+
+class _Endpoint:
+    class url:
+        listen = False
+
+
+@pytest.mark.parametrize(
+    ("loss", "reorder", "duplicate"), [(0.1, 0.2, 0.1), (0.3, 0.05, 0.05), (0.0, 0.3, 0.3)]
+)
+def test_sequence_accounting_of_a_bad_radio(loss: float, reorder: float, duplicate: float) -> None:
+    """20 000 frames through a radio that loses, reorders (by up to 40 frames) and duplicates:
+    the loss measured is the loss, and every duplicate is recognised."""
+    rng = random.Random(1)
+    arrivals, copies = [], 0
+    for i in range(20_000):
+        if rng.random() < loss:
+            continue
+        for _ in range(2 if rng.random() < duplicate else 1):
+            copies += 1
+            late = rng.randint(1, 40) if rng.random() < reorder else 0
+            arrivals.append((i + late + rng.random() * 0.1, i % 256))
+    link = _bare_link()
+    for _, seq in sorted(arrivals):
+        link._receive(_Frame(seq), _Endpoint, ("127.0.0.1", 1))
+    assert link.loss_fraction() == pytest.approx(loss, abs=0.005)
+    assert link.received - link.duplicates == pytest.approx(20_000 - link.lost, abs=2)
+
+
+def test_a_late_heartbeat_does_not_undo_a_newer_one() -> None:
+    link = _bare_link()
+    for seq in (1, 2, 4):  # 3 is overtaken
+        link._receive(_Frame(seq, "HEARTBEAT"), _Endpoint, ("127.0.0.1", 1))
+    newest = link.heartbeat
+    link._receive(_Frame(3, "HEARTBEAT"), _Endpoint, ("127.0.0.1", 1))  # late: stale
+    assert link.heartbeat is newest and link.lost == 0
+    link._receive(_Frame(4, "COMMAND_ACK"), _Endpoint, ("127.0.0.1", 1))  # a duplicate
+    assert link.duplicates == 1
