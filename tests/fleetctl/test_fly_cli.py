@@ -24,11 +24,12 @@ PENTAGON = ROOT / "configs" / "pentagon.geojson"
 HOME = (50.4501, 30.5234)
 
 
-def _small_area(path: Path) -> Path:
-    """A 300 m × 220 m rectangle 150 m north-east of the fleet's home."""
+def _small_area(path: Path, east_m: float = 300.0, north_m: float = 220.0) -> Path:
+    """A 300 m × 220 m rectangle (or ``east_m`` × ``north_m``) 150 m north-east of the fleet's
+    home."""
     d_lat, d_lon = 1 / 111_132, 1 / (111_132 * math.cos(math.radians(HOME[0])))
     x0, y0 = HOME[1] + 150 * d_lon, HOME[0] + 150 * d_lat
-    x1, y1 = x0 + 300 * d_lon, y0 + 220 * d_lat
+    x1, y1 = x0 + east_m * d_lon, y0 + north_m * d_lat
     ring = [[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
     path.write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}))
     return path

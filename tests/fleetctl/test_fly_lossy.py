@@ -1,11 +1,12 @@
 """``mission fly --sim --sim-link``: a mission over bad radios on every link (issue 7).
 
 30 % of the packets lost each way, 200 ms of latency, 5 % duplicated and 5 % reordered on every
-link of the heterogeneous fleet without its scout (four vehicles): every request is retried
+link of the heterogeneous fleet without its scout (four vehicles, 220 m x 160 m): every
+request is retried
 often enough to get through (the retries follow each link's measured loss), stale telemetry
 is dropped, the chemistry leaves the vehicles to their missions on links that bad, and the
-mission completes with >= 95 % coverage from telemetry and by ground truth. At 10x (the
-latency is wall time: 2 s of vehicle time here); most of the wall time is the mission
+mission completes with >= 95 % coverage from telemetry and by ground truth. At 20x (the
+latency is wall time: 4 s of vehicle time here); most of the wall time is the mission
 transfers, item by item over the bad links.
 """
 
@@ -24,14 +25,14 @@ LINK = "loss=0.3,latency=0.2,dup=0.05,reorder=0.05"
 
 @pytest.mark.slow
 def test_mission_completes_over_lossy_slow_duplicating_reordering_links(tmp_path: Path) -> None:
-    # without the narrow scout: its 16 items took longest to get through (the transfers,
-    # item by item over these links, take most of the wall time)
-    area = _small_area(tmp_path / "area.geojson")
+    # without the narrow scout, over a smaller area: a few items each (the transfers, item by
+    # item over these links, take most of the wall time)
+    area = _small_area(tmp_path / "area.geojson", east_m=220.0, north_m=160.0)
     fleet = tmp_path / "fleet.yaml"
     fleet.write_text(
         "".join(line for line in FLEET.read_text().splitlines(True) if "id: uav1," not in line)
     )
-    proc = _fly(tmp_path, "--json", "--sim-link", LINK, area=area, fleet=fleet, speedup=10)
+    proc = _fly(tmp_path, "--json", "--sim-link", LINK, area=area, fleet=fleet, speedup=20)
     stdout, err = proc.communicate(timeout=400)
     assert "Traceback" not in err
     out = tmp_path / "out"
@@ -62,7 +63,7 @@ def test_mission_completes_over_lossy_slow_duplicating_reordering_links(tmp_path
     ],
 )
 def test_bad_sim_link_is_one_line_exit_2(tmp_path: Path, spec: str, words: tuple) -> None:
-    area = _small_area(tmp_path / "area.geojson")
+    area = _small_area(tmp_path / "area.geojson", east_m=220.0, north_m=160.0)
     args = ["mission", "fly", "--sim", "--area", area, "--fleet", FLEET, "--out", tmp_path / "o"]
     assert_one_line_error(run_cli(*args, "--sim-link", spec), "--sim-link", *words)
     assert not (tmp_path / "o").exists()
