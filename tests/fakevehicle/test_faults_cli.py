@@ -112,9 +112,12 @@ def test_scheduled_crash_flag_and_jsonl_truth_log(tmp_path: Path) -> None:
         str(truth),
         count=2,
     ) as (_, gcs, _):
-        time.sleep(1.5)  # 7.5 simulated s
-        gcs.drain(0.1)
+        # 4 simulated s are 0.8 wall s at 5x, or later on a loaded machine (the simulator's
+        # clock slips rather than bursting): wait for a second of silence from vehicle 2
+        deadline = time.monotonic() + 15.0
         window = gcs.drain(1.0)
+        while [m for m in window if m.get_srcSystem() == 2] and time.monotonic() < deadline:
+            window = gcs.drain(1.0)
         assert [m for m in window if m.get_srcSystem() == 1]
         assert not [m for m in window if m.get_srcSystem() == 2]
     rows = [json.loads(line) for line in truth.read_text().splitlines()]

@@ -70,7 +70,8 @@ def test_a_signing_vehicle_ignores_unsigned_wrongly_signed_and_replayed_commands
             SYSID, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
             0, 0, 0, 0, 0, 0,
         )  # fmt: skip
-        genuine = _signed(request, key, gcs.mav.signing.timestamp + 1000)
+        genuine_ts = gcs.mav.signing.timestamp + 1000
+        genuine = _signed(request, key, genuine_ts)
         sim.send_raw(genuine)
         gcs.wait("AUTOPILOT_VERSION", 3.0, lambda m: m.get_srcSystem() == SYSID)
         before = sim.status()["signing"]
@@ -82,8 +83,10 @@ def test_a_signing_vehicle_ignores_unsigned_wrongly_signed_and_replayed_commands
         # timestamp taken before the signature was checked, the genuine station would be
         # locked out (its land below would be dropped as a replay)
         sim.send_raw(_signed(_disarm(), os.urandom(32), gcs.mav.signing.timestamp + 10**9))
-        # the right key, but a timestamp from before what the stream last carried
-        sim.send_raw(_signed(_disarm(), key, gcs.mav.signing.timestamp - 500))
+        # the right key, but a timestamp from before what the stream last carried (the
+        # genuine frame's: the station's own clock has moved on since, and a timestamp taken
+        # from it now could be newer than anything the stream carried, i.e. valid)
+        sim.send_raw(_signed(_disarm(), key, genuine_ts - 500))
         time.sleep(1.0)
 
         after = sim.status()

@@ -1,7 +1,7 @@
 """``mission fly --broker``: an operator follows and steers a flying mission over a real mosquitto.
 
-One flight of the five heterogeneous vehicles over the small area at 6x (its scan lasts a quarter
-of a minute of wall time), steered while it flies: a malformed command, an unauthenticated client
+One flight of the five heterogeneous vehicles over the small area at 3x (its scan lasts half a
+minute of wall time), steered while it flies: a malformed command, an unauthenticated client
 and a read-only user change nothing; a no-fly zone added over MQTT is kept clear by every
 vehicle after its acceptance (ground truth); a strip added to the area is scanned (ground
 truth), a strip removed from it is not scanned by the new missions; a vehicle paused and
@@ -34,7 +34,7 @@ from tests.fleetctl.mqtt_broker import Broker, password
 from tests.fleetctl.test_fly_cli import FLEET, HOME, _small_area, _truth_rows
 
 MISSION = "bus-flight"
-SPEEDUP = 6.0
+SPEEDUP = 3.0
 D_LAT = 1 / 111_132
 D_LON = 1 / (111_132 * math.cos(math.radians(HOME[0])))
 

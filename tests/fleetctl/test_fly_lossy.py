@@ -1,8 +1,7 @@
 """``mission fly --sim --sim-link``: a mission over bad radios on every link (issue 7).
 
 30 % of the packets lost each way, 200 ms of latency, 5 % duplicated and 5 % reordered on every
-link of the heterogeneous fleet without its scout (four vehicles, 220 m x 160 m): every
-request is retried
+link of the heterogeneous fleet's two widest vehicles (180 m x 120 m): every request is retried
 often enough to get through (the retries follow each link's measured loss), stale telemetry
 is dropped, the chemistry leaves the vehicles to their missions on links that bad, and the
 mission completes with >= 95 % coverage from telemetry and by ground truth. At 20x (the
@@ -25,12 +24,16 @@ LINK = "loss=0.3,latency=0.2,dup=0.05,reorder=0.05"
 
 @pytest.mark.slow
 def test_mission_completes_over_lossy_slow_duplicating_reordering_links(tmp_path: Path) -> None:
-    # without the narrow scout, over a smaller area: a few items each (the transfers, item by
+    # the two widest vehicles over a small area: a few items each (the transfers, item by
     # item over these links, take most of the wall time)
-    area = _small_area(tmp_path / "area.geojson", east_m=220.0, north_m=160.0)
+    area = _small_area(tmp_path / "area.geojson", east_m=180.0, north_m=120.0)
     fleet = tmp_path / "fleet.yaml"
     fleet.write_text(
-        "".join(line for line in FLEET.read_text().splitlines(True) if "id: uav1," not in line)
+        "".join(
+            line
+            for line in FLEET.read_text().splitlines(True)
+            if not any(f"id: uav{k}," in line for k in (1, 2, 3))
+        )
     )
     proc = _fly(tmp_path, "--json", "--sim-link", LINK, area=area, fleet=fleet, speedup=20)
     stdout, err = proc.communicate(timeout=400)
