@@ -443,7 +443,7 @@ def mission_fly(
 
     fleet_path_text = str(fleet)
 
-    def check_faults(fleet: Fleet) -> None:
+    def check_before_planning(fleet: Fleet) -> None:
         """The faulted vehicles are in the fleet, its signing key is at hand and every
         vehicle's connection can be opened (before the planning: a typo fails at once)."""
         from fleetctl.link import LinkError, check_connection
@@ -479,7 +479,7 @@ def mission_fly(
             subregions=None,
             sweep_angle_deg=None,
             seed=seed,
-            check_fleet=check_faults,
+            check_fleet=check_before_planning,
         )
     except (MissionError, _Failure) as exc:
         _fail(str(exc))

@@ -349,15 +349,15 @@ async def _fly_armed(
             # wall time at 20x), e.g. while the others were still arming: arm it again. PX4
             # is put in its mission mode first: armed there it takes off at once, leaving no
             # time to disarm in (a slow, lossy link took longer than that to start it)
-            in_mission_first = vehicle.autopilot.takes_off_when_armed_in_mission
-            if in_mission_first:
+            started = vehicle.autopilot.takes_off_when_armed_in_mission
+            if started:
                 await vehicle.start_mission()
-            reason = await _arm(vehicle, record, hold_first=not in_mission_first)
+            reason = await _arm(vehicle, record, hold_first=not started)
             if reason is not None:
                 raise FlightError(f"{record.vehicle_id}: refused to arm again: {reason}")
-            if not in_mission_first:
-                await vehicle.start_mission()
         else:
+            started = False
+        if not started:
             await vehicle.start_mission()
         await vehicle.wait_until(lambda s: s.in_air or not s.armed, 30.0, "the takeoff")
         if state.in_air:
