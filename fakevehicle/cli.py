@@ -5,6 +5,7 @@ Examples::
     fakevehicle --count 5 --connect udp://127.0.0.1:14540          # like PX4 multi-instance SITL
     fakevehicle --count 3 --autopilot ardupilot --listen udp://0.0.0.0:14550
     fakevehicle --count 5 --speedup 20 --truth-log truth.csv --control udp://127.0.0.1:14600
+    fakevehicle --count 2 --signing-store keys.txt    # keys installed by SETUP_SIGNING persist
 
 Bad flags give one ``fakevehicle: error: ...`` line and exit code 2.
 """
@@ -20,6 +21,7 @@ import sys
 from fakevehicle.config import ConfigError, load_physics
 from fakevehicle.faults import parse_scheduled
 from fakevehicle.link import UdpUrl
+from fakevehicle.services.signing import KeyStore
 from fakevehicle.signing import load_key, load_key_env
 from fakevehicle.sim import SimOptions, Simulation, sysid_of
 
@@ -88,6 +90,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="as --signing-key, the key (64 hex digits) from environment variable NAME",
     )
     p.add_argument(
+        "--signing-store",
+        metavar="FILE",
+        help="keep keys installed over MAVLink (SETUP_SIGNING) in FILE, as an autopilot keeps "
+        "them in its storage: read at start (a vehicle with a stored key signs), written when "
+        "a key is installed or removed",
+    )
+    p.add_argument(
         "--exit-with",
         type=int,
         metavar="PID",
@@ -125,6 +134,12 @@ def _signing_key(args: argparse.Namespace) -> bytes | None:
     if args.signing_key_env:
         return load_key_env(args.signing_key_env)
     return load_key(args.signing_key) if args.signing_key else None
+
+
+def _signing_store(path: str | None) -> str | None:
+    if path is not None:
+        KeyStore(path).load()  # a malformed store is an error now, not after start-up
+    return path
 
 
 def options_from_args(args: argparse.Namespace) -> SimOptions:
@@ -199,6 +214,7 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
         duration_s=args.duration,
         exit_with_pid=args.exit_with,
         signing_key=_signing_key(args),
+        signing_store=_signing_store(args.signing_store),
     )
 
 

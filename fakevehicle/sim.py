@@ -30,6 +30,7 @@ from fakevehicle.impair import Impairments
 from fakevehicle.link import UdpEndpoint, UdpUrl
 from fakevehicle.node import VehicleNode
 from fakevehicle.services import build_services
+from fakevehicle.services.signing import KeyStore
 from fakevehicle.signing import SignatureCheck, sign_outgoing
 from fakevehicle.truth import TruthLog
 from fakevehicle.vehicle import Vehicle
@@ -68,6 +69,7 @@ class SimOptions:
     duration_s: float | None = None
     exit_with_pid: int | None = None  # stop once this process is gone (e.g. the orchestrator)
     signing_key: bytes | None = None  # MAVLink 2 signing: sign all, take in only signed
+    signing_store: str | None = None  # file of keys installed by SETUP_SIGNING (per sysid)
     tick_s: float = 0.02
 
 
@@ -117,14 +119,17 @@ class Simulation:
         o = self.options
         loop = asyncio.get_running_loop()
         lines = []
+        store = KeyStore(o.signing_store) if o.signing_store else None
+        stored = store.load() if store is not None else {}
         shared: UdpEndpoint | None = None
         for i in range(o.count):
             sysid = sysid_of(o.first_sysid, i)
+            key = stored.get(sysid, o.signing_key)
             endpoint = shared
             if endpoint is None:
                 endpoint = await self._open_endpoint(loop, 0 if o.same_port else i)
-                if o.signing_key is not None:
-                    endpoint.signing = SignatureCheck(o.signing_key)
+                if key is not None:
+                    endpoint.signing = SignatureCheck(key)
                 self.endpoints.append(endpoint)
                 if o.same_port:
                     shared = endpoint
@@ -145,9 +150,9 @@ class Simulation:
             # streams of different vehicles start out of step, so no tick sends everything
             phase = (i + 0.5) / o.count
             node = VehicleNode(vehicle, self.clock, endpoint, impair, phase=phase)
-            if o.signing_key is not None:
-                sign_outgoing(node.mav, o.signing_key)
-            for service in build_services(node):
+            if endpoint.signing is not None:
+                sign_outgoing(node.mav, endpoint.signing.key)
+            for service in build_services(node, store):
                 node.add_service(service)
             if o.stream_rate_hz > 0:
                 node.service("telemetry").start_all_groups(o.stream_rate_hz)

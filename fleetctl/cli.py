@@ -690,6 +690,84 @@ def fleet_status(
     raise typer.Exit(0 if all(r.ready for r in rows) else EXIT_NOT_READY)
 
 
+@fleet_app.command("keys")
+def fleet_keys(
+    fleet: Annotated[
+        Path, typer.Option("--fleet", help="Fleet YAML whose signing.key_file gets the key.")
+    ],
+    sim: Annotated[
+        bool,
+        typer.Option(
+            "--sim/--no-sim",
+            help="Install on bundled fakevehicle simulators started here (a rehearsal: they "
+            "forget the key when they stop).",
+        ),
+    ] = False,
+    timeout: Annotated[
+        float,
+        typer.Option("--timeout", metavar="S", help="Wall seconds to wait for heartbeats."),
+    ] = 10.0,
+) -> None:
+    """Make the fleet's MAVLink 2 signing key (if its key file does not exist yet) and install
+    it on every vehicle with SETUP_SIGNING, over the fleet's connections as they are now.
+
+    Run it over a link you trust (a cable, a radio nobody else can reach): until a vehicle has
+    the key, anyone on its link could install another. The key is never printed. Exit status 0
+    if every vehicle signs with the key, 3 if some do not, 2 on bad input.
+    """
+    if not (math.isfinite(timeout) and 0.0 < timeout <= 600.0):
+        _fail(f"--timeout {timeout}: must be in (0, 600] seconds")
+    from fleetctl.signing import SigningError, fleet_key, fleet_key_path
+    from mission.errors import MissionError
+    from mission.recipes import parse_fleet
+
+    try:
+        parsed = parse_fleet(_read_text(fleet, "fleet"), str(fleet))
+    except (MissionError, _Failure) as exc:
+        _fail(str(exc))
+    path = fleet_key_path(parsed)
+    if path is None and parsed.signing_key_env is None:
+        _fail(
+            f"{fleet}: no signing: section to keep the key in; add "
+            "`signing: {key_file: fleet.key}` to the fleet file"
+        )
+    from fleetctl.keys import make_key_file
+
+    made = False
+    if path is not None:
+        try:
+            made = make_key_file(path)
+        except OSError as exc:
+            _fail(f"{fleet}: signing.key_file: cannot write {path} ({_os_reason(exc)})")
+    try:
+        key = fleet_key(parsed)
+    except SigningError as exc:
+        _fail(str(exc))
+    assert key is not None
+    if made:
+        typer.echo(f"made a new signing key in {path} (owner-only; keep it safe)")
+
+    import asyncio
+
+    from fleetctl.keys import install_keys
+    from fleetctl.link import LinkError
+    from fleetctl.sim import SimError
+
+    try:
+        rows = asyncio.run(install_keys(parsed, key, sim=sim, timeout_s=timeout))
+    except (LinkError, SimError) as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        typer.echo("interrupted: some vehicles may not have the key", err=True)
+        raise typer.Exit(130) from None
+    for row in rows:
+        sysid = "-" if row.sysid is None else str(row.sysid)
+        typer.echo(f"{row.vehicle_id:<12} sysid {sysid:>3}  {row.connection}  {row.result}")
+    done = sum(r.ok for r in rows)
+    typer.echo(f"{done}/{len(rows)} vehicles sign with the fleet's key")
+    raise typer.Exit(0 if done == len(rows) else 3)
+
+
 def load_scan_inputs(
     area_path: Path,
     fleet_path: Path,

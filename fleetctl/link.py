@@ -342,7 +342,7 @@ class VehicleLink:
             self.tlog = None
 
     def _log(self, msg: Any) -> None:
-        if self.tlog is not None:
+        if self.tlog is not None and msg.get_type() != "SETUP_SIGNING":  # it holds the key
             buf = msg.get_msgbuf()
             if buf:
                 self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + bytes(buf))

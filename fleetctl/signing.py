@@ -21,7 +21,15 @@ from typing import Any
 
 from mission.recipes import Fleet
 
-__all__ = ["SIM_KEY_ENV", "SigningError", "Verifier", "fleet_key", "signing_time", "sim_signing"]
+__all__ = [
+    "SIM_KEY_ENV",
+    "SigningError",
+    "Verifier",
+    "fleet_key",
+    "fleet_key_path",
+    "signing_time",
+    "sim_signing",
+]
 
 SIM_KEY_ENV = "FAKEVEHICLE_SIGNING_KEY"
 """How ``--sim`` hands the fleet's key to its simulators: in their environment only."""
@@ -53,6 +61,14 @@ def _key_from_hex(text: str) -> bytes | None:
         return None
 
 
+def fleet_key_path(fleet: Fleet) -> Path | None:
+    """The file of the fleet's key (``signing.key_file``, relative to the fleet file), if any."""
+    if fleet.signing_key_file is None:
+        return None
+    path = Path(fleet.signing_key_file)
+    return path if path.is_absolute() else Path(fleet.source).parent / path
+
+
 def fleet_key(fleet: Fleet) -> bytes | None:
     """The fleet's signing key, or None when it does not sign. Raises SigningError."""
     where = f"{fleet.source}: signing"
@@ -65,11 +81,9 @@ def fleet_key(fleet: Fleet) -> bytes | None:
         if key is None:
             raise SigningError(f"{where}.key_env: {name} is not 64 hex digits (a 32-byte key)")
         return key
-    if fleet.signing_key_file is None:
+    path = fleet_key_path(fleet)
+    if path is None:
         return None
-    path = Path(fleet.signing_key_file)
-    if not path.is_absolute():
-        path = Path(fleet.source).parent / path
     try:
         data = path.read_bytes()
     except OSError as exc:

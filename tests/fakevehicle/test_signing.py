@@ -130,3 +130,17 @@ def test_a_bad_key_file_is_one_line_and_exit_2(
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert f"--signing-key {path}: {reason}" in proc.stderr
+
+
+def test_a_malformed_signing_store_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    store = tmp_path / "keys.txt"
+    store.write_text("1 not-a-key\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "fakevehicle", "--signing-store", str(store), "--duration", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    assert f"--signing-store {store}: line 1 is not 'SYSID HEXKEY'" in proc.stderr
