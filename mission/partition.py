@@ -19,7 +19,6 @@ import shapely
 from shapely.geometry import MultiPoint, MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
-from sklearn.cluster import KMeans
 from threadpoolctl import threadpool_limits
 
 __all__ = ["exact_partition", "grid_points", "kmeans_subregions"]
@@ -125,6 +124,10 @@ def kmeans_subregions(
     # One OpenMP thread: a few thousand points cluster in ~0.1 s alone, while the default
     # thread team spins for seconds when the cores are busy (and one thread makes the
     # floating-point reduction order, hence the result, reproducible).
+    # scikit-learn takes seconds to import (it loads most of scipy): only a plan that
+    # clusters pays for it, not every command that checks its input first
+    from sklearn.cluster import KMeans
+
     with threadpool_limits(limits=1, user_api="openmp"):
         km = KMeans(n_clusters=k, n_init=4 if k <= 10 else 2, random_state=seed).fit(pts)
     centres = km.cluster_centers_

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 import shapely
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import shortest_path
 from shapely.geometry.base import BaseGeometry
 
 from mission.errors import PlanError
@@ -95,6 +93,9 @@ class FreeSpace:
                 self._dist = np.zeros((0, 0))
                 self._pred = np.zeros((0, 0), dtype=int)
             else:
+                from scipy.sparse import csr_matrix  # only with obstacles: a slow import
+                from scipy.sparse.csgraph import shortest_path
+
                 i, j = np.triu_indices(n, k=1)
                 ok = self.segments_ok(self._nodes[i], self._nodes[j])
                 i, j = i[ok], j[ok]

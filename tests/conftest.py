@@ -45,6 +45,7 @@ LONG_FILES = (
     "test_ardupilot_capture.py",
     "test_cli.py",
     "test_mavsdk_interop.py",
+    "test_fleet_keys.py",
     "test_vehicle_link.py",
     "test_runner.py",
     "test_preflight.py",

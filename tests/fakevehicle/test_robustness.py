@@ -36,7 +36,7 @@ from tests.fakevehicle.conftest import FakeVehicleProcess, Gcs, free_udp_ports, 
 M = mavutil.mavlink
 SYSID = 1
 SPEEDUP = 20.0  # targeted tests
-FUZZ_SPEEDUP = 4.0  # fuzzed vehicles: fewer physics steps, and less of the telemetry the fuzzed
+FUZZ_SPEEDUP = 2.0  # fuzzed vehicles: fewer physics steps, and less of the telemetry the fuzzed
 # stream requests turn up to 50 Hz, per wall second: more CPU for the input
 FAST_BOOT = ("--boot-s", "0.2", "--gps-lock-s", "0.4")
 HOME_ALT_M = 488.0  # --home default: the (flat) ground is at this altitude AMSL

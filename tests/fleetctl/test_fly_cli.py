@@ -35,6 +35,14 @@ def _small_area(path: Path, east_m: float = 300.0, north_m: float = 220.0) -> Pa
     return path
 
 
+def _fleet_of(path: Path, *ids: str, extra: str = "") -> Path:
+    """The heterogeneous fleet file with only the vehicles ``ids`` (and ``extra`` lines)."""
+    lines = FLEET.read_text().splitlines(True)
+    kept = [ln for ln in lines if "{id: uav" not in ln or any(f"id: {i}," in ln for i in ids)]
+    path.write_text("".join(kept) + extra)
+    return path
+
+
 def _fly(
     tmp_path: Path,
     *extra: str,

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from tests.fleetctl.test_cli import assert_one_line_error, run_cli
-from tests.fleetctl.test_fly_cli import FLEET, _fly, _small_area, _truth_coverage
+from tests.fleetctl.test_fly_cli import FLEET, _fleet_of, _fly, _small_area, _truth_coverage
 
 LINK = "loss=0.3,latency=0.2,dup=0.05,reorder=0.05"
 
@@ -27,14 +27,7 @@ def test_mission_completes_over_lossy_slow_duplicating_reordering_links(tmp_path
     # the two widest vehicles over a small area: a few items each (the transfers, item by
     # item over these links, take most of the wall time)
     area = _small_area(tmp_path / "area.geojson", east_m=180.0, north_m=120.0)
-    fleet = tmp_path / "fleet.yaml"
-    fleet.write_text(
-        "".join(
-            line
-            for line in FLEET.read_text().splitlines(True)
-            if not any(f"id: uav{k}," in line for k in (1, 2, 3))
-        )
-    )
+    fleet = _fleet_of(tmp_path / "fleet.yaml", "uav4", "uav5")
     proc = _fly(tmp_path, "--json", "--sim-link", LINK, area=area, fleet=fleet, speedup=20)
     stdout, err = proc.communicate(timeout=400)
     assert "Traceback" not in err

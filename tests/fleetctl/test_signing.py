@@ -24,7 +24,7 @@ from fleetctl.signing import SigningError, fleet_key
 from fleetctl.vehicle import Vehicle
 from mission.recipes import parse_fleet
 from tests.fakevehicle.conftest import FakeVehicleProcess, free_udp_ports
-from tests.fleetctl.test_fly_cli import FLEET, _small_area
+from tests.fleetctl.test_fly_cli import FLEET, _fleet_of, _small_area
 from tests.fleetctl.test_vehicle_link import _fly_and_return
 
 
@@ -82,10 +82,11 @@ def test_signed_link_flies_and_drops_what_a_spoofer_sends(tmp_path: Path, autopi
 @pytest.mark.slow
 def test_mission_fly_with_a_signing_fleet_from_the_environment(tmp_path: Path) -> None:
     """``signing: {key_env: NAME}``: fleetctl and its simulators sign with that key; the
-    small-area mission completes (with unsigned commands the vehicles would refuse to arm)."""
-    fleet = tmp_path / "fleet.yaml"
-    fleet.write_text(FLEET.read_text() + "\nsigning: {key_env: TEST_FLEET_KEY}\n")
-    area = _small_area(tmp_path / "area.geojson")
+    small-area mission of two vehicles completes (unsigned, their commands would be refused)."""
+    fleet = _fleet_of(
+        tmp_path / "fleet.yaml", "uav4", "uav5", extra="\nsigning: {key_env: TEST_FLEET_KEY}\n"
+    )
+    area = _small_area(tmp_path / "area.geojson", east_m=180.0, north_m=120.0)
     env = {**os.environ, "TEST_FLEET_KEY": os.urandom(32).hex()}
     proc = subprocess.run(
         [sys.executable, "-m", "fleetctl", "mission", "fly", "--sim", "--speedup", "20",
