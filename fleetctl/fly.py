@@ -163,6 +163,9 @@ def _vehicle_report(flight: VehicleFlight, vp: Any) -> dict[str, Any]:
         "recalled": flight.recalled,
         "failsafe": flight.failsafe,
         "lost_at_s": None if math.isnan(flight.lost_at_s) else round(flight.lost_at_s, 1),
+        "reappeared_at_s": (
+            None if math.isnan(flight.reappeared_at_s) else round(flight.reappeared_at_s, 1)
+        ),
         "items": flight.items,
         "items_reached": flight.reached,
         "distance_m": round(flight.distance_m, 1),

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 import shapely
 
-from fleetctl.runner import VehicleFlight
+from fleetctl.runner import MissionLeg, VehicleFlight
 from mission.coverage import evaluate_coverage, grid_for, mark_swept
 from mission.model import CoverageReport, LegKind, Plan, Route
 
@@ -41,13 +41,18 @@ def flown_route(plan: Plan, flight: VehicleFlight, start: int = 0) -> Route | No
         np.array([p[2] for p in track]), np.array([p[1] for p in track])
     )
     points = np.column_stack([np.ravel(east), np.ravel(north)])
+    seqs = [p[4] for p in track]
+    mission_nos = [p[5] for p in track]
     legs = flight.missions
-    if legs:  # each sample's seq refers to the mission current when it was taken
+    if legs:
+        points, t, seqs, mission_nos = _through_the_gaps(points, t, seqs, mission_nos, legs)
+        # each sample's seq refers to the mission current when it was taken
+        pairs = zip(seqs[1:], mission_nos[1:], strict=True)
         scanning = np.array(
-            [p[4] in legs[min(p[5], len(legs) - 1)].scan_seqs for p in track[1:]], dtype=bool
+            [s in legs[min(m, len(legs) - 1)].scan_seqs for s, m in pairs], dtype=bool
         )
     else:
-        scanning = np.array([p[4] in flight.scan_seqs for p in track[1:]], dtype=bool)
+        scanning = np.array([s in flight.scan_seqs for s in seqs[1:]], dtype=bool)
     planned = _planned_scan_legs(plan, flight)
     if planned is not None:
         mid = (points[1:] + points[:-1]) / 2.0
@@ -65,6 +70,61 @@ def flown_route(plan: Plan, flight: VehicleFlight, start: int = 0) -> Route | No
         t_start_s=t[:-1] - t0,
         t_end_s=t[1:] - t0,
     )
+
+
+GAP_S = 2.0
+"""Vehicle seconds without a position sample (5 Hz) that make a gap in the track: a link cut,
+or a burst of losses. The autopilot flew its mission meanwhile."""
+MISSION_CURRENT_LAG_S = 1.2
+"""Vehicle seconds after a gap within which the reported mission seq (MISSION_CURRENT, 1 Hz)
+catches up with the vehicle's."""
+
+
+def _through_the_gaps(
+    points: np.ndarray,
+    t: np.ndarray,
+    seqs: list[int],
+    mission_nos: list[int],
+    legs: Sequence[MissionLeg],
+) -> tuple[np.ndarray, np.ndarray, list[int], list[int]]:
+    """The track with each gap (``GAP_S``) in which the mission went on bridged by the
+    waypoints the vehicle passed meanwhile (its mission seq before the gap up to the one it
+    reports after it): missions live on the vehicle, so a vehicle out of touch flew its legs,
+    and the gap's straight chord (across a turn, or over what it never scanned) is not what it
+    flew. Times along the bridge are spread by distance; ENU metres, vehicle seconds."""
+    gaps = np.flatnonzero(np.diff(t) > GAP_S)
+    if len(gaps) == 0:
+        return points, t, seqs, mission_nos
+    out_p, out_t, out_s, out_m = [points[: gaps[0] + 1]], [t[: gaps[0] + 1]], [], []
+    out_s.extend(seqs[: gaps[0] + 1])
+    out_m.extend(mission_nos[: gaps[0] + 1])
+    for n, k in enumerate(gaps):
+        after = k + 1
+        end = gaps[n + 1] + 1 if n + 1 < len(gaps) else len(t)
+        window = [i for i in range(after, end) if t[i] <= t[after] + MISSION_CURRENT_LAG_S] or [
+            after
+        ]
+        same = [i for i in window if mission_nos[i] == mission_nos[k]]
+        seq_after = max((seqs[i] for i in same), default=seqs[k])
+        leg = legs[min(mission_nos[k], len(legs) - 1)]
+        bridge = [
+            (s, leg.route.points_en[leg.seq_points[s]])
+            for s in range(seqs[k], seq_after)
+            if s in leg.seq_points and leg.seq_points[s] < len(leg.route.points_en)
+        ]
+        if bridge:
+            path = np.vstack([points[k], *(p for _, p in bridge), points[after]])
+            run = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+            share = run[1:-1] / run[-1] if run[-1] > 0 else np.zeros(len(bridge))
+            out_p.append(np.array([p for _, p in bridge]))
+            out_t.append(t[k] + share * (t[after] - t[k]))
+            out_s.extend(s for s, _ in bridge)
+            out_m.extend([mission_nos[k]] * len(bridge))
+        out_p.append(points[after:end])
+        out_t.append(t[after:end])
+        out_s.extend(seqs[after:end])
+        out_m.extend(mission_nos[after:end])
+    return np.vstack(out_p), np.concatenate(out_t), out_s, out_m
 
 
 TRACK_TOLERANCE_M = 0.25

@@ -158,6 +158,7 @@ class InFlightReplanner:
         self.on_replanned: Callable[[ReplanRecord], None] | None = None  # e.g. the bus
         self._homing: set[str] = set()  # vehicles being given a way home
         self._stopping = False
+        self._back_watches: dict[str, asyncio.Task] = {}  # lost vehicles: until heard again
 
     @property
     def area(self) -> Area:
@@ -192,6 +193,10 @@ class InFlightReplanner:
         if vehicle_id not in self.handled:
             self.handled.add(vehicle_id)
             self.queue.put_nowait(_Job(kind, vehicle_id, f"{vehicle_id} {_CAUSES[kind]}"))
+            if kind == "lost" and vehicle_id in self.vehicles:
+                self._back_watches[vehicle_id] = asyncio.get_running_loop().create_task(
+                    self._send_home_when_back(vehicle_id), name=f"back-{vehicle_id}"
+                )
 
     def submit(self, cause: str, make_event: Callable[[Area], Event]) -> asyncio.Future:
         """Queue an operator change; ``make_event(current area)`` builds its event (it may
@@ -227,6 +232,8 @@ class InFlightReplanner:
                 if self.on_replanned is not None and record is not None:
                     self.on_replanned(record)
         finally:
+            for watch in self._back_watches.values():
+                watch.cancel()
             while not self.queue.empty():
                 job = self.queue.get_nowait()
                 if job.done is not None and not job.done.done():
@@ -639,11 +646,42 @@ class InFlightReplanner:
             await self.vehicles[vid].return_to_launch()
         self.records[vid].event("sent RTL: its new mission could not be put in place")
 
+    async def _send_home_when_back(self, vehicle_id: str) -> None:
+        """A lost vehicle (its work handed over) heard from again while in the air is sent
+        home: its old mission would fly the work the others now have. Watched until the
+        missions are over (``stop``); its RTL is retried until the autopilot reports it."""
+        vehicle = self.vehicles[vehicle_id]
+        record = self.records[vehicle_id]
+        lost_wall = time.monotonic()
+        while True:
+            await asyncio.sleep(_BACK_POLL_S)
+            heard = vehicle.link.last_heartbeat_wall  # its mode and armed state are now's
+            if heard is not None and heard > lost_wall:
+                break
+        state = vehicle.state
+        away = heard - lost_wall
+        if not (state.armed and state.in_air):
+            record.event(f"heard again {away:.1f} wall s after it was lost: on the ground")
+            return
+        record.reappeared_at_s = state.vehicle_time_s
+        record.event(
+            f"heard again {away:.1f} wall s after it was lost, its work with the others: sent home"
+        )
+        for _ in range(_BACK_RTL_TRIES):
+            if vehicle.state.mode_role in (RTL, LAND) or not vehicle.state.in_air:
+                return
+            with contextlib.suppress(CommandError, LinkTimeout):
+                await vehicle.return_to_launch()
+            await asyncio.sleep(_BACK_POLL_S)
+        record.event("did not take the RTL after it was heard again")
+
     def _note(self, vehicle_id: str, text: str) -> None:
         if vehicle_id in self.records:
             self.records[vehicle_id].event(text)
 
 
+_BACK_POLL_S = 0.25  # wall s between looks at a lost vehicle's link
+_BACK_RTL_TRIES = 5  # RTL commands sent to a vehicle heard again after it was lost
 _STILL_MPS = 1.0  # horizontal m/s under which a holding vehicle counts as stopped
 _SETTLE_VEHICLE_S = 8.0  # vehicle s a vehicle may take to stop after the hold mode
 _SETTLE_MIN_WALL_S = 1.0  # wall s waited at least (or until stopped)

@@ -154,6 +154,7 @@ class VehicleFlight:
     swapping: bool = False  # its mission is being replaced (it holds meanwhile)
     paused_at_wall: float | None = None  # monotonic s when the operator paused it, if paused
     lost_at_s: float = math.nan  # its vehicle time when last heard of, s
+    reappeared_at_s: float = math.nan  # its vehicle time when heard again after it was lost
 
     def event(self, text: str) -> None:
         self.events.append(text)

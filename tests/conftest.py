@@ -13,6 +13,22 @@ import os
 os.environ["MAVLINK20"] = "1"
 
 
+# ------------------------------------------------------------------ bytecode for subprocesses
+def pytest_sessionstart(session) -> None:  # type: ignore[no-untyped-def]
+    """Compile the project's packages once, before the workers start: the suite starts some
+    hundreds of fleetctl and fakevehicle processes, and where PYTHONDONTWRITEBYTECODE is set
+    (CI's container sets it) each would compile the sources it imports again (about 0.3 s of
+    CPU each). compileall writes the ``__pycache__`` files regardless of that setting."""
+    if hasattr(session.config, "workerinput"):  # an xdist worker: the controller did it
+        return
+    import compileall
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    for package in ("fleetctl", "mission", "fakevehicle"):
+        compileall.compile_dir(root / package, quiet=1)
+
+
 # ------------------------------------------------------------------ parallel workers (xdist)
 # Each test file runs on one worker (its module fixtures, such as the capture replay or the
 # shared hypothesis plans, are built once), and the files whose tests load the machine hardest
@@ -39,6 +55,7 @@ SHORT_SECOND_FILE = "test_geo.py"
 # the other files that take longest (20 to 90 s each in a local run), longest first
 LONG_FILES = (
     "test_fly_lossy.py",
+    "test_fly_link_cuts.py",
     "test_protocol.py",
     "test_plan_properties.py",
     "test_faults_cli.py",

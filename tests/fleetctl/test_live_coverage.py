@@ -10,7 +10,7 @@ import pytest
 from shapely.geometry import Polygon
 
 from fleetctl.live_coverage import LiveCoverage, covered_geometry, measured_coverage
-from fleetctl.runner import VehicleFlight
+from fleetctl.runner import MissionLeg, VehicleFlight
 from mission.area import build_area
 from mission.plan import plan
 from mission.recipes import parse_fleet
@@ -67,6 +67,36 @@ def test_live_coverage_as_the_tracks_grow_ends_where_the_whole_tracks_do(flown):
         values.append(live.update(p, growing))
     assert values == sorted(values) and values[0] < 0.5
     assert values[-1] == pytest.approx(measured_coverage(p, flights, 0.95).coverage, abs=0.002)
+
+
+def test_a_gap_in_the_track_is_bridged_by_the_mission_flown_meanwhile(flown):
+    """A link cut: no samples for 40 % of a vehicle's flight, over several lanes and turns.
+    Its mission seq after the cut says which waypoints it passed: the measured coverage is
+    that of the whole track. Without the seqs the gap's chord is all there is."""
+    p, _ = flown
+    vp = p.vehicles[0]
+    route = vp.route
+    scan_seqs = frozenset(i + 1 for i in range(route.segment_count) if route.scanning[i])
+    leg = MissionLeg(route, scan_seqs, {i: i for i in range(len(route.points_en))}, 0, 0)
+    end = float(route.t_end_s[-1])
+
+    def flight(gap: tuple[float, float], legs: list[MissionLeg]) -> VehicleFlight:
+        f = VehicleFlight(vp.vehicle.id, 1, scan_width_m=vp.vehicle.scan_width_m)
+        f.armed_at_s, f.missions, f.scan_seqs = 0.0, legs, scan_seqs
+        for t in np.arange(0.0, end, 0.2):
+            if gap[0] <= t < gap[1]:
+                continue
+            seq = int(np.searchsorted(route.t_end_s, t, side="right")) + 1  # flying to it
+            lon, lat = p.area.frame.to_lonlat(*position_at(route, float(t)))
+            f.track.append((float(t), float(lat), float(lon), 40.0, seq, 0))
+        return f
+
+    whole = measured_coverage(p, [flight((-1.0, -1.0), [leg])], 0.95).coverage
+    cut = (0.3 * end, 0.7 * end)
+    bridged = measured_coverage(p, [flight(cut, [leg])], 0.95).coverage
+    chord = measured_coverage(p, [flight(cut, [])], 0.95).coverage
+    assert bridged == pytest.approx(whole, abs=0.005)
+    assert chord < whole - 0.03, (chord, whole)
 
 
 def test_a_mission_flown_to_the_end_but_short_of_its_target_is_incomplete(flown, tmp_path):
