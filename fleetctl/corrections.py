@@ -41,8 +41,11 @@ desired velocity, a stop, 12 headings × 4 speeds), the one closest to what it w
 planned leg plus the swarm chemistry) whose predicted track over ``horizon_s`` (reaching the
 candidate at the recipe's acceleration, the others flying straight on) keeps the kept gap from
 every neighbour of its layer, whose speed is at most the recipe's maximum (Vmax), and whose
-positions ``fence_horizon_s`` ahead (and half-way) are inside the plan's geofence less
-``fence_margin_m`` and outside every no-fly zone grown by the same margin. Head-on, right
+positions ``fence_horizon_s`` ahead (and half-way), plus the distance it needs to stop from
+that velocity, are inside the plan's geofence less ``fence_margin_m`` and outside every no-fly
+zone grown by the same margin (a correction may end at any moment, and the autopilot then
+brakes and turns for its next waypoint: a vehicle handed back at 10 m/s toward the fence's edge
+breached it, in CI, 12 m short of it). Head-on, right
 turns win, so two vehicles pass each other on their left. A vehicle already outside the
 allowed region is sent straight back in (``fence_filter``).
 """
@@ -358,8 +361,9 @@ def choose_velocity(
         np.add.at(shortfall, rows, miss)
     ok_fence = np.ones((m, k), dtype=bool)
     if limits is not None:
+        stop = _stopping_offset(cands, np.broadcast_to(accel[:, None], (m, k)))
         for frac in (0.5, 1.0):
-            ahead = pos_i[:, None, :] + cands * (frac * fence_horizon_s)
+            ahead = pos_i[:, None, :] + cands * (frac * fence_horizon_s) + stop
             ok_fence &= limits.ok(ahead.reshape(-1, 2)).reshape(m, k)
     score = np.where(shortfall > 0, 1e6 + 1e3 * shortfall, 0.0) + cost
     score = np.where(ok_fence, score, np.inf)
@@ -412,17 +416,36 @@ class FenceLimits:
 _SCALES = np.array([1.0, 0.75, 0.5, 0.25, 0.0])
 
 
+def _stopping_offset(v: np.ndarray, accel: np.ndarray) -> np.ndarray:
+    """Where a vehicle flying ``v`` (..., 2) m/s comes to a stop at ``accel`` (...) m/s²,
+    relative to where it brakes: |v|² / 2a along v (metres). A correction ends at any moment
+    (cleared, or at its bound) and the autopilot then turns for its mission's next waypoint:
+    what it covers meanwhile must be inside the fence too."""
+    speed = np.hypot(v[..., 0], v[..., 1])
+    scale = speed / (2.0 * np.maximum(accel, 1e-3))  # |v|²/2a ÷ |v|
+    return v * scale[..., None]
+
+
 def fence_filter(
-    pos: np.ndarray, v: np.ndarray, limits: FenceLimits | None, horizon_s: float
+    pos: np.ndarray,
+    v: np.ndarray,
+    limits: FenceLimits | None,
+    horizon_s: float,
+    accel: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Velocities (M, 2) scaled down (1, ¾, ½, ¼, 0) until the points ``horizon_s`` ahead
-    (and half-way) are allowed; a vehicle already outside is sent toward the nearest allowed
-    point instead. Also returns which rows were changed."""
+    (and half-way), and with ``accel`` (M,) m/s² the stopping distance beyond them, are
+    allowed; a vehicle already outside is sent toward the nearest allowed point instead. Also
+    returns which rows were changed."""
     if limits is None or len(v) == 0:
         return v, np.zeros(len(v), dtype=bool)
     m = len(v)
-    steps = pos[:, None, :] + v[:, None, :] * (_SCALES[None, :, None] * horizon_s)
-    halves = pos[:, None, :] + v[:, None, :] * (_SCALES[None, :, None] * horizon_s / 2)
+    scaled = v[:, None, :] * _SCALES[None, :, None]  # (M, S, 2)
+    stop = np.zeros_like(scaled)
+    if accel is not None:
+        stop = _stopping_offset(scaled, np.broadcast_to(accel[:, None], scaled.shape[:2]))
+    steps = pos[:, None, :] + scaled * horizon_s + stop
+    halves = pos[:, None, :] + scaled * (horizon_s / 2) + stop
     ok = limits.ok(steps.reshape(-1, 2)).reshape(m, -1) & limits.ok(halves.reshape(-1, 2)).reshape(
         m, -1
     )

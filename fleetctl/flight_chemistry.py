@@ -601,7 +601,7 @@ class ChemistryPilot:
             self.limits,
             cfg.fence_horizon_s,
         )
-        cmd, _ = fence_filter(pos[idx, :2], cmd, self.limits, cfg.fence_horizon_s)
+        cmd, _ = fence_filter(pos[idx, :2], cmd, self.limits, cfg.fence_horizon_s, self.accel[idx])
         cmd = limit_speed(cmd, self.vmax[idx])
         if any(self.active[i].log.reason == STRAYING for i in rows):
             tight, _ = straying(pos, valid, self.home_en, 0.9 * cfg.comm_range_m)

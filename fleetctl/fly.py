@@ -190,8 +190,10 @@ def _write_report(
     chemistry: ChemistryLog | None = None,
     replans: ReplanLog | None = None,
     commands: MissionCommands | None = None,
+    network: MavNetwork | None = None,
 ) -> dict[str, Any]:
-    """``plan`` with the area as it is now (operator changes); its vehicles as planned."""
+    """``plan`` with the area as it is now (operator changes); its vehicles as planned;
+    ``network``: what its links took in that was not the fleet's (under ``link``)."""
     measured = measured_coverage(plan, flights, target)
     short = None
     if status == "completed" and measured.coverage < target:
@@ -217,6 +219,7 @@ def _write_report(
         "replans": replans.as_dict() if replans is not None else None,
         "operator_commands": commands.history if commands is not None else None,
         "area_m2": round(plan.area.scan_en.area, 1),
+        "link": _link_report(network, flights) if network is not None else None,
         "vehicles": [_vehicle_report(f, vp) for f, vp in zip(flights, plan.vehicles, strict=True)],
     }
     if chemistry is not None:
@@ -232,6 +235,24 @@ def _write_report(
         measured_time_s=measured.time_to_target_s,
     )
     return report
+
+
+def _link_report(network: MavNetwork, flights: list[VehicleFlight]) -> dict[str, Any]:
+    """Traffic the links dropped: datagrams that were no MAVLink (bad CRC, truncated,
+    garbage), frames refused by signing, frames claiming a fleet vehicle's system id from
+    another address while it was heard at its own (a spoofer, or a second vehicle with its
+    id), and the system ids heard that are not the fleet's."""
+    fleet = {f.sysid: f.vehicle_id for f in flights if f.sysid > 0}
+    return {
+        "bad_datagrams": sum(e.bad_datagrams for e in network.endpoints.values()),
+        "unsigned_dropped": sum(network.unsigned_dropped.values()),
+        "other_source_dropped": {
+            fleet[sysid]: link.other_source_dropped
+            for sysid, link in network.vehicles.items()
+            if sysid in fleet
+        },
+        "unknown_systems": sorted(sysid for sysid in network.vehicles if sysid not in fleet),
+    }
 
 
 class _Operator:
@@ -651,6 +672,7 @@ async def fly_mission(
             chemistry=chem_log,
             replans=replan_log,
             commands=commands,
+            network=network,
         )
         if emit:
             emit({"event": "report", **{k: v for k, v in report.items() if k != "vehicles"}})

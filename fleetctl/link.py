@@ -62,6 +62,9 @@ __all__ = [
 GCS_SYSID = 255
 GCS_COMPID = mav.MAV_COMP_ID_MISSIONPLANNER  # 190
 HEARTBEAT_INTERVAL_S = 1.0
+ADDRESS_HOLD_S = 3.0
+"""Wall seconds a vehicle's address holds against other senders of its system id (it moves
+to a new address only once silent at the old one this long)."""
 HEARTBEAT_TIMEOUT_S = 5.0  # a vehicle silent (any message) this long counts as lost
 TIMESYNC_INTERVAL_S = 5.0  # one round-trip probe per destination this often (MAVSDK: 5 s)
 TIMESYNC_REPLY_TIMEOUT_S = 5.0  # a TIMESYNC reply later than this is not counted
@@ -264,6 +267,8 @@ class VehicleLink:
         self.received = 0
         self.lost = 0
         self.duplicates = 0  # packets received twice (a radio's retransmission, a loop)
+        self.other_source_dropped = 0  # its system id from another address while it is heard
+        self._addr_heard_wall = -math.inf  # when its current address was last heard (wall s)
         self.sent = 0
         self.sources: dict[tuple[str, int], float] = {}  # address -> last heard (wall s)
         self.handler_errors = 0
@@ -436,9 +441,25 @@ class VehicleLink:
 
     def _receive(self, msg: Any, endpoint: _Endpoint, addr: tuple[str, int]) -> None:
         now = time.monotonic()
-        self.endpoint = endpoint
-        self.addr = addr if endpoint.url.listen else None
         self.sources[addr] = now
+        if endpoint.url.listen:
+            # The vehicle's address is kept while it is heard from: another sender claiming
+            # its system id meanwhile (a spoofer, a second vehicle with the same id) is not
+            # followed, nor believed. Silent there for ADDRESS_HOLD_S, the vehicle may have
+            # moved (a restart on a new port, a router's new path): the new address is taken.
+            if (
+                self.addr is not None
+                and addr != self.addr
+                and self.endpoint is endpoint
+                and now - self._addr_heard_wall < ADDRESS_HOLD_S
+            ):
+                self.other_source_dropped += 1
+                return
+            self.addr = addr
+            self._addr_heard_wall = now
+        else:
+            self.addr = None
+        self.endpoint = endpoint
         if self.first_heard_wall is None:
             self.first_heard_wall = now
         self.last_heard_wall = now

@@ -156,11 +156,12 @@ def test_chosen_velocities_respect_vmax_and_the_fence(x, y, angle, speed, vmax) 
         np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((1, 0), bool), np.zeros((1, 0)), 12.0,
         limits, 5.0,
     )  # fmt: skip
-    cmd, _ = fence_filter(pos, cmd, limits, 5.0)
+    cmd, _ = fence_filter(pos, cmd, limits, 5.0, np.array([3.0]))
     assert np.hypot(*cmd[0]) <= vmax + 1e-9
     if limits.ok(pos)[0]:
+        stop = cmd * np.hypot(*cmd[0]) / (2 * 3.0)  # where it stops, braking at 3 m/s²
         for frac in (0.5, 1.0):
-            assert limits.ok(pos + cmd * 5.0 * frac)[0]
+            assert limits.ok(pos + cmd * 5.0 * frac + stop)[0]
 
 
 def test_config_is_validated_in_one_line() -> None:

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import asyncio
 import random
+import socket
+import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from fleetctl.client.command import CommandDenied, CommandPolicy
-from fleetctl.link import LinkError, MavNetwork, VehicleLink
+from fleetctl.link import ADDRESS_HOLD_S, LinkError, MavNetwork, VehicleLink
 from fleetctl.vehicle import Vehicle
 from tests.fakevehicle.conftest import FakeVehicleProcess, free_udp_ports
 
@@ -283,3 +285,43 @@ def test_a_late_heartbeat_does_not_undo_a_newer_one() -> None:
     assert link.heartbeat is newest and link.lost == 0
     link._receive(_Frame(4, "COMMAND_ACK"), _Endpoint, ("127.0.0.1", 1))  # a duplicate
     assert link.duplicates == 1
+
+
+def test_a_vehicles_address_holds_against_another_sender_of_its_id() -> None:
+    """While sysid 7 is heard at its address, frames claiming sysid 7 from elsewhere are
+    dropped (its state is not theirs, commands still go to it); once it is silent there for
+    ADDRESS_HOLD_S, the new address is taken (a vehicle restarted on another port)."""
+    port = free_udp_ports(1)
+    real, spoofer = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    enc = mav.MAVLink(None, srcSystem=7, srcComponent=1)
+
+    def beat(sock: socket.socket, armed: bool) -> None:
+        flags = mav.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        msg = enc.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, flags, 0, 4)
+        sock.sendto(bytes(msg.pack(enc)), ("127.0.0.1", port))
+
+    async def run() -> None:
+        network = MavNetwork()
+        await network.open(f"udpin://127.0.0.1:{port}")
+        try:
+            for _ in range(10):
+                beat(real, armed=True)
+                beat(spoofer, armed=False)
+                await asyncio.sleep(0.05)
+            link = network.vehicles[7]
+            assert link.addr[1] == real.getsockname()[1]
+            assert link.heartbeat.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+            assert link.other_source_dropped == 10 and link.recent_sources() == 2
+            silent_until = time.monotonic() + ADDRESS_HOLD_S + 0.3
+            while time.monotonic() < silent_until:  # the real one is gone
+                await asyncio.sleep(0.1)
+            beat(spoofer, armed=False)
+            await asyncio.sleep(0.1)
+            assert link.addr[1] == spoofer.getsockname()[1]
+            assert not link.heartbeat.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+        finally:
+            await network.close()
+            real.close()
+            spoofer.close()
+
+    asyncio.run(run())
