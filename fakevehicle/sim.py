@@ -260,6 +260,7 @@ class Simulation:
                     "sent": node.sent,
                     "received": node.received,
                     "handler_errors": node.handler_errors,
+                    "last_handler_error": node.last_handler_error,
                     "link": node.impair.settings(),
                     "signing": _signing_counters(node),
                 }

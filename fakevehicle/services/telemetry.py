@@ -38,6 +38,9 @@ _SENSORS = (
 )
 
 
+_MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
+
+
 def _u16(value: float) -> int:
     return int(min(max(value, 0), 65535))
 
@@ -110,6 +113,8 @@ class TelemetryService:
         """MAV_CMD_SET_MESSAGE_INTERVAL; returns MAV_RESULT."""
         if msg_id not in self.streamable or not math.isfinite(interval_us):
             self.node.statustext(mav.MAV_SEVERITY_INFO, f"No ap_message for mavlink id ({msg_id})")
+            return mav.MAV_RESULT_DENIED
+        if interval_us > _MAX_INTERVAL_US:  # MESSAGE_INTERVAL could not even report it
             return mav.MAV_RESULT_DENIED
         if interval_us < 0:
             self.interval_s.pop(msg_id, None)

@@ -36,11 +36,12 @@ from tests.fakevehicle.conftest import FakeVehicleProcess, Gcs, free_udp_ports, 
 M = mavutil.mavlink
 SYSID = 1
 SPEEDUP = 20.0  # targeted tests
-FUZZ_SPEEDUP = 2.0  # fuzzed vehicles: fewer physics steps, and less of the telemetry the fuzzed
+FUZZ_SPEEDUP = 4.0  # fuzzed vehicles: fewer physics steps, and less of the telemetry the fuzzed
 # stream requests turn up to 50 Hz, per wall second: more CPU for the input
 FAST_BOOT = ("--boot-s", "0.2", "--gps-lock-s", "0.4")
 HOME_ALT_M = 488.0  # --home default: the (flat) ground is at this altitude AMSL
 FUZZ_DATAGRAMS = 100_000
+FUZZ_POOL = 25_000  # distinct datagrams made per stack (each sent about four times)
 FUZZ_BURST = 100  # datagrams between two PING round trips (the vehicle's socket buffer holds ~250)
 PING_MAGIC = 0x5EED_0000_0000
 
@@ -725,12 +726,29 @@ def check_heartbeat_rate(sim: Sim) -> None:
     assert 0.6 * expected <= beats <= 1.5 * expected, f"{sim.autopilot}: {beats} heartbeats in 1 s"
 
 
+def _pooled(fuzzer: Fuzzer, rng: random.Random) -> Callable[[], bytes]:
+    """Datagrams drawn from FUZZ_POOL of ``fuzzer``'s, half of them with one bit flipped."""
+    pool = [fuzzer.datagram() for _ in range(FUZZ_POOL)]
+
+    def draw() -> bytes:
+        data = rng.choice(pool)
+        if data and rng.random() < 0.5:
+            flipped = bytearray(data)
+            flipped[rng.randrange(len(flipped))] ^= 1 << rng.randrange(8)
+            return bytes(flipped)
+        return data
+
+    return draw
+
+
 @pytest.mark.slow
 def test_fuzz_then_fly(tmp_path: Any) -> None:
     """100 000 random and mutated datagrams to each stack, then: alive, heartbeats, it flies.
 
     The PX4 and the ArduPilot vehicle (two processes) are fuzzed at the same time, burst by
-    burst, each burst followed by a PING round trip through the same socket.
+    burst, each burst followed by a PING round trip through the same socket. Each fuzzer
+    makes FUZZ_POOL distinct datagrams, sent in random order about four times each, half of
+    the repeats with a fresh bit flip (making each one anew took a third of the test's CPU).
     """
     config = tmp_path / "vehicles.yaml"
     config.write_text(FUZZ_PHYSICS)
@@ -747,22 +765,24 @@ def test_fuzz_then_fly(tmp_path: Any) -> None:
         for sim in sims:
             position(sim, 5.0)  # GPS lock before the storm, so that fuzzed commands can act
         pinger = encoder(251, 190)
+        sources = [_pooled(fuzzer, random.Random(n)) for n, fuzzer in enumerate(fuzzers)]
         sent = [0, 0]
         k = 0
         while min(sent) < FUZZ_DATAGRAMS:
             k += 1
-            for n, (sim, fuzzer) in enumerate(zip(sims, fuzzers, strict=True)):
+            for n, (sim, source) in enumerate(zip(sims, sources, strict=True)):
                 for _ in range(FUZZ_BURST):
-                    sim.send_raw(fuzzer.datagram())
+                    sim.send_raw(source())
                 sent[n] += FUZZ_BURST
             for sim in sims:
                 ping_barrier(sim, k, pinger)
         assert min(sent) >= 100_000
         for sim, fuzzer in zip(sims, fuzzers, strict=True):
             assert sim.proc.proc.poll() is None, sim.stderr_if_dead()
-            errors = sim.status()["handler_errors"]
-            assert errors == 0, f"{sim.autopilot}: {errors} message handler(s) raised"
-            assert fuzzer.stats["valid"] > 30_000 and fuzzer.stats["mutated"] > 20_000
+            status = sim.status()
+            errors, last = status["handler_errors"], status["last_handler_error"]
+            assert errors == 0, f"{sim.autopilot}: {errors} message handler(s) raised: {last}"
+            assert fuzzer.stats["valid"] > 7_500 and fuzzer.stats["mutated"] > 5_000
         for sim in sims:
             check_heartbeat_rate(sim)
             recover(sim)
