@@ -648,18 +648,26 @@ class InFlightReplanner:
 
     async def _send_home_when_back(self, vehicle_id: str) -> None:
         """A lost vehicle (its work handed over) heard from again while in the air is sent
-        home: its old mission would fly the work the others now have. Watched until the
-        missions are over (``stop``); its RTL is retried until the autopilot reports it."""
+        home: its old mission would fly the work the others now have. It counts as back once
+        two HEARTBEATs came since it was lost, ``_BACK_HEARD_S`` apart (one frame alone may
+        be a late one from before its silence). RTL is sent, every ``_BACK_RETRY_S`` while
+        it is heard, until its autopilot reports RTL or LAND or it is on the ground; watched
+        until the missions are over (``stop``)."""
         vehicle = self.vehicles[vehicle_id]
         record = self.records[vehicle_id]
+        link = vehicle.link
         lost_wall = time.monotonic()
+        first: float | None = None
         while True:
             await asyncio.sleep(_BACK_POLL_S)
-            heard = vehicle.link.last_heartbeat_wall  # its mode and armed state are now's
-            if heard is not None and heard > lost_wall:
+            heard = link.last_heartbeat_wall
+            if heard is None or heard <= lost_wall:
+                continue
+            first = heard if first is None else first
+            if heard - first >= _BACK_HEARD_S:
                 break
         state = vehicle.state
-        away = heard - lost_wall
+        away = first - lost_wall
         if not (state.armed and state.in_air):
             record.event(f"heard again {away:.1f} wall s after it was lost: on the ground")
             return
@@ -667,21 +675,20 @@ class InFlightReplanner:
         record.event(
             f"heard again {away:.1f} wall s after it was lost, its work with the others: sent home"
         )
-        for _ in range(_BACK_RTL_TRIES):
-            if vehicle.state.mode_role in (RTL, LAND) or not vehicle.state.in_air:
-                return
-            with contextlib.suppress(CommandError, LinkTimeout):
-                await vehicle.return_to_launch()
-            await asyncio.sleep(_BACK_POLL_S)
-        record.event("did not take the RTL after it was heard again")
+        while vehicle.state.in_air and vehicle.state.mode_role not in (RTL, LAND):
+            if link.connected():
+                with contextlib.suppress(CommandError, LinkTimeout):
+                    await vehicle.return_to_launch()
+            await asyncio.sleep(_BACK_RETRY_S)
 
     def _note(self, vehicle_id: str, text: str) -> None:
         if vehicle_id in self.records:
             self.records[vehicle_id].event(text)
 
 
-_BACK_POLL_S = 0.25  # wall s between looks at a lost vehicle's link
-_BACK_RTL_TRIES = 5  # RTL commands sent to a vehicle heard again after it was lost
+_BACK_POLL_S = 0.1  # wall s between looks at a lost vehicle's link
+_BACK_HEARD_S = 0.5  # wall s between the first and a later HEARTBEAT: it is back
+_BACK_RETRY_S = 1.0  # wall s between RTL attempts to a vehicle back from being lost
 _STILL_MPS = 1.0  # horizontal m/s under which a holding vehicle counts as stopped
 _SETTLE_VEHICLE_S = 8.0  # vehicle s a vehicle may take to stop after the hold mode
 _SETTLE_MIN_WALL_S = 1.0  # wall s waited at least (or until stopped)
