@@ -35,9 +35,9 @@ def pytest_sessionstart(session) -> None:  # type: ignore[no-untyped-def]
 # (whole fleets flown at 20x, the fuzzer's 200 000 datagrams, the GA) share one group: they run
 # one after the other, never two at once. On this 2-core machine two fleet flights side by side
 # leave the simulators seconds behind, and the flights' waits fail for the machine's sake.
-# Three workers: the heavy chain on one, the rest on two. Most other tests wait more than they
-# compute (small flights, protocol exchanges, the capture replay): with two workers the suite
-# used 1.1 of the 2 cores, and took 650 s in a clean clone; with three, 540 s in the tree.
+# Two workers: the heavy chain on one, the rest on the other. (Three were tried again: 540 s
+# instead of 650 in the tree, but 665 s in a clean clone, every flight slower, and a pentagon
+# vehicle's correction, its setpoints late, ended in a fence breach.)
 HEAVY_FILES = frozenset(
     {
         "test_fly_bus.py",
@@ -103,7 +103,7 @@ def pytest_collection_modifyitems(config, items) -> None:  # type: ignore[no-unt
             rank[item.nodeid] = LONG_FILES.index(item.path.name)
         else:
             rank[item.nodeid] = len(LONG_FILES)
-    # The heavy chain first, on one worker; the rest on the others, which all share once the
+    # The heavy chain first, on one worker; the rest on the other, which both share once the
     # chain is done, the longest files first (a short tail).
     # xdist, with --no-loadscope-reorder in pyproject.toml, hands the groups out in this order;
     # its default (most tests first) left the one-test bus flight, then a group of its own, to
