@@ -731,7 +731,7 @@ def fleet_keys(
             f"{fleet}: no signing: section to keep the key in; add "
             "`signing: {key_file: fleet.key}` to the fleet file"
         )
-    from fleetctl.keys import make_key_file
+    from fleetctl.keys import install_keys, make_key_file
 
     made = False
     if path is not None:
@@ -749,7 +749,6 @@ def fleet_keys(
 
     import asyncio
 
-    from fleetctl.keys import install_keys
     from fleetctl.link import LinkError
     from fleetctl.sim import SimError
 

@@ -21,11 +21,10 @@ import contextlib
 import os
 import secrets
 import tempfile
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from fleetctl.connect import heard_sysids, open_connections
+from fleetctl.connect import attach_links
 from fleetctl.link import MavNetwork, VehicleLink
 from fleetctl.signing import Verifier, signing_time
 from fleetctl.sim import SimFleet
@@ -111,12 +110,7 @@ async def _install_all(
     key: bytes,
     timeout_s: float,
 ) -> list[KeyRow]:
-    urls = await open_connections(network, connections)
-    deadline = time.monotonic() + timeout_s
-    sysids: dict[str, int] = {}
-    while len(sysids) < len(urls) and time.monotonic() < deadline:
-        heard_sysids(network, urls, sysids)
-        await asyncio.sleep(0.1)
+    sysids = await attach_links(network, connections, timeout_s)
     jobs = {
         vid: asyncio.create_task(_install(network.vehicles[sysid], key))
         for vid, sysid in sysids.items()
