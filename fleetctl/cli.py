@@ -480,6 +480,7 @@ def mission_fly(
             sweep_angle_deg=None,
             seed=seed,
             check_fleet=check_before_planning,
+            heatmap=False,  # the flown heatmap replaces it at the end
         )
     except (MissionError, _Failure) as exc:
         _fail(str(exc))
@@ -508,7 +509,7 @@ def mission_fly(
         )
         options = PlanOptions(target_coverage=target_coverage, seed=seed)  # as planned above
         new_plan = make_plan(plan.area, fleet_left, options)
-        write_plan_outputs(new_plan, out)
+        write_plan_outputs(new_plan, out, heatmap=False)
         return new_plan
 
     from fleetctl.prompt import is_interactive
@@ -818,9 +819,11 @@ def _plan_and_write(
     sweep_angle_deg: float | None,
     seed: int,
     check_fleet: Callable[[Fleet], None] | None = None,
+    heatmap: bool = True,
 ) -> tuple[Plan, list[Path]]:
     """Read, validate, plan and write; raises MissionError or _Failure (one line).
-    ``check_fleet``: the command's own fleet check, before the planning."""
+    ``check_fleet``: the command's own fleet check, before the planning; ``heatmap``: render
+    the planned heatmap (``write_plan_outputs``)."""
     scan_area, fleet, _ = load_scan_inputs(area_path, fleet_path, no_fly_path, out_dir, check_fleet)
 
     from mission.plan import PlanOptions
@@ -840,7 +843,7 @@ def _plan_and_write(
     from fleetctl.export import write_plan_outputs
 
     try:
-        written = write_plan_outputs(result, out_dir)
+        written = write_plan_outputs(result, out_dir, heatmap=heatmap)
     except OSError as exc:
         where = exc.filename or out_dir
         raise _Failure(f"{where}: cannot write the plan outputs: {_os_reason(exc)}") from None

@@ -703,11 +703,11 @@ def _remove_previous_missions(out: Path, keep_ids: set[str]) -> None:
             (out / f"{stem}{suffix}").unlink(missing_ok=True)
 
 
-def write_plan_outputs(plan: Plan, out_dir: Path) -> list[Path]:
+def write_plan_outputs(plan: Plan, out_dir: Path, *, heatmap: bool = True) -> list[Path]:
     """Write summary.json, plan.geojson, <vehicle>.plan, <vehicle>.waypoints and heatmap.png
-    into ``out_dir`` (created if needed); return the paths written, in that order."""
-    from fleetctl.heatmap import render_heatmap  # matplotlib is slow to import
-
+    into ``out_dir`` (created if needed); return the paths written, in that order.
+    ``heatmap=False``: no planned heatmap (``mission fly`` writes the flown one at the end),
+    and a previous run's heatmap.png is removed, so none is left that this plan did not make."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _remove_previous_missions(out, {vp.vehicle.id for vp in plan.vehicles})
@@ -724,7 +724,12 @@ def write_plan_outputs(plan: Plan, out_dir: Path) -> list[Path]:
     for stem, vp in zip(stems, plan.vehicles, strict=True):
         write(f"{stem}.plan", _dumps(qgc_plan(plan, vp), indent=4))
         write(f"{stem}.waypoints", wpl110(plan, vp))
-    heatmap = out / "heatmap.png"
-    render_heatmap(plan, heatmap)
-    written.append(heatmap)
+    heatmap_path = out / "heatmap.png"
+    if not heatmap:
+        heatmap_path.unlink(missing_ok=True)
+        return written
+    from fleetctl.heatmap import render_heatmap  # matplotlib is slow to import
+
+    render_heatmap(plan, heatmap_path)
+    written.append(heatmap_path)
     return written

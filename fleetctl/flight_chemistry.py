@@ -22,7 +22,12 @@ A correction, per vehicle:
    and the mission mode is set; the correction ends when the HEARTBEAT shows the mission mode.
 
 The bound (``max_correction_s`` of vehicle time) runs from the first setpoint to the last: no
-setpoint is sent after it, whether or not the mission mode is back (the resume goes on).
+steering setpoint is sent after it, whether or not the mission mode is back (the resume goes
+on). A correction that ends without the mission mode confirmed (the bound, or the guided mode
+not confirmed in time) ends with a stop instead: zero-velocity setpoints, sent again every tick
+while the vehicle is still guided and its resume is retried. A vehicle would otherwise fly on
+at the last velocity until its autopilot's setpoint timeout (ArduPilot's GUID_TIMEOUT, 3 s:
+30 m at 10 m/s, perhaps through the fence), or longer if the late mode change arrives first.
 If the vehicle leaves the guided mode by itself (a failsafe, the operator) the correction ends
 there and nothing is resumed. Every correction is logged (``Correction.as_dict``) with its
 vehicle, reason, start (vehicle seconds since arming), duration, bound, the closest distance to
@@ -71,10 +76,12 @@ SEPARATION = "separation"
 STRAYING = "straying"
 _MIN_ACTIVE_S = 1.0  # vehicle seconds a correction stays active before it may clear
 _RESUME_TRIES = 3
+_MODE_CONFIRM_WALL_S = 1.5  # wall s an accepted resume has for the HEARTBEAT to show the mode
 _VZ_GAIN = 0.5  # 1/s: vertical speed per metre off the vehicle's layer
 _VZ_MAX = 1.5  # m/s
 _ABANDONED_WATCH_S = 15.0  # wall seconds a given-up correction is watched for a late mode
 _MAX_WALL_HZ = 200.0  # the loop's wall rate at most (a simulator's speedup multiplies it)
+_BRAKE_COPIES = 2  # zero-velocity setpoints sent at once when a correction ends unresumed
 _RESUME_WALL_S = 0.5  # wall seconds the resume is given at least before the bound
 _IMMINENT_S = 3.0  # vehicle seconds to the closest approach that make it imminent
 _CHEM_TAU_S = 1.0  # the chemistry's acceleration is applied over this response time
@@ -92,6 +99,34 @@ def _spawn(coro: Any, name: str) -> asyncio.Task:
 
     task.add_done_callback(retrieve)
     return task
+
+
+def _brake(vehicle: Vehicle) -> None:
+    """Zero-velocity setpoints, ``_BRAKE_COPIES`` of them (one lost on the way would leave
+    the last steering velocity in force): the vehicle stops and holds where it is."""
+    for _ in range(_BRAKE_COPIES):
+        vehicle.autopilot.send_velocity(vehicle.link, (0.0, 0.0, 0.0), vehicle.state.time_boot_ms)
+
+
+def _resume_failure(act: _Active, vehicle: Vehicle) -> str | None:
+    """Why the resume of ``act`` must be tried again (None: pending, or the mission mode is
+    back): it failed, or it was accepted and the vehicle still shows no mission mode
+    ``_MODE_CONFIRM_WALL_S`` later (an ACK of an earlier command of the same id taken for its
+    own, or the mode changed back by a late retry of that command)."""
+    task = act.task
+    if task is None or not task.done() or task.cancelled():
+        return None
+    exc = task.exception()
+    if exc is not None:
+        return str(exc) or type(exc).__name__
+    if vehicle.state.mode_role == MISSION:
+        return None
+    now = time.monotonic()
+    if math.isnan(act.resume_done_wall):
+        act.resume_done_wall = now
+    if now - act.resume_done_wall < _MODE_CONFIRM_WALL_S:
+        return None
+    return f"accepted, but the vehicle stayed in {vehicle.state.mode}"
 
 
 def _reported_seq(act: _Active, vehicle: Vehicle) -> int:
@@ -202,6 +237,7 @@ class _Active:
     s_exit: float = 0.0
     active_since_vt: float = math.nan
     resume_tries: int = 0
+    resume_done_wall: float = math.nan  # monotonic s when the resume command was accepted
     last_vt: float = math.nan  # vehicle time of the latest setpoint
     last_vel_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
@@ -423,15 +459,23 @@ class ChemistryPilot:
         self._release_orphans()
         cfg = self.config
         for act in list(self._late):
-            state = self.vehicles[act.index].state
-            if state.mode_role == MISSION:
-                act.log.resumed_seq = _reported_seq(act, self.vehicles[act.index])
+            vehicle = self.vehicles[act.index]
+            if vehicle.state.mode_role == MISSION:
+                act.log.resumed_seq = _reported_seq(act, vehicle)
                 self._late.remove(act)
-            elif act.task is not None and act.task.done():
-                if act.task.exception() is not None and act.resume_tries < _RESUME_TRIES:
-                    act.task = self._resume_task(act, self.vehicles[act.index])
-                else:
+                continue
+            if vehicle.state.mode_role not in (GUIDED, HOLD):  # a failsafe, the operator
+                self._late.remove(act)
+                continue
+            why = _resume_failure(act, vehicle)
+            if why is not None:
+                if act.resume_tries >= _RESUME_TRIES:
                     self._late.remove(act)
+                    self.records[act.log.vehicle_id].event(f"chemistry: resume failed: {why}")
+                    continue
+                act.task = self._resume_task(act, vehicle)
+            if vehicle.state.mode_role == GUIDED:
+                _brake(vehicle)  # hold still until the mission mode is back
         self._watch_abandoned()
         snap = self._snapshot()
         pos, vel, valid = snap["pos"], snap["vel"], snap["valid"]
@@ -693,6 +737,10 @@ class ChemistryPilot:
                 act.phase = "active"
                 act.active_since_vt = vt
                 act.log.guided_after_s = elapsed
+                if act.task is not None and not act.task.done():
+                    # its ACK was lost: a retry still to come would put the vehicle back in
+                    # guided after the resume (seen under 10 % loss: stuck guided till RTL)
+                    act.task.cancel()
                 act.task = None
             elif act.task is not None and act.task.done():
                 exc = act.task.exception()
@@ -702,6 +750,8 @@ class ChemistryPilot:
                     return
             if elapsed >= cfg.max_correction_s - self.resume_margin_s:
                 # the mode never changed: nothing to resume, the vehicle flies its mission
+                # (and should the guided mode still come, it holds still until resumed)
+                _brake(vehicle)
                 self._finish(act, "guided mode not confirmed in time")
                 self._abandoned[act.index] = (act.log.seq, time.monotonic())
             return
@@ -726,17 +776,18 @@ class ChemistryPilot:
                 return
             if elapsed + 1.0 / cfg.rate_hz >= cfg.max_correction_s:
                 # the bound: no more setpoints, whatever the vehicle does (PX4 holds after
-                # COM_OF_LOSS_T, ArduPilot brakes after GUID_TIMEOUT); the resume goes on
+                # COM_OF_LOSS_T, ArduPilot brakes after GUID_TIMEOUT); the resume goes on,
+                # and until it lands the vehicle is held still
+                _brake(vehicle)
                 self._finish(act, "bound: " + act.log.ended, keep_task=True)
                 self._late.append(act)
                 return
-            if act.task is not None and act.task.done():
-                exc = act.task.exception()
-                if exc is not None:
-                    if act.resume_tries >= _RESUME_TRIES:
-                        self._finish(act, f"resume failed: {exc}")
-                        return
-                    act.task = self._resume_task(act, vehicle)
+            why = _resume_failure(act, vehicle)
+            if why is not None:
+                if act.resume_tries >= _RESUME_TRIES:
+                    self._finish(act, f"resume failed: {why}")
+                    return
+                act.task = self._resume_task(act, vehicle)
 
     def _resume(self, act: _Active, vehicle: Vehicle, why: str) -> None:
         act.phase = "resume"
@@ -746,6 +797,7 @@ class ChemistryPilot:
 
     def _resume_task(self, act: _Active, vehicle: Vehicle) -> asyncio.Task:
         act.resume_tries += 1
+        act.resume_done_wall = math.nan
         return _spawn(
             vehicle.autopilot.resume_mission(vehicle.commands, act.log.seq),
             f"resume-{act.log.vehicle_id}",

@@ -710,7 +710,10 @@ def _prune(
     footprints already cover but for slivers narrower than ``min_gap_m`` (metres) or corners
     smaller than half a footprint square (w² / 2): the work is cut into many cells by what
     is covered, and a cell's thin leftover band would otherwise get a whole lane, or a
-    corner a long detour, of its own. What the dropped lanes leave uncovered adds up to at
+    corner a long detour, of its own. Stubs (lanes shorter than half their footprint's
+    width) go the same way: a vehicle that reaches one at speed cannot turn within it, and
+    overshoots by metres (seen: 11 m, into a no-fly zone's fence, a 3.5 m lane reached after
+    a transit at 12 m/s). What the dropped lanes leave uncovered adds up to at
     most ``budget_m2`` (m²; a lane beyond it is kept: a wide vehicle's corner can be a few
     per cent of a small area). Thinnest bands first; each list keeps its order. Returns the
     lanes kept and the ground (m²) the dropped ones leave out."""
@@ -725,8 +728,16 @@ def _prune(
     tree = shapely.STRtree(strips)
     alive = np.ones(len(flat), dtype=bool)
     used = 0.0
+
+    def stub(pc: LanePiece) -> bool:
+        return abs(pc.xb - pc.xa) < 0.5 * pc.width_m
+
     thin = sorted(
-        (j for j, (_, _, pc) in enumerate(flat) if pc.band[1] - pc.band[0] < pc.width_m),
+        (
+            j
+            for j, (_, _, pc) in enumerate(flat)
+            if pc.band[1] - pc.band[0] < pc.width_m or stub(pc)
+        ),
         key=lambda j: flat[j][2].band[1] - flat[j][2].band[0],
     )
     for j in thin:
@@ -734,14 +745,14 @@ def _prune(
         lo, hi = min(pc.xa, pc.xb), max(pc.xa, pc.xb)
         band = box(lo, pc.band[0], hi, pc.band[1])
         near = [m for m in tree.query(band) if m != j and alive[m]]
-        if not near:
+        if not near and not stub(pc):
             continue
         # axis-aligned boxes in the sweep frame: exact overlays, no snapping needed
-        left = shapely.difference(band, shapely.union_all(strips[near]))
+        left = shapely.difference(band, shapely.union_all(strips[near])) if near else band
         if left.is_empty:
             alive[j] = False
         elif used + left.area <= budget_m2 and (
-            left.area < 0.5 * pc.width_m**2
+            left.area <= 0.5 * pc.width_m**2
             or left.buffer(-min_gap_m / 2, join_style="mitre").is_empty
         ):
             alive[j] = False

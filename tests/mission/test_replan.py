@@ -94,6 +94,14 @@ def _check_routes(result, state, home):
         assert np.allclose(r.points_en[-1], home, atol=1e-6), vid
         assert r.t_start_s[0] >= 0.0
         assert np.all(np.diff(r.t_end_s) >= -1e-9)
+        # no stub lanes: a vehicle at speed overshoots one by metres (into a fence, once)
+        w = state.vehicle(vid).spec.scan_width_m
+        seg = np.linalg.norm(np.diff(r.points_en, axis=0), axis=1)
+        lanes: dict[int, float] = {}
+        for k, kind in enumerate(r.kinds):
+            if kind == "lane":
+                lanes[int(r.strip_index[k])] = lanes.get(int(r.strip_index[k]), 0.0) + seg[k]
+        assert all(length >= 0.5 * w for length in lanes.values()), (vid, w, lanes)
     for v in state.vehicles:
         if v.spec.id in result.routes:
             start = result.routes[v.spec.id].points_en[0]
