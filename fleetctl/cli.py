@@ -467,11 +467,15 @@ def mission_fly(
                 checked.add(vehicle.connection)
 
     try:
-        plan, _ = _plan_and_write(
-            area_path=area,
-            fleet_path=fleet,
-            no_fly_path=no_fly,
-            out_dir=out,
+        scan_area, fleet_spec, _ = load_scan_inputs(area, fleet, no_fly, out, check_before_planning)
+    except (MissionError, _Failure) as exc:
+        _fail(str(exc))
+
+    def plan_scan() -> Plan:
+        return _plan_scan(
+            scan_area,
+            fleet_spec,
+            out,
             target_coverage=target_coverage,
             strategy="auto",
             split="time",
@@ -479,17 +483,16 @@ def mission_fly(
             subregions=None,
             sweep_angle_deg=None,
             seed=seed,
-            check_fleet=check_before_planning,
             heatmap=False,  # the flown heatmap replaces it at the end
-        )
-    except (MissionError, _Failure) as exc:
-        _fail(str(exc))
+        )[0]
 
     import asyncio
 
     from rich.console import Console
 
-    from fleetctl.fly import fly_mission
+    from fleetctl.fly import boot_sim_fleet, discard_sim_fleet, fly_mission
+
+    plan: Plan  # made in plan_and_fly(), while the simulators boot
 
     def emit(event: dict) -> None:
         typer.echo(json.dumps(event, default=str, allow_nan=False))
@@ -516,17 +519,34 @@ def mission_fly(
 
     console = Console(stderr=as_json, highlight=False)
 
-    async def fly_with_bus() -> int:
+    async def plan_and_fly() -> int | str:
+        """The exit code, or the planning's one-line error. Simulators boot meanwhile."""
+        nonlocal plan
+        booting = None
+        if sim:
+            booting = asyncio.create_task(
+                boot_sim_fleet(fleet_spec, out, speedup, link_settings.flags(), signing["key"])
+            )
+        try:
+            plan = await asyncio.to_thread(plan_scan)
+        except (MissionError, _Failure) as exc:
+            if booting is not None:
+                await discard_sim_fleet(booting)
+            return str(exc)
+        except BaseException:
+            if booting is not None:
+                await discard_sim_fleet(booting)
+            raise
         if bus_settings is None:
-            return await flight(None)
+            return await flight(None, booting)
         from fleetctl.bus import MissionBus
 
         assert mission_id is not None
         console.print(f"bus: mission {mission_id} on {bus_settings.display()}")
         async with MissionBus(bus_settings, mission_id) as bus:
-            return await flight(bus)
+            return await flight(bus, booting)
 
-    async def flight(bus: Any) -> int:
+    async def flight(bus: Any, booting: Any) -> int:
         return await fly_mission(
             plan,
             out,
@@ -545,9 +565,12 @@ def mission_fly(
             sim_faults=faults,
             replanning=in_flight_replanning,
             bus=bus,
+            booting=booting,
         )
 
-    code = asyncio.run(fly_with_bus())
+    code = asyncio.run(plan_and_fly())
+    if isinstance(code, str):
+        _fail(code)
     raise typer.Exit(code)
 
 
@@ -825,7 +848,38 @@ def _plan_and_write(
     ``check_fleet``: the command's own fleet check, before the planning; ``heatmap``: render
     the planned heatmap (``write_plan_outputs``)."""
     scan_area, fleet, _ = load_scan_inputs(area_path, fleet_path, no_fly_path, out_dir, check_fleet)
+    result = _plan_scan(
+        scan_area,
+        fleet,
+        out_dir,
+        target_coverage=target_coverage,
+        strategy=strategy,
+        split=split,
+        sidelap=sidelap,
+        subregions=subregions,
+        sweep_angle_deg=sweep_angle_deg,
+        seed=seed,
+        heatmap=heatmap,
+    )
+    return result
 
+
+def _plan_scan(
+    scan_area: Area,
+    fleet: Fleet,
+    out_dir: Path,
+    *,
+    target_coverage: float,
+    strategy: str,
+    split: str,
+    sidelap: float | None,
+    subregions: int | None,
+    sweep_angle_deg: float | None,
+    seed: int,
+    heatmap: bool = True,
+) -> tuple[Plan, list[Path]]:
+    """Plan ``scan_area`` with ``fleet`` and write the outputs into ``out_dir``; raises
+    MissionError or _Failure (one line)."""
     from mission.plan import PlanOptions
     from mission.plan import plan as make_plan
 

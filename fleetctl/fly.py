@@ -54,6 +54,7 @@ from fleetctl.sim_faults import FaultInjector, FaultTarget, SimFault
 from fleetctl.vehicle import Vehicle
 from mission.geofence import plan_geofence
 from mission.model import Plan
+from mission.recipes import Fleet
 
 __all__ = ["EXIT_INTERRUPTED", "EXIT_PREFLIGHT", "fly_mission"]
 
@@ -473,6 +474,7 @@ async def fly_mission(
     replanning: bool = True,
     bus: MissionBus | None = None,
     signing_key: bytes | None = None,
+    booting: asyncio.Task[SimFleet] | None = None,
 ) -> int:
     """Fly ``plan``; the exit code: 0 done, 3 preflight refused or arming refused and aborted,
     4 a vehicle failed (or was lost before the target coverage), 130 interrupted (SIGINT/SIGTERM).
@@ -489,12 +491,12 @@ async def fly_mission(
     flight (``fleetctl.replanning``); the re-plans are in ``report.json`` under ``replans``.
     ``bus``: publish the mission on it and take operator commands from it (module doc).
     ``signing_key``: MAVLink 2 signing with the fleet's key (``fleetctl.signing``): every frame
-    sent is signed, unsigned or stale vehicle traffic dropped; simulated vehicles sign too."""
+    sent is signed, unsigned or stale vehicle traffic dropped; simulated vehicles sign too.
+    ``booting``: with ``sim``, the simulators the caller started already (``boot_sim_fleet``
+    with the same fleet, flags and key), while it planned; None: they are started here."""
     fleet = plan.fleet
     sim_fleet: SimFleet | None = None
     network = MavNetwork(signing_key=signing_key)
-    signing_flags, sim_env = sim_signing(signing_key)
-    sim_flags = (*sim_flags, *signing_flags)
     loop = asyncio.get_running_loop()
     control = FlightControl()
     operator = _Operator(interactive, control)
@@ -530,14 +532,11 @@ async def fly_mission(
     control.on_replanned = replanned
     try:
         if sim:
-            sim_fleet = await SimFleet.start(
-                fleet,
-                out / "sim",
-                speedup=speedup,
-                extra_flags=sim_flags,
-                per_vehicle=sim_per_vehicle,
-                env=sim_env,
-            )
+            if booting is None:
+                booting = asyncio.create_task(
+                    boot_sim_fleet(fleet, out, speedup, sim_flags, signing_key, sim_per_vehicle)
+                )
+            sim_fleet = await booting
         injector = None
         if sim_fleet is not None:
             connections = [(v.vehicle_id, v.connection, v.sysid) for v in sim_fleet.vehicles]
@@ -705,6 +704,39 @@ async def fly_mission(
         await network.close()
         if sim_fleet is not None:
             await sim_fleet.stop()
+
+
+async def boot_sim_fleet(
+    fleet: Fleet,
+    out: Path,
+    speedup: float,
+    sim_flags: Sequence[str] = (),
+    signing_key: bytes | None = None,
+    per_vehicle: dict[str, dict[str, Any]] | None = None,
+) -> SimFleet:
+    """Start the fleet's simulated vehicles for ``fly_mission(sim=True)`` (work files and
+    truth logs in ``out``/sim), signing with ``signing_key`` if given."""
+    signing_flags, env = sim_signing(signing_key)
+    return await SimFleet.start(
+        fleet,
+        out / "sim",
+        speedup=speedup,
+        extra_flags=(*sim_flags, *signing_flags),
+        per_vehicle=per_vehicle,
+        env=env,
+    )
+
+
+async def discard_sim_fleet(booting: asyncio.Task[SimFleet]) -> None:
+    """Stop simulators started with ``boot_sim_fleet`` that will not fly (the planning
+    failed): cancelled while they boot, stopped if they are up."""
+    if not booting.done():
+        booting.cancel()
+    try:
+        sim_fleet = await booting
+    except (asyncio.CancelledError, Exception):  # cancelled, or it had failed to start
+        return
+    await sim_fleet.stop()
 
 
 def _flights(plan: Plan, records: dict[str, VehicleFlight]) -> list[VehicleFlight]:
