@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 import typer
 
 if TYPE_CHECKING:
+    import asyncio
     from collections.abc import Callable
 
     from mission.area import Area
@@ -487,10 +488,11 @@ def mission_fly(
         )[0]
 
     import asyncio
+    import signal
 
     from rich.console import Console
 
-    from fleetctl.fly import boot_sim_fleet, discard_sim_fleet, fly_mission
+    from fleetctl.fly import EXIT_INTERRUPTED, boot_sim_fleet, discard_sim_fleet, fly_mission
 
     plan: Plan  # made in plan_and_fly(), while the simulators boot
 
@@ -520,23 +522,36 @@ def mission_fly(
     console = Console(stderr=as_json, highlight=False)
 
     async def plan_and_fly() -> int | str:
-        """The exit code, or the planning's one-line error. Simulators boot meanwhile."""
+        """The exit code, or the planning's one-line error. Simulators boot meanwhile; Ctrl-C
+        or SIGTERM while planning stops them and flies nothing."""
         nonlocal plan
         booting = None
         if sim:
             booting = asyncio.create_task(
                 boot_sim_fleet(fleet_spec, out, speedup, link_settings.flags(), signing["key"])
             )
+        loop = asyncio.get_running_loop()
+        planning = _in_daemon_thread(plan_scan)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, planning.cancel)
         try:
-            plan = await asyncio.to_thread(plan_scan)
+            plan = await planning
         except (MissionError, _Failure) as exc:
             if booting is not None:
                 await discard_sim_fleet(booting)
             return str(exc)
+        except asyncio.CancelledError:
+            if booting is not None:
+                await discard_sim_fleet(booting)
+            console.print("interrupted while planning: nothing was flown")
+            return EXIT_INTERRUPTED
         except BaseException:
             if booting is not None:
                 await discard_sim_fleet(booting)
             raise
+        finally:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.remove_signal_handler(sig)
         if bus_settings is None:
             return await flight(None, booting)
         from fleetctl.bus import MissionBus
@@ -862,6 +877,36 @@ def _plan_and_write(
         heatmap=heatmap,
     )
     return result
+
+
+def _in_daemon_thread(fn: Callable[[], Any]) -> asyncio.Future[Any]:
+    """``fn()`` in a daemon thread; its result or exception in the returned future of the
+    running loop. Unlike ``asyncio.to_thread`` the process need not wait for it to exit: a
+    plan given up (Ctrl-C) is not finished first."""
+    import asyncio
+    import threading
+
+    loop = asyncio.get_running_loop()
+    future: asyncio.Future[Any] = loop.create_future()
+
+    def settle(result: Any, error: BaseException | None) -> None:
+        if future.done():  # cancelled meanwhile
+            return
+        if error is not None:
+            future.set_exception(error)
+        else:
+            future.set_result(result)
+
+    def run() -> None:
+        try:
+            result = fn()
+        except BaseException as exc:  # handed to the waiting task
+            loop.call_soon_threadsafe(settle, None, exc)
+        else:
+            loop.call_soon_threadsafe(settle, result, None)
+
+    threading.Thread(target=run, name="planner", daemon=True).start()
+    return future
 
 
 def _plan_scan(

@@ -184,7 +184,10 @@ def test_sigterm_and_sigint_exit_cleanly() -> None:
         proc = FakeVehicleProcess(["--connect", f"udp://127.0.0.1:{port}"], count=2)
         time.sleep(0.3)
         proc.proc.send_signal(sig)
-        rc, out, err = proc.stop()
+        # wait for it (stop() would send a second SIGTERM, which may land once the loop has
+        # given its handlers back during the interpreter's shutdown: -15 under load)
+        out, err = proc.proc.communicate(timeout=10)
+        rc = proc.proc.returncode
         assert rc == 0, err
         assert "stopped after" in out and "Traceback" not in err
 

@@ -76,6 +76,19 @@ def _fly(
     )
 
 
+def _fakevehicles_of(tmp_path: Path) -> list[int]:
+    """Running fakevehicle processes whose command line names ``tmp_path``."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if "fakevehicle" in cmd and str(tmp_path) in cmd:
+            pids.append(int(proc.name))
+    return pids
+
+
 def _truth_rows(out: Path) -> dict[int, list[dict[str, str]]]:
     rows: dict[int, list[dict[str, str]]] = {}
     for path in (out / "sim").glob("truth_*.csv"):
@@ -203,7 +216,20 @@ def test_sigint_mid_flight_returns_everyone_and_exits_130(tmp_path: Path) -> Non
 
 
 @pytest.mark.slow
-def test_sigint_before_takeoff_flies_nothing(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("artifact", "when", "extra"),
+    [
+        ("sim/*.yaml", "while planning", ()),
+        # half a second each way: preflight and the uploads take seconds, not a few tenths
+        ("tlogs/*.tlog", "before takeoff", ("--sim-link", "latency=0.5")),
+    ],
+)
+def test_sigint_before_takeoff_flies_nothing(
+    tmp_path: Path, artifact: str, when: str, extra: tuple[str, ...]
+) -> None:
+    """Ctrl-C while the plan is made (the simulators booting meanwhile: their config is
+    written) or in preflight (the links are up: their tlogs are open): nothing flies, the
+    simulators stop, exit 130."""
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -218,20 +244,23 @@ def test_sigint_before_takeoff_flies_nothing(tmp_path: Path) -> None:
             str(FLEET),
             "--out",
             str(tmp_path / "out"),
+            *extra,
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not list((tmp_path / "out" / "sim").glob("*.yaml")):
-        time.sleep(0.05)  # the simulators are starting; preflight follows (GPS takes 3 s at 1x)
-    time.sleep(0.5)
+    while time.monotonic() < deadline and not list((tmp_path / "out").glob(artifact)):
+        time.sleep(0.05)  # (preflight waits for the GPS fix: 3 s at 1x)
+    time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-2000:]
-    assert "Traceback" not in err and "nothing was flown" in out + err
+    assert "Traceback" not in err and f"interrupted {when}: nothing was flown" in out + err
     assert not (tmp_path / "out" / "report.json").exists()
+    time.sleep(0.5)
+    assert not _fakevehicles_of(tmp_path), "a simulator outlived the command"
 
 
 def test_fly_refuses_bad_input_in_one_line(tmp_path: Path) -> None:

@@ -74,8 +74,9 @@ def test_ardupilot_guided_velocity_then_resume_at_the_item() -> None:
             await asyncio.sleep(2.5)
             seen["after_timeout"] = (vehicle.state.mode_role, vehicle.state.vel_ned_mps)
             # a correction that ends unresumed ends with a stop: the vehicle holds at once,
-            # not after GUID_TIMEOUT (still flying east 1.5 wall s after the last setpoint, above)
-            await stream(vehicle, (0.0, 4.0, 0.0), 1.0)
+            # not after GUID_TIMEOUT (still flying east 1.5 wall s after the last setpoint,
+            # above); west, back towards the leg it is resumed on below
+            await stream(vehicle, (0.0, -4.0, 0.0), 1.0)
             seen["moving"] = vehicle.state.vel_ned_mps
             _brake(vehicle)
             await asyncio.sleep(1.0)
@@ -102,7 +103,7 @@ def test_ardupilot_guided_velocity_then_resume_at_the_item() -> None:
     assert abs(seen["held_vel"][1] - 4.0) < 0.5, seen["held_vel"]  # GUID_TIMEOUT: still going
     role, vel = seen["after_timeout"]
     assert role == GUIDED and math.hypot(vel[0], vel[1]) < 0.5, seen["after_timeout"]
-    assert abs(seen["moving"][1] - 4.0) < 0.5, seen["moving"]
+    assert abs(seen["moving"][1] + 4.0) < 0.5, seen["moving"]
     assert math.hypot(*seen["braked"][:2]) < 0.5, seen["braked"]
     assert seen["reported"] == seen["seq"] == seen["resumed_seq"] == 2
     assert abs(seen["resumed_vel"][1]) < 2.0, seen["resumed_vel"]
