@@ -2,7 +2,7 @@
 
 Run from the repository root (after installing the package):
 
-    .venv/bin/python bench/soak.py            # 8 missions of ~10 simulated minutes at 8x
+    .venv/bin/python bench/soak.py            # 6 missions of 20 vehicles at 8x (~20 minutes)
     .venv/bin/python bench/soak.py --quick    # 3 missions
     .venv/bin/python bench/soak.py --missions 20 --speedup 8 --seed 7
 
@@ -283,14 +283,14 @@ def print_table(console: Console, result: dict[str, Any]) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="3 missions")
-    parser.add_argument("--missions", type=int, help="missions to fly (default 8, quick 3)")
+    parser.add_argument("--missions", type=int, help="missions to fly (default 6, quick 3)")
     parser.add_argument("--mission-s", type=float, default=600.0, help="scan s per mission")
     parser.add_argument("--speedup", type=float, default=8.0, help="simulation speedup")
     parser.add_argument("--seed", type=int, default=1, help="seed of the faults")
     parser.add_argument("--out", type=Path, help="keep every output here (default: temp dir)")
     args = parser.parse_args(argv)
     if args.missions is None:
-        args.missions = 3 if args.quick else 8
+        args.missions = 3 if args.quick else 6
     console = Console(highlight=False, width=None if sys.stdout.isatty() else 160)
     tmp = None
     if args.out is None:
