@@ -76,6 +76,7 @@ SEPARATION = "separation"
 STRAYING = "straying"
 _MIN_ACTIVE_S = 1.0  # vehicle seconds a correction stays active before it may clear
 _RESUME_TRIES = 3
+_MAX_LEAD_S = 10.0  # vehicle s: the furthest ahead a vehicle is steered from (``_ahead``)
 _MODE_CONFIRM_WALL_S = 1.5  # wall s an accepted resume has for the HEARTBEAT to show the mode
 _VZ_GAIN = 0.5  # 1/s: vertical speed per metre off the vehicle's layer
 _VZ_MAX = 1.5  # m/s
@@ -596,6 +597,21 @@ class ChemistryPilot:
         speeds = vp.route.segment_speeds(vp.vehicle.speed_mps)
         return float(speeds[min(max(k - 1, 0), len(speeds) - 1)])
 
+    def _ahead(self, snap: dict[str, np.ndarray]) -> np.ndarray:
+        """Where each vehicle will be when a setpoint sent now takes effect (ENU m): its
+        reported position moved on at its reported velocity for the link's round trip in
+        vehicle seconds (the report's way in, the setpoint's way out), at most
+        ``_MAX_LEAD_S``. Steering from the stale position brakes too late: at 20x a 0.6 s
+        round trip is 13 vehicle s, and a correction braking for its leg's end at home
+        overshot by 70 m, through the fence."""
+        pos, vel, valid = snap["pos"], snap["vel"], snap["valid"]
+        rtt = np.array([v.link.rtt_s or 0.0 for v in self.vehicles])
+        lead = np.clip(rtt * self.speedup, 0.0, _MAX_LEAD_S)
+        ahead = pos.copy()
+        moving = valid & np.all(np.isfinite(vel[:, :2]), axis=1)
+        ahead[moving, :2] += vel[moving, :2] * lead[moving, None]
+        return ahead
+
     def _steer(
         self,
         snap: dict[str, np.ndarray],
@@ -606,7 +622,7 @@ class ChemistryPilot:
         stray_to: np.ndarray,
     ) -> None:
         cfg = self.config
-        pos, vel, valid = snap["pos"], snap["vel"], snap["valid"]
+        pos, vel, valid = self._ahead(snap), snap["vel"], snap["valid"]
         rows = sorted(self.active)
         idx = np.array(rows)
         v_des = np.zeros((len(rows), 2))
