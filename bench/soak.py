@@ -46,7 +46,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from rich.console import Console
 from rich.table import Table
 
@@ -57,10 +56,11 @@ from fleetctl.sim_link import parse_sim_link
 from mission.area import build_area, parse_geojson_polygons
 from mission.model import Plan
 from mission.plan import PlanOptions, plan
-from mission.recipes import Fleet, parse_fleet
+from mission.recipes import Fleet
 
-ROOT = Path(__file__).resolve().parents[1]
-FLEET = ROOT / "configs" / "fleet_heterogeneous5.yaml"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fly_bench import generated_fleet
+
 VEHICLES = 20
 LINK = "loss=0.05"
 TARGET_COVERAGE = 0.95
@@ -69,21 +69,6 @@ RSS_SLOPE_BOUND_MB = 4.0  # RSS growth per mission allowed (least-squares slope)
 _PER_MISSION = ("mission", "exit_code", "status", "coverage", "rss_mb", "tasks", "fds",
                 "sockets", "children", "simulated_s", "faults")  # fmt: skip
 LONG_CUT_S = 90.0  # vehicle s: longer than the runner's lost threshold (30 s)
-
-
-def generated_fleet(n: int, work: Path) -> Fleet:
-    """N vehicles: the heterogeneous fleet's recipes repeated in order, ids v001..."""
-    data = yaml.safe_load(FLEET.read_text(encoding="utf-8"))
-    recipes = [v["recipe"] for v in data["vehicles"]]
-    data["vehicles"] = [
-        {"id": f"v{i + 1:03d}", "recipe": recipes[i % len(recipes)],
-         "connection": f"udpin://127.0.0.1:{20000 + i}"}
-        for i in range(n)
-    ]  # fmt: skip
-    work.mkdir(parents=True, exist_ok=True)
-    path = work / f"fleet_{n}.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-    return parse_fleet(path.read_text(encoding="utf-8"), path.name)
 
 
 def sized_area(fleet: Fleet, mission_s: float) -> dict[str, Any]:

@@ -849,34 +849,14 @@ def _plan_and_write(
     fleet_path: Path,
     no_fly_path: Path | None,
     out_dir: Path,
-    target_coverage: float,
-    strategy: str,
-    split: str,
-    sidelap: float | None,
-    subregions: int | None,
-    sweep_angle_deg: float | None,
-    seed: int,
     check_fleet: Callable[[Fleet], None] | None = None,
-    heatmap: bool = True,
+    **options: Any,
 ) -> tuple[Plan, list[Path]]:
     """Read, validate, plan and write; raises MissionError or _Failure (one line).
-    ``check_fleet``: the command's own fleet check, before the planning; ``heatmap``: render
-    the planned heatmap (``write_plan_outputs``)."""
+    ``check_fleet``: the command's own fleet check, before the planning; ``options``: those
+    of ``_plan_scan``."""
     scan_area, fleet, _ = load_scan_inputs(area_path, fleet_path, no_fly_path, out_dir, check_fleet)
-    result = _plan_scan(
-        scan_area,
-        fleet,
-        out_dir,
-        target_coverage=target_coverage,
-        strategy=strategy,
-        split=split,
-        sidelap=sidelap,
-        subregions=subregions,
-        sweep_angle_deg=sweep_angle_deg,
-        seed=seed,
-        heatmap=heatmap,
-    )
-    return result
+    return _plan_scan(scan_area, fleet, out_dir, **options)
 
 
 def _in_daemon_thread(fn: Callable[[], Any]) -> asyncio.Future[Any]:
