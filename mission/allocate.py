@@ -120,7 +120,11 @@ class Kinematics:
         return float(min(max(ell, 0.0), full_length))
 
 
-_MEMO_LIMIT = 200_000
+_MEMO_LIMIT = 25_000
+"""Entries a ``Kinematics`` memo keeps before it starts afresh: one plan of the pentagon makes
+up to 22 000 per vehicle type, and an orchestrator that re-plans for hours makes new ones
+every time (at 200 000 the memos of ten types grew by some 5 000 objects per mission, up to
+hundreds of MB; ``bench/soak.py``)."""
 _KINEMATICS: dict[tuple, Kinematics] = {}
 """``Kinematics.of`` by the vehicle's parameters (the allocator asks for it per fill)."""
 
