@@ -245,17 +245,18 @@ class InFlightReplanner:
     def _active(self, orphaned: str) -> list[str]:
         """Vehicles that can take more work: in the air, heard from, in their mission and not
         yet past its last scanning leg (one returning home may land before a swap is done);
-        and ``orphaned``, whose work is handed over (its position says where it stopped)."""
+        and ``orphaned``, whose work is handed over (its position says where it stopped), even
+        if it has landed since it was reported."""
         out = []
         for vp in self.plan.vehicles:
             vid = vp.vehicle.id
             record = self.records.get(vid)
             vehicle = self.vehicles[vid]
             state = vehicle.state
-            if record is None or record.completed or record.landed_at_s is not None:
+            if vid == orphaned and record is not None and not record.completed:
+                out.append(vid)  # landed meanwhile, perhaps (its RTL was quicker than the queue)
                 continue
-            if vid == orphaned:
-                out.append(vid)
+            if record is None or record.completed or record.landed_at_s is not None:
                 continue
             if vid in self.handled or record.paused_at_wall is not None:
                 continue
