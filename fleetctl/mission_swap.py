@@ -12,6 +12,9 @@ same explicit sequence on both, each step verified:
    items: the vehicle is in the air), then the mission mode without MISSION_START (which on
    ArduPilot restarts from the first item): ``Autopilot.resume_mission``.
 
+Each mode change waits for the HEARTBEAT to show it, and is sent again if it does not
+(``Vehicle.set_mode_seen``): its ACK alone may be a late one of an earlier change.
+
 A step that fails leaves the vehicle holding (safe: it hovers where it was) and raises
 ``SwapError`` naming the step; the caller decides (retry, RTL). Wall-clock waits only.
 """
@@ -23,7 +26,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from fleetctl.autopilots.base import HOLD
+from fleetctl.autopilots.base import HOLD, MISSION
 from fleetctl.client.command import CommandError
 from fleetctl.client.mission import MissionTransferError, download, upload, verify, with_home_seq0
 from fleetctl.link import LinkTimeout
@@ -32,7 +35,7 @@ from fleetctl.vehicle import Vehicle
 
 __all__ = ["SwapError", "SwapResult", "first_waypoint_seq", "swap_mission"]
 
-_HOLD_CONFIRM_S = 5.0  # wall seconds for the heartbeat to show the hold mode
+_MODE_CONFIRM_S = 5.0  # wall seconds for the heartbeat to show the hold, then the mission mode
 
 
 class SwapError(Exception):
@@ -71,8 +74,7 @@ async def swap_mission(vehicle: Vehicle, items: Sequence[MissionItem]) -> SwapRe
     resume_at = first_waypoint_seq(wire)
     step = "hold"
     try:
-        await vehicle.set_mode(HOLD)
-        await vehicle.wait_until(lambda s: s.mode_role == HOLD, _HOLD_CONFIRM_S, "the hold mode")
+        await vehicle.set_mode_seen(HOLD, _MODE_CONFIRM_S)
         step = "upload"
         result = await upload(vehicle.link, wire)
         step = "verify"
@@ -84,6 +86,7 @@ async def swap_mission(vehicle: Vehicle, items: Sequence[MissionItem]) -> SwapRe
             )
         step = "resume"
         await vehicle.autopilot.resume_mission(vehicle.commands, resume_at)
+        await vehicle.set_mode_seen(MISSION, _MODE_CONFIRM_S, sent=True)
     except (CommandError, LinkTimeout, MissionTransferError) as exc:
         raise SwapError(f"vehicle {vehicle.sysid}: mission swap failed at {step}: {exc}") from exc
     return SwapResult(wire, resume_at, result.retransmissions)

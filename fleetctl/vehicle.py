@@ -21,7 +21,11 @@ from fleetctl.client.params import ParamsClient
 from fleetctl.client.telemetry import TelemetryClient, VehicleState
 from fleetctl.link import LinkTimeout, VehicleLink
 
-__all__ = ["Vehicle"]
+__all__ = ["MODE_RESEND_S", "Vehicle"]
+
+MODE_RESEND_S = 2.0
+"""Wall seconds ``Vehicle.set_mode_seen`` waits for the HEARTBEAT to show a mode before it
+sends the command again (HEARTBEATs come at 1 Hz of vehicle time: at 1x, one a wall second)."""
 
 
 class Vehicle:
@@ -86,6 +90,30 @@ class Vehicle:
 
     async def set_mode(self, role: str) -> None:
         await self.autopilot.set_mode(self.commands, role)
+
+    async def set_mode_seen(self, role: str, timeout_s: float, sent: bool = False) -> None:
+        """Set the mode ``role`` (``sent``: its command was just accepted) and wait (wall s)
+        until the vehicle reports it, sending the command again every ``MODE_RESEND_S`` until
+        then: an ACK names only the command, so a late ACK of an earlier mode change may be
+        taken for this one's while this one was lost (seen over a loaded 5 % loss link).
+        LinkTimeout naming the mode if it is not seen within ``timeout_s``; CommandError if
+        the vehicle refuses it."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if not sent:
+                await self.set_mode(role)
+            sent = False
+            left = deadline - time.monotonic()
+            try:
+                await self.wait_until(
+                    lambda s: s.mode_role == role, max(min(MODE_RESEND_S, left), 0.0), role
+                )
+                return
+            except LinkTimeout:
+                if time.monotonic() >= deadline:
+                    raise LinkTimeout(
+                        f"vehicle {self.sysid}: the {role} mode not seen within {timeout_s:g} s"
+                    ) from None
 
     async def start_mission(self) -> None:
         await self.autopilot.start_mission(self.commands)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -47,3 +49,44 @@ def test_retries_grow_with_the_measured_loss_so_few_commands_go_unanswered() -> 
         assert round_trip_fails ** (tries - 1) > MISS_ODDS  # and no more tries than that
     assert retries_for_loss(3, 0.9) == MAX_RETRIES
     assert retries_for_loss(20, 0.3) == 20  # a caller's own larger count stays
+
+
+@pytest.mark.asyncio
+async def test_a_mode_change_is_sent_again_until_the_heartbeat_shows_it() -> None:
+    """Over a lossy link a mode change may be lost while a late ACK of an earlier change of the
+    same command id arrives and is taken for its own (seen in bench/soak.py: the swap's hold
+    "accepted", the vehicle flying on in its mission). Here an ArduCopter acknowledges every
+    DO_SET_MODE but ignores the first LOITER: ``set_mode_seen`` sends it again and sees it."""
+    from fleetctl.autopilots.base import HOLD
+    from fleetctl.vehicle import MODE_RESEND_S, Vehicle
+
+    auto, loiter = 3, 5  # ArduCopter custom modes
+    mode = {"now": auto, "ignored": 0}
+
+    async def autopilot(vehicle: _ScriptedVehicle) -> None:
+        while True:
+            with contextlib.suppress(TimeoutError):
+                cmd = await vehicle.next("COMMAND_LONG", 0.2)
+                if cmd.command == mav.MAV_CMD_DO_SET_MODE:
+                    if int(cmd.param2) == loiter and not mode["ignored"]:
+                        mode["ignored"] += 1  # as if lost; the ACK below as if a stale one
+                    else:
+                        mode["now"] = int(cmd.param2)
+                vehicle.mav.command_ack_send(cmd.command, mav.MAV_RESULT_ACCEPTED, 0, 0, 255, 190)
+            vehicle.mav.heartbeat_send(
+                mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_SAFETY_ARMED,
+                mode["now"], mav.MAV_STATE_ACTIVE,
+            )  # fmt: skip
+
+    async with scripted() as (link, scripted_vehicle):
+        vehicle = Vehicle.attach(link, "ardupilot")
+        running = asyncio.create_task(autopilot(scripted_vehicle))
+        try:
+            await vehicle.wait_until(lambda s: s.mode == "AUTO", 2.0, "AUTO")
+            started = time.monotonic()
+            await vehicle.set_mode_seen(HOLD, 5.0)
+            assert vehicle.state.mode_role == HOLD and mode["ignored"] == 1
+            assert MODE_RESEND_S <= time.monotonic() - started < MODE_RESEND_S + 1.5
+        finally:
+            running.cancel()

@@ -51,7 +51,7 @@ class _Vehicle:
         self.modes_asked.append("rtl")
 
 
-def _flying(plan, vp, sysid: int, at_s: float, **changes) -> _Vehicle:  # noqa: ANN001
+def _flying(plan, vp, sysid: int, at_s: float, **changes) -> _Vehicle:
     """A vehicle at its route's point ``at_s`` s in, in its mission mode, fresh."""
     e, n = position_at(vp.route, at_s)
     lon, lat = plan.area.frame.to_lonlat(e, n)
