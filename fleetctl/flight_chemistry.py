@@ -778,6 +778,12 @@ class ChemistryPilot:
             if elapsed >= cfg.max_correction_s - self.resume_margin_s:
                 self._resume(act, vehicle, "bound")
                 return
+            if not self._link_ok(act.index):
+                # the link got worse after the correction began (loss, or a round trip that
+                # grew under load): the setpoints come too late to steer by, its mission is
+                # safer (soak: 20 vehicles, the round trip up to 1.1 s, two fence breaches)
+                self._resume(act, vehicle, "link")
+                return
             if vt - act.active_since_vt < _MIN_ACTIVE_S:
                 return
             clear = not others.any() or bool(np.min(d_path[others]) >= CLEAR * cfg.safety_radius_m)

@@ -1,11 +1,16 @@
-"""The chemistry pilot lets go of a vehicle whose mission is replaced (``hand_over``)."""
+"""The chemistry pilot lets go of a vehicle whose mission is replaced (``hand_over``), and of one
+whose link got too poor for velocity control in the middle of a correction."""
 
 from __future__ import annotations
 
 import asyncio
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
+from fleetctl.autopilots.base import GUIDED
+from fleetctl.client.telemetry import VehicleState
 from fleetctl.corrections import ChemistryConfig
 from fleetctl.flight_chemistry import ChemistryLog, ChemistryPilot, Correction, _Active
 from tests.fleetctl.test_live_coverage import flown  # noqa: F401  (the fixture)
@@ -30,3 +35,43 @@ async def test_a_vehicle_handed_over_gets_no_late_resume(flown):  # noqa: F811
     pilot.hand_over(vids[1])
     await asyncio.sleep(0)
     assert resume.cancelled() and not pilot._late
+
+
+@pytest.mark.asyncio
+async def test_a_correction_whose_link_degrades_resumes_the_mission(flown):  # noqa: F811
+    """A correction began over a good link; then its round trip grew past
+    ``CORRECTION_MAX_RTT_S`` (20 vehicles on a loaded machine: 1.1 s, 9 vehicle s at 8x). Its
+    setpoints now land too late to steer by: it resumes the mission at once instead of flying
+    on to its bound (two such vehicles breached their fence in bench/soak.py)."""
+    p, flights = flown
+    vids = [vp.vehicle.id for vp in p.vehicles]
+    records = {f.vehicle_id: f for f in flights}
+    resumed: list[int] = []
+
+    async def resume_mission(_commands: object, seq: int) -> None:
+        resumed.append(seq)
+
+    link = SimpleNamespace(rtt_s=0.05, loss_fraction=lambda: 0.0)
+    state = VehicleState(mode="GUIDED", mode_role=GUIDED, time_boot_ms=30_000)
+    vehicle = SimpleNamespace(
+        link=link, state=state, commands=None,
+        autopilot=SimpleNamespace(resume_mission=resume_mission),
+    )  # fmt: skip
+    config = ChemistryConfig()
+    pilot = ChemistryPilot(p, dict.fromkeys(vids, vehicle), records, config, ChemistryLog(config))
+    log = Correction(vids[1], "separation", vids[0], 20.0, 45.0, seq=3, scanning_leg=False)
+    act = _Active(index=1, log=log, start_vt=29.0, phase="active", active_since_vt=29.0)
+    pilot.active[1] = act
+    others = np.zeros(len(vids), dtype=bool)
+    others[0] = True
+    d_path = np.zeros(len(vids))  # the other is in the way: not clear to resume
+
+    def advance() -> None:
+        pilot._advance(act, vehicle, {"seq": np.full(len(vids), 3)}, d_path, others, False, True)
+
+    advance()
+    assert act.phase == "active"  # good link, not clear: the correction goes on
+    link.rtt_s = 1.1
+    advance()
+    await asyncio.sleep(0)
+    assert act.phase == "resume" and act.log.ended == "link" and resumed == [3]
