@@ -36,7 +36,9 @@ from fakevehicle.truth import TruthLog
 from fakevehicle.vehicle import Vehicle
 from fakevehicle.world import World
 
-PHYSICS_DT_S = 0.05  # simulated seconds per physics step
+PHYSICS_DT_S = 0.1  # simulated seconds per physics step (10 Hz: at 0.05 the steps took a third
+# of the fake's CPU at 20x, and point-mass motion at 12 m/s moves 1.2 m a step, within every
+# acceptance radius)
 MAX_BURST_WALL_S = 0.05  # wall seconds of physics one wake-up may run (then the clock slips)
 SPACING_M = 5.0  # vehicles start this far apart, in rows of 10 going east then north
 

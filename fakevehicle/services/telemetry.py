@@ -90,13 +90,20 @@ class TelemetryService:
 
     # ------------------------------------------------------------------------- scheduling
     def tick(self, t: float, wall: float) -> None:
+        """Send the streams due by simulated time ``t``. A stream faster than the physics
+        step (ATTITUDE at 15 Hz, steps of 0.1 s) sends each message that came due within the
+        step; one further behind (just requested) sends one and starts afresh."""
         next_due = self.next_due
         for mid, interval in self.interval_s.items():
             due = next_due.get(mid, 0.0)
-            if t >= due:
+            if t < due:
+                continue
+            self.send_now(mid)
+            due += interval
+            if t >= due and t - due < interval:  # a second one came due within this step
                 self.send_now(mid)
                 due += interval
-                next_due[mid] = due if due > t else t + interval
+            next_due[mid] = due if due > t else t + interval
 
     def send_now(self, msg_id: int) -> bool:
         """Send one message now; False if this vehicle cannot supply it (yet)."""
