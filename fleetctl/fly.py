@@ -167,6 +167,9 @@ def _vehicle_report(flight: VehicleFlight, vp: Any) -> dict[str, Any]:
         "reappeared_at_s": (
             None if math.isnan(flight.reappeared_at_s) else round(flight.reappeared_at_s, 1)
         ),
+        "rejoined_at_s": (
+            None if math.isnan(flight.rejoined_at_s) else round(flight.rejoined_at_s, 1)
+        ),
         "items": flight.items,
         "items_reached": flight.reached,
         "distance_m": round(flight.distance_m, 1),

@@ -53,12 +53,15 @@ from fleetctl.runner import (
 )
 from fleetctl.vehicle import Vehicle
 from mission.area import Area, check_home_clear
+from mission.errors import PlanError
 from mission.geofence import Geofence, area_geofence, fence_allows, widened_geofence
 from mission.model import Plan, Route, VehiclePlan
+from mission.recipes import VehicleSpec
 from mission.replan import (
     Event,
     LowBattery,
     MissionState,
+    VehicleJoined,
     VehicleLost,
     replan,
     route_home,
@@ -122,7 +125,7 @@ class _Job:
     """One item of the re-planner's queue: an orphaned vehicle's work, or an operator change
     (``make_event`` builds the event from the area as it is when the job's turn comes)."""
 
-    kind: str  # "lost" | "low_battery" | "recalled" | "change" | "stop"
+    kind: str  # "lost" | "low_battery" | "recalled" | "failsafe" | "rejoin" | "change" | "stop"
     vehicle_id: str = ""
     cause: str = ""
     make_event: Callable[[Area], Event] | None = None
@@ -159,6 +162,8 @@ class InFlightReplanner:
         self._homing: set[str] = set()  # vehicles being given a way home
         self._stopping = False
         self._back_watches: dict[str, asyncio.Task] = {}  # lost vehicles: until heard again
+        # the runner's watch for a vehicle that rejoined (False: the flights are over)
+        self.watch_rejoined: Callable[[str], bool] | None = None
 
     @property
     def area(self) -> Area:
@@ -227,6 +232,8 @@ class InFlightReplanner:
                 elif job.kind == "home":
                     record = await self._send_home(job.vehicle_id, job.cause)
                     self._homing.discard(job.vehicle_id)
+                elif job.kind == "rejoin":
+                    record = await self._rejoin(job.vehicle_id, job.cause)
                 else:
                     record = await self._handle(job.vehicle_id, job.kind, job.cause)
                 if self.on_replanned is not None and record is not None:
@@ -653,7 +660,9 @@ class InFlightReplanner:
         two HEARTBEATs came since it was lost, ``_BACK_HEARD_S`` apart (one frame alone may
         be a late one from before its silence). RTL is sent, every ``_BACK_RETRY_S`` while
         it is heard, until its autopilot reports RTL or LAND or it is on the ground; watched
-        until the missions are over (``stop``)."""
+        until the missions are over (``stop``). A vehicle whose fleet entry says
+        ``on_reappear: rejoin`` takes a share of the remaining work instead (``_rejoin``),
+        if it has the battery for it."""
         vehicle = self.vehicles[vehicle_id]
         record = self.records[vehicle_id]
         link = vehicle.link
@@ -673,14 +682,90 @@ class InFlightReplanner:
             record.event(f"heard again {away:.1f} wall s after it was lost: on the ground")
             return
         record.reappeared_at_s = state.vehicle_time_s
+        if self._spec(vehicle_id).on_reappear == "rejoin" and not self._stopping:
+            pct = state.battery_remaining_pct
+            if math.isfinite(pct) and pct >= REJOIN_MIN_BATTERY_PCT:
+                record.event(f"heard again {away:.1f} wall s after it was lost: it rejoins")
+                self.queue.put_nowait(_Job("rejoin", vehicle_id, f"{vehicle_id} back"))
+                return
+            record.event(f"battery {pct:.0f} %: too low to rejoin")
         record.event(
             f"heard again {away:.1f} wall s after it was lost, its work with the others: sent home"
         )
+        await self._home_when_back(vehicle_id)
+
+    async def _home_when_back(self, vehicle_id: str) -> None:
+        """RTL to ``vehicle_id`` (heard again) until its autopilot shows RTL or LAND."""
+        vehicle = self.vehicles[vehicle_id]
+        link = vehicle.link
         while vehicle.state.in_air and vehicle.state.mode_role not in (RTL, LAND):
             if link.connected():
                 with contextlib.suppress(CommandError, LinkTimeout):
                     await vehicle.return_to_launch()
             await asyncio.sleep(_BACK_RETRY_S)
+
+    async def _rejoin(self, vid: str, cause: str) -> ReplanRecord | None:
+        """``vid``, lost and heard again, takes a share of the remaining work: a re-plan with
+        it as a newcomer where it is (``VehicleJoined``), its new mission swapped in with its
+        neighbours', then the runner watches it again. Sent home if any of that fails."""
+        vehicle, flight = self.vehicles[vid], self.records[vid]
+        state = vehicle.state
+        if not (state.armed and state.in_air and _fresh(vehicle)) or self._stopping:
+            self._go_home(vid, "did not rejoin: the flights are over or it went silent again")
+            return None
+        record = ReplanRecord(cause=cause, at_s=self._clock())
+        self.log.replans.append(record)
+        active = self._active("")
+        try:
+            mission_state = await self._mission_state(active, record.at_s)
+            pos = self._positions([vid]).get(vid)
+            if pos is None:
+                raise PlanError("its position is unknown")
+            event = VehicleJoined(self._spec(vid), (float(pos[0]), float(pos[1])))
+            started = time.monotonic()
+            result = await asyncio.to_thread(replan, mission_state, event)
+            record.planning_s = time.monotonic() - started
+        except Exception as exc:  # it cannot rejoin: home, as a vehicle that does not
+            record.error = f"{type(exc).__name__}: {exc}"
+            self._go_home(vid, f"rejoin failed: {record.error}; sent home")
+            return record
+        self.state = result.state
+        record.scope = result.scope
+        record.predicted_finish_s = result.predicted_finish_s
+        jobs = {
+            v: route
+            for v, route in result.routes.items()
+            if v == vid or (v in active and v not in self.handled)
+        }
+        # flying its own work again: not lost, its orphaned work no longer handed over
+        self.handled.discard(vid)
+        flight.lost = False
+        flight.rejoined_at_s = state.vehicle_time_s
+        await self._swap_all(jobs, cause, record)
+        if vid in record.failed:  # ``_give_up`` sent it home, its new share to the others
+            flight.lost = True
+            return record
+        if self.watch_rejoined is None or not self.watch_rejoined(vid):
+            flight.lost = True
+            self._go_home(vid, "rejoined too late: the flights are over; sent home")
+            return record
+        takers = [v for v in record.vehicles if v != vid]
+        flight.event(
+            f"rejoined ({result.scope} re-plan, {record.planning_s:.2f} s), sharing with "
+            f"{', '.join(takers) or 'nobody'}"
+        )
+        return record
+
+    def _go_home(self, vid: str, why: str) -> None:
+        """Note ``why`` and send ``vid`` home (a task of its own: RTL until it is seen)."""
+        self.records[vid].event(why)
+        if self.vehicles[vid].state.in_air:
+            self._back_watches[vid] = asyncio.get_running_loop().create_task(
+                self._home_when_back(vid), name=f"home-{vid}"
+            )
+
+    def _spec(self, vid: str) -> VehicleSpec:
+        return next(vp.vehicle for vp in self.plan.vehicles if vp.vehicle.id == vid)
 
     def _note(self, vehicle_id: str, text: str) -> None:
         if vehicle_id in self.records:
@@ -690,6 +775,7 @@ class InFlightReplanner:
 _BACK_POLL_S = 0.1  # wall s between looks at a lost vehicle's link
 _BACK_HEARD_S = 0.5  # wall s between the first and a later HEARTBEAT: it is back
 _BACK_RETRY_S = 1.0  # wall s between RTL attempts to a vehicle back from being lost
+REJOIN_MIN_BATTERY_PCT = 40.0  # a lost vehicle heard again rejoins with at least this left
 _STILL_MPS = 1.0  # horizontal m/s under which a holding vehicle counts as stopped
 _SETTLE_VEHICLE_S = 8.0  # vehicle s a vehicle may take to stop after the hold mode
 _SETTLE_MIN_WALL_S = 1.0  # wall s waited at least (or until stopped)

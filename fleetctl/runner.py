@@ -155,6 +155,7 @@ class VehicleFlight:
     paused_at_wall: float | None = None  # monotonic s when the operator paused it, if paused
     lost_at_s: float = math.nan  # its vehicle time when last heard of, s
     reappeared_at_s: float = math.nan  # its vehicle time when heard again after it was lost
+    rejoined_at_s: float = math.nan  # its vehicle time when it took work again after that
 
     def event(self, text: str) -> None:
         self.events.append(text)
@@ -370,6 +371,16 @@ async def _fly_armed(
         )
     record.event("mission started")
     record.deadline_wall = time.monotonic() + mission_budget_s(vp, speedup)
+    await fly_to_the_end(vehicle, record, speedup, notify)
+
+
+async def fly_to_the_end(
+    vehicle: Vehicle, record: VehicleFlight, speedup: float, notify: Notify | None = None
+) -> None:
+    """Watch one vehicle in the air until its mission's end and its landing (or until it is
+    lost): the end of ``_fly_armed``, and all of a lost vehicle's flight once it rejoined
+    (``record`` holds its new mission and deadline)."""
+    state = vehicle.state
     lost_after_s = max(LOST_AFTER_S / max(speedup, 1e-3), LOST_AFTER_MIN_WALL_S)
     # the last item of the mission it flies now: a re-plan may swap it (``assign_mission``)
     await _watch(
@@ -650,10 +661,29 @@ async def fly(
             replanner.on_replanned = control.on_replanned
             control.replanner = replanner
         notify = replanner.notify if replanner is not None else None
+        flights: list[asyncio.TaskGroup] = []  # while the flights go on
+
+        def watch_rejoined(vid: str) -> bool:
+            """A vehicle lost earlier flies a new mission now (it rejoined): watch it to its
+            end like the others. False once the flights are over."""
+            if not flights:
+                return False
+            try:
+                flights[0].create_task(
+                    fly_to_the_end(mine[vid], records[vid], speedup, notify),
+                    name=f"rejoined-{vid}",
+                )
+            except RuntimeError:  # the group has finished
+                return False
+            return True
+
+        if replanner is not None:
+            replanner.watch_rejoined = watch_rejoined
 
         async def fly_all() -> None:
             try:
                 async with asyncio.TaskGroup() as group:
+                    flights.append(group)
                     for vp in plan.vehicles:
                         vid = vp.vehicle.id
                         group.create_task(
@@ -661,6 +691,7 @@ async def fly(
                             name=f"fly-{vid}",
                         )
             finally:
+                flights.clear()
                 if pilot is not None:
                     pilot.stop()
                 if replanner is not None:

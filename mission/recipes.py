@@ -56,6 +56,9 @@ KINETIC_PARAMETERS: tuple[str, ...] = (
 """The recipe field names of the paper's kinetic parameters, in KP1..KP10 order."""
 
 AUTOPILOTS: tuple[str, ...] = ("auto", "px4", "ardupilot")
+ON_REAPPEAR: tuple[str, ...] = ("rtl", "rejoin")
+"""What a vehicle lost in flight (silent for good) does when it is heard again: ``rtl``, return
+to launch (its work stays with the others), or ``rejoin``, take a share of what is left."""
 
 _VEHICLE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 _NO_VALUE = object()
@@ -381,6 +384,11 @@ class VehicleEntry(_Model):
             "connection, e.g. a mavlink-router port, carries several vehicles)"
         ),
     ] = None
+    on_reappear: Annotated[
+        str | None,
+        _choice(ON_REAPPEAR),
+        Field(description="heard again after it was lost: rtl or rejoin (default: the fleet's)"),
+    ] = None
 
 
 _ENV_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -439,6 +447,14 @@ class FleetFile(_Model):
         SigningEntry | None,
         Field(description="{key_file: PATH} or {key_env: NAME}: every vehicle signs (MAVLink 2)"),
     ] = None
+    on_reappear: Annotated[
+        str,
+        _choice(ON_REAPPEAR),
+        Field(
+            description="a vehicle lost in flight and heard again: rtl (return to launch, its "
+            "work stays with the others) or rejoin (it takes a share of what is left)"
+        ),
+    ] = "rtl"
 
     @model_validator(mode="after")
     def _check_vehicles(self) -> FleetFile:
@@ -548,6 +564,8 @@ class VehicleSpec:
     """KP8 default c4 (probability per second)."""
     self_propulsion: float = 0.0
     """KP9 default c5 (fraction per second)."""
+    on_reappear: str = "rtl"
+    """Lost in flight, then heard again: "rtl" (sent home) or "rejoin" (given work again)."""
 
     def altitude_or(self, fleet_altitude_m: float) -> float:
         """This vehicle's mission altitude above home (m), or the fleet's when it has none."""
@@ -589,7 +607,9 @@ def layer_altitude_m(base_m: float, step_m: float, layers: int, index: int) -> f
     return float(base_m) + float(step_m) * (index % max(int(layers), 1))
 
 
-def _vehicle_spec(entry: VehicleEntry, recipe: Recipe, altitude_m: float) -> VehicleSpec:
+def _vehicle_spec(
+    entry: VehicleEntry, recipe: Recipe, altitude_m: float, on_reappear: str = "rtl"
+) -> VehicleSpec:
     return VehicleSpec(
         id=entry.id,
         recipe_name=entry.recipe,
@@ -613,6 +633,7 @@ def _vehicle_spec(entry: VehicleEntry, recipe: Recipe, altitude_m: float) -> Veh
         separation=recipe.separation.default,
         random_steering=recipe.random_steering.default,
         self_propulsion=recipe.self_propulsion.default,
+        on_reappear=entry.on_reappear or on_reappear,
     )
 
 
@@ -795,6 +816,7 @@ def parse_fleet(text: str, source: str) -> Fleet:
             v,
             model.recipes[v.recipe],
             layer_altitude_m(model.altitude_m, model.altitude_step_m, model.altitude_layers, i),
+            model.on_reappear,
         )
         for i, v in enumerate(model.vehicles)
     )

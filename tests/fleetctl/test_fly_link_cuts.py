@@ -2,8 +2,9 @@
 
 Missions live on the vehicles: a vehicle out of touch flies on, and fleetctl catches up when it
 hears it again (its track's gap bridged by the waypoints it passed). Silent longer than the
-lost time, its work goes to the others; heard again, it is sent home. Three vehicles at 8x over
-the small area, faults from ``--sim-fault linkcut`` (wall-clock cuts in the simulators).
+lost time, its work goes to the others; heard again, it is sent home, or, where its fleet entry
+says ``on_reappear: rejoin``, it takes a share of what is left. Three vehicles at 8x over the
+small area, faults from ``--sim-fault linkcut`` (wall-clock cuts in the simulators).
 """
 
 from __future__ import annotations
@@ -24,15 +25,20 @@ from tests.fleetctl.test_fly_cli import (
 
 
 @pytest.mark.slow
-def test_link_cuts_short_flies_on_long_is_lost_then_sent_home(tmp_path: Path) -> None:
+def test_link_cuts_short_flies_on_long_is_lost_then_sent_home_or_rejoins(tmp_path: Path) -> None:
     """Three vehicles at 8x (a vehicle is lost after 5 wall s of silence, 40 vehicle s): uav4's
     link is cut for 24 vehicle s (3 wall s): it flies its mission on, is heard again and
     completes. uav5's is cut for 60 vehicle s (7.5 wall s): it is lost, its work goes to the
-    others, and when it is heard again it is sent home (ground truth: it lands at home)."""
+    others, and when it is heard again it is sent home (ground truth: it lands at home).
+    uav3's (``on_reappear: rejoin``) is cut as long, later: lost too, then heard again it
+    takes a share of the work left and completes that."""
     area = _small_area(tmp_path / "area.geojson")
     fleet = _fleet_of(tmp_path / "fleet.yaml", "uav3", "uav4", "uav5")
+    text = fleet.read_text()
+    fleet.write_text(text.replace("{id: uav3,", "{id: uav3, on_reappear: rejoin,"))
     proc = _fly(tmp_path, "--json", "--sim-fault", "uav4:linkcut=24@0.15", "--sim-fault",
-                "uav5:linkcut=60@0.1", area=area, fleet=fleet, speedup=8)  # fmt: skip
+                "uav5:linkcut=60@0.1", "--sim-fault", "uav3:linkcut=60@0.3", area=area,
+                fleet=fleet, speedup=8)  # fmt: skip
     _, err = proc.communicate(timeout=300)
     assert "Traceback" not in err
     out = tmp_path / "out"
@@ -45,7 +51,13 @@ def test_link_cuts_short_flies_on_long_is_lost_then_sent_home(tmp_path: Path) ->
     assert long_["lost"] and not long_["completed"], long_["events"]
     assert long_["reappeared_at_s"] is not None, long_["events"]
     assert any("after it was lost" in e and e.endswith("sent home") for e in long_["events"])
-    assert [r["cause"] for r in report["replans"]] == ["uav5 lost"], report["replans"]
+    causes = [r["cause"] for r in report["replans"]]
+    assert causes == ["uav5 lost", "uav3 lost", "uav3 back"], report["replans"]
+    back = by_id["uav3"]
+    assert back["rejoined_at_s"] is not None and not back["lost"], back["events"]
+    assert any(e.startswith("rejoined") for e in back["events"]), back["events"]
+    assert back["completed"], back["events"]
+    assert "uav3" in report["replans"][2]["vehicles"], report["replans"]
     assert report["status"] == "completed", err[-2000:]
     assert proc.returncode == 0, err[-2000:]
     assert _truth_coverage(out, area, fleet) >= 0.95

@@ -377,3 +377,19 @@ def test_altitude_layers_stagger_vehicles_in_fleet_order() -> None:
     assert "altitude_layers = 0 is outside the allowed range 1..50" in error_of(dump(d))
     d["altitude_layers"], d["altitude_step_m"], d["altitude_m"] = 50, 50, 400
     assert "top layer" in error_of(dump(d))
+
+
+def test_on_reappear_is_the_fleets_unless_a_vehicle_says_otherwise() -> None:
+    d = data()
+    d["vehicles"] = [
+        dict(d["vehicles"][0], id="v1", connection="udpin://0.0.0.0:14541"),
+        dict(d["vehicles"][0], id="v2", connection="udpin://0.0.0.0:14542", on_reappear="rtl"),
+    ]
+    assert [v.on_reappear for v in parse_fleet(dump(d), "f.yaml").vehicles] == ["rtl", "rtl"]
+    d["on_reappear"] = "rejoin"
+    assert [v.on_reappear for v in parse_fleet(dump(d), "f.yaml").vehicles] == ["rejoin", "rtl"]
+    d["on_reappear"] = "land"
+    assert "on_reappear = 'land' is not one of rtl, rejoin" in error_of(dump(d))
+    d["on_reappear"] = "rtl"
+    d["vehicles"][1]["on_reappear"] = "stay"
+    assert "vehicles[1].on_reappear = 'stay' is not one of rtl, rejoin" in error_of(dump(d))
