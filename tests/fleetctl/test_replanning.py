@@ -21,10 +21,16 @@ from mission.replan import position_at
 from tests.fleetctl.test_live_coverage import flown  # noqa: F401  (the fixture)
 
 
-@dataclass
 class _Link:
-    last_heard_wall: float = field(default_factory=time.monotonic)
-    last_heartbeat_wall: float = field(default_factory=time.monotonic)
+    """Heard from just now, whenever asked."""
+
+    @property
+    def last_heard_wall(self) -> float:
+        return time.monotonic()
+
+    @property
+    def last_heartbeat_wall(self) -> float:
+        return time.monotonic()
 
 
 @dataclass
@@ -46,6 +52,9 @@ class _Vehicle:
     async def set_mode(self, role: str) -> None:
         self.modes_asked.append(role)
         raise CommandError(self.sysid, mav.MAV_CMD_DO_SET_MODE, f"mode {role} refused")
+
+    async def set_mode_seen(self, role: str, timeout_s: float, sent: bool = False) -> None:
+        await self.set_mode(role)
 
     async def return_to_launch(self) -> None:
         self.modes_asked.append("rtl")
