@@ -1,11 +1,12 @@
 """The simulation: N vehicles, their UDP endpoints, the clock and the main loop.
 
-The loop wakes every ``tick_s`` wall seconds, advances simulated time in physics steps of at
-most ``PHYSICS_DT_S`` (so at ``--speedup 20`` one wall tick runs many steps), lets every vehicle's
-flight logic write its controls before each step, then runs the services' periodic work
-(telemetry due, protocol timers) once, and writes the truth log. A wake-up runs physics for
-at most ``MAX_BURST_WALL_S``: overloaded, simulated time slips behind (see ``fakevehicle.clock``)
-rather than bursting while received commands wait.
+The loop wakes every ``tick_s`` wall seconds and advances simulated time in whole physics steps
+of ``PHYSICS_DT_S`` (longer ones, up to ``IDLE_DT_S``, while every vehicle is on the ground,
+disarmed): at ``--speedup 20`` one wall tick runs several steps, at 1x one tick in five runs
+one. Before each step every vehicle's flight logic writes its controls; after it, the services'
+periodic work runs (telemetry due, protocol timers) and the truth log is written. A wake-up
+runs physics for at most ``MAX_BURST_WALL_S``: overloaded, simulated time slips behind (see
+``fakevehicle.clock``) rather than bursting while received commands wait.
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ from fakevehicle.world import World
 PHYSICS_DT_S = 0.1  # simulated seconds per physics step (10 Hz: at 0.05 the steps took a third
 # of the fake's CPU at 20x, and point-mass motion at 12 m/s moves 1.2 m a step, within every
 # acceptance radius)
+IDLE_DT_S = 0.5  # simulated seconds per step while no vehicle is armed or in the air, at most
+IDLE_STEP_WALL_S = 0.025  # wall seconds an idle step may last (so: 0.5 s from 20x up)
 MAX_BURST_WALL_S = 0.05  # wall seconds of physics one wake-up may run (then the clock slips)
 SPACING_M = 5.0  # vehicles start this far apart, in rows of 10 going east then north
 
@@ -112,6 +115,9 @@ class Simulation:
         self.truth = TruthLog(o.truth_log, o.truth_rate_hz) if o.truth_log else None
         self.t = 0.0
         self.steps = 0
+        # idle steps last at most IDLE_STEP_WALL_S of wall time: longer, the telemetry sent
+        # at each step's end would come in bursts (at 1x, fifteen ATTITUDEs every 0.5 s)
+        self.idle_dt_s = min(IDLE_DT_S, max(PHYSICS_DT_S, IDLE_STEP_WALL_S * o.speedup))
         self.ticks = 0
         self._control_transport: Any = None
 
@@ -203,9 +209,8 @@ class Simulation:
         next_parent_check = next_wall
         while not stop.is_set():
             target = self.clock.now_s()
-            self.step_to(target, time.monotonic() + MAX_BURST_WALL_S)
-            if self.t < target - 1e-9:  # overloaded: the rest is given up, not caught up
-                self.clock.slip(target - self.t)
+            if not self.step_to(target, time.monotonic() + MAX_BURST_WALL_S):
+                self.clock.slip(target - self.t)  # overloaded: the rest is given up
             if o.duration_s is not None and self.t >= o.duration_s:
                 break
             if o.exit_with_pid is not None and time.monotonic() >= next_parent_check:
@@ -220,15 +225,18 @@ class Simulation:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), timeout=max(delay, 0.0))
 
-    def step_to(self, target_t: float, wall_deadline: float = math.inf) -> None:
-        """Advance simulated time to ``target_t``, or as far as it gets by the monotonic wall
-        time ``wall_deadline``; then periodic work."""
+    def step_to(self, target_t: float, wall_deadline: float = math.inf) -> bool:
+        """Advance simulated time towards ``target_t`` in whole physics steps (what is left,
+        under one step, waits for the next wake-up), or as far as it gets by the monotonic
+        wall time ``wall_deadline`` (then False: overloaded)."""
         wall = self.clock.wall_s()
         first = self.steps
-        while self.t < target_t - 1e-9:
-            if self.steps > first and time.monotonic() > wall_deadline:
+        while True:
+            dt = self._step_s()
+            if self.t + dt > target_t + 1e-9:
                 break
-            dt = min(PHYSICS_DT_S, target_t - self.t)
+            if self.steps > first and time.monotonic() > wall_deadline:
+                return False
             t_next = self.t + dt
             if self.scheduled:
                 fire_due(self, t_next)
@@ -243,6 +251,15 @@ class Simulation:
             for node in self.nodes:  # telemetry at simulated rates, even at high speedups
                 node.tick(self.t, wall)
         self.ticks += 1
+        return True
+
+    def _step_s(self) -> float:
+        """The next physics step: ``PHYSICS_DT_S``, or ``idle_dt_s`` while every vehicle is
+        disarmed on the ground (nothing moves; boot, GPS lock and telemetry only)."""
+        for v in self.vehicles:
+            if v.armed or v.airborne:
+                return PHYSICS_DT_S
+        return self.idle_dt_s
 
     def status(self) -> list[dict[str, Any]]:
         lat, lon, alt = self.frame.to_geodetic(self.world.pos_ned)

@@ -84,26 +84,31 @@ class TelemetryService:
         self.next_due: dict[int, float] = {
             mid: node.phase * interval for mid, interval in self.interval_s.items()
         }
+        self._last_tick_t = -math.inf  # simulated time of the previous tick
 
     def handlers(self) -> dict[str, Callable[[Any], None]]:
         return {"REQUEST_DATA_STREAM": self.on_request_data_stream}
 
     # ------------------------------------------------------------------------- scheduling
     def tick(self, t: float, wall: float) -> None:
-        """Send the streams due by simulated time ``t``. A stream faster than the physics
-        step (ATTITUDE at 15 Hz, steps of 0.1 s) sends each message that came due within the
-        step; one further behind (just requested) sends one and starts afresh."""
+        """Send the streams due by simulated time ``t`` (the end of a physics step). A stream
+        faster than the step (ATTITUDE at 15 Hz, steps of 0.1 s) sends each message that came
+        due within it; one due before the step began (just requested) sends one and goes on
+        from now."""
+        last, self._last_tick_t = self._last_tick_t, t
         next_due = self.next_due
         for mid, interval in self.interval_s.items():
             due = next_due.get(mid, 0.0)
             if t < due:
                 continue
-            self.send_now(mid)
-            due += interval
-            if t >= due and t - due < interval:  # a second one came due within this step
+            if due <= last:
+                self.send_now(mid)
+                next_due[mid] = t + interval
+                continue
+            while due <= t:
                 self.send_now(mid)
                 due += interval
-            next_due[mid] = due if due > t else t + interval
+            next_due[mid] = due
 
     def send_now(self, msg_id: int) -> bool:
         """Send one message now; False if this vehicle cannot supply it (yet)."""
