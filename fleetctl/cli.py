@@ -581,12 +581,49 @@ def mission_fly(
             replanning=in_flight_replanning,
             bus=bus,
             booting=booting,
+            journal=journal,
         )
 
-    code = asyncio.run(plan_and_fly())
+    from fleetctl.journal import JournalError
+
+    try:
+        journal = _open_journal(
+            out,
+            {"area": area, "fleet": fleet, "no_fly": no_fly},
+            {
+                "sim": sim, "speedup": speedup, "target_coverage": target_coverage,
+                "seed": seed, "geofence": geofence, "chemistry": chemistry,
+                "safety_radius_m": safety_radius, "comm_range_m": comm_range,
+                "replan": in_flight_replanning, "sim_link": link_settings.flags(),
+                "sim_faults": list(sim_fault or []), "mission_id": mission_id,
+            },
+        )  # fmt: skip
+    except JournalError as exc:
+        _fail(str(exc))
+    try:
+        code = asyncio.run(plan_and_fly())
+    finally:
+        journal.close()
     if isinstance(code, str):
         _fail(code)
+    if journal.error is not None:
+        print(f"warning: {journal.error}", file=sys.stderr)
     raise typer.Exit(code)
+
+
+def _open_journal(out: Path, files: dict[str, Path | None], options: dict[str, Any]) -> Any:
+    """A fresh mission journal in ``out`` (one left by an earlier flight there is replaced),
+    with the texts of the input ``files`` and the ``options`` (``fleetctl.journal``)."""
+    from fleetctl.journal import JOURNAL_NAME, Journal
+
+    for suffix in ("", "-wal", "-shm"):
+        (out / (JOURNAL_NAME + suffix)).unlink(missing_ok=True)
+    journal = Journal(out / JOURNAL_NAME)
+    inputs = {f"{name}_text": path.read_text() for name, path in files.items() if path is not None}
+    inputs.update({f"{name}_path": str(path) for name, path in files.items() if path is not None})
+    inputs["options"] = json.dumps(options)
+    journal.inputs(inputs)
+    return journal
 
 
 class Optimizer(StrEnum):

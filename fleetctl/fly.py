@@ -41,6 +41,7 @@ from fleetctl.corrections import ChemistryConfig
 from fleetctl.export import plan_geojson, vehicle_file_stem
 from fleetctl.flight_chemistry import ChemistryLog
 from fleetctl.heatmap import render_heatmap
+from fleetctl.journal import Journal
 from fleetctl.link import LinkError, MavNetwork
 from fleetctl.live_coverage import LiveCoverage, measured_coverage
 from fleetctl.mission_commands import MissionCommands
@@ -478,6 +479,7 @@ async def fly_mission(
     bus: MissionBus | None = None,
     signing_key: bytes | None = None,
     booting: asyncio.Task[SimFleet] | None = None,
+    journal: Journal | None = None,
 ) -> int:
     """Fly ``plan``; the exit code: 0 done, 3 preflight refused or arming refused and aborted,
     4 a vehicle failed (or was lost before the target coverage), 130 interrupted (SIGINT/SIGTERM).
@@ -496,7 +498,9 @@ async def fly_mission(
     ``signing_key``: MAVLink 2 signing with the fleet's key (``fleetctl.signing``): every frame
     sent is signed, unsigned or stale vehicle traffic dropped; simulated vehicles sign too.
     ``booting``: with ``sim``, the simulators the caller started already (``boot_sim_fleet``
-    with the same fleet, flags and key), while it planned; None: they are started here."""
+    with the same fleet, flags and key), while it planned; None: they are started here.
+    ``journal``: the flight is written to it as it happens (``fleetctl.journal``): the
+    vehicles' events, tracks and missions, the re-plans and the end."""
     fleet = plan.fleet
     sim_fleet: SimFleet | None = None
     network = MavNetwork(signing_key=signing_key)
@@ -529,6 +533,8 @@ async def fly_mission(
         return plan if r is None or r.plan is not plan else dataclasses.replace(plan, area=r.area)
 
     def replanned(record: ReplanRecord) -> None:
+        if journal is not None:
+            journal.record("replan", record.as_dict())
         if feed is not None and control.replanner is not None:
             feed.replanned(record, control.replanner.current_plan())
 
@@ -594,6 +600,7 @@ async def fly_mission(
                     chemistry=chemistry,
                     chemistry_log=chem_log,
                     replan_log=replan_log,
+                    journal=journal,
                 )
             )
             await _monitor(
@@ -676,6 +683,8 @@ async def fly_mission(
             commands=commands,
             network=network,
         )
+        if journal is not None:
+            journal.record("end", {k: v for k, v in report.items() if k != "vehicles"})
         if emit:
             emit({"event": "report", **{k: v for k, v in report.items() if k != "vehicles"}})
         if bus is not None:

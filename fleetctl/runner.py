@@ -50,6 +50,7 @@ from fleetctl.client.params import ParamError
 from fleetctl.client.telemetry import VehicleState
 from fleetctl.corrections import ChemistryConfig
 from fleetctl.flight_chemistry import ChemistryLog, ChemistryPilot
+from fleetctl.journal import Journal, flags_of
 from fleetctl.link import HEARTBEAT_TIMEOUT_S, LinkTimeout
 from fleetctl.mission_items import MissionItem, build_mission_items
 from fleetctl.vehicle import Vehicle
@@ -156,9 +157,12 @@ class VehicleFlight:
     lost_at_s: float = math.nan  # its vehicle time when last heard of, s
     reappeared_at_s: float = math.nan  # its vehicle time when heard again after it was lost
     rejoined_at_s: float = math.nan  # its vehicle time when it took work again after that
+    journal: Journal | None = field(default=None, repr=False, compare=False)  # written as it flies
 
     def event(self, text: str) -> None:
         self.events.append(text)
+        if self.journal is not None:
+            self.journal.event(self.vehicle_id, text, flags_of(self))
 
     @property
     def orphaned(self) -> bool:
@@ -232,6 +236,10 @@ def assign_mission(
         MissionLeg(vp.route, record.scan_seqs, record.seq_points, first_item_seq, len(items))
     )
     record.mission_no = len(record.missions) - 1
+    if record.journal is not None:
+        record.journal.mission(
+            record.vehicle_id, record.mission_no, items, vp.route, first_item_seq
+        )
 
 
 def fence_items(fence: Geofence, plan: Plan) -> list[MissionItem]:
@@ -254,16 +262,17 @@ def _record_track(vehicle: Vehicle, record: VehicleFlight) -> Callable[[], None]
     state = vehicle.state
 
     def on_position(msg: Any) -> None:
-        record.track.append(
-            (
-                msg.time_boot_ms / 1000.0,
-                msg.lat / 1e7,
-                msg.lon / 1e7,
-                msg.relative_alt / 1000.0,
-                state.mission_seq,
-                record.mission_no,
-            )
+        sample = (
+            msg.time_boot_ms / 1000.0,
+            msg.lat / 1e7,
+            msg.lon / 1e7,
+            msg.relative_alt / 1000.0,
+            state.mission_seq,
+            record.mission_no,
         )
+        record.track.append(sample)
+        if record.journal is not None:
+            record.journal.sample(record.vehicle_id, sample)
 
     return vehicle.link.subscribe("GLOBAL_POSITION_INT", on_position)
 
@@ -598,6 +607,7 @@ async def fly(
     chemistry: ChemistryConfig | None = None,
     chemistry_log: ChemistryLog | None = None,
     replan_log: ReplanLog | None = None,
+    journal: Journal | None = None,
 ) -> list[VehicleFlight]:
     """Fly ``plan``; one ``VehicleFlight`` per planned vehicle. Raises ``ArmRefused`` (all
     disarmed, nothing flown) or the first failure (after sending every vehicle in the air the
@@ -605,13 +615,15 @@ async def fly(
     ``fence`` to upload and enable a geofence on every vehicle, ``chemistry`` to run the
     in-flight chemistry (``fleetctl.flight_chemistry``) while the missions fly; its corrections
     go to ``chemistry_log``. With ``replan_log``, a lost or low-battery vehicle's remaining
-    work is re-planned onto the others in flight (``fleetctl.replanning``), logged there."""
+    work is re-planned onto the others in flight (``fleetctl.replanning``), logged there.
+    ``journal``: every record's events, track samples and missions are written to it as they
+    happen (``fleetctl.journal``)."""
     if records is None:
         records = {}
     control = control or FlightControl()
     for vp in plan.vehicles:
         vid = vp.vehicle.id
-        records.setdefault(vid, VehicleFlight(vid, vehicles[vid].sysid))
+        records.setdefault(vid, VehicleFlight(vid, vehicles[vid].sysid)).journal = journal
     items_of_fence = fence_items(fence, plan) if fence is not None else []
     started = time.monotonic()
     mine = {vp.vehicle.id: vehicles[vp.vehicle.id] for vp in plan.vehicles}

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from fleetctl.journal import read_journal
 from tests.fleetctl.test_fly_cli import (
     _fleet_of,
     _fly,
@@ -59,6 +60,16 @@ def test_link_cuts_short_flies_on_long_is_lost_then_sent_home_or_rejoins(tmp_pat
     assert back["completed"], back["events"]
     assert "uav3" in report["replans"][2]["vehicles"], report["replans"]
     assert report["status"] == "completed", err[-2000:]
+    # the journal holds what the report says, written as it happened
+    journal = read_journal(out)
+    for v in report["vehicles"]:
+        assert journal.events[v["id"]] == v["events"], v["id"]
+        swaps = [e for e in v["events"] if e.startswith("new mission after") and ": " in e]
+        swaps = [e for e in swaps if "not flown" not in e]
+        assert len(journal.missions[v["id"]]) == 1 + len(swaps), v["id"]
+        assert journal.flags[v["id"]]["lost"] == v["lost"], v["id"]
+        assert len(journal.samples[v["id"]]) > 100, v["id"]
+    assert [k for k, _ in journal.records] == ["replan"] * 3 + ["end"], journal.records
     assert proc.returncode == 0, err[-2000:]
     assert _truth_coverage(out, area, fleet) >= 0.95
     # uav5 turned home when it was heard again (its mission's own RTL would come much later)
