@@ -281,6 +281,7 @@ class VehicleLink:
         # per component: sequence numbers skipped, and received (the newest 128), with when
         self._missing: dict[int, dict[int, float]] = {}
         self._seen: dict[int, dict[int, float]] = {}
+        self._restart_at: dict[int, int] = {}  # per component: a seq that may begin anew
         self._timesync_ts1 = 0  # ts1 (ns) of the newest reply counted
         self._handlers: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
 
@@ -410,7 +411,10 @@ class VehicleLink:
         """Where a frame's sequence number falls for its component: ``_NEW`` (ahead: what it
         skipped is lost, unless it comes late), ``_LATE`` (one overtaken, within
         ``REORDER_WINDOW_S``: at 10x telemetry by dozens; no longer lost), ``_DUPLICATE``
-        (received within that window). Anything else behind is a restarted sender: new."""
+        (received within that window). Anything else behind is a restarted sender once the
+        next frame follows it (new), else one frame very late (late: a sender stalled under
+        load let 128 newer ones overtake it; taken for a restart, the frames after it were
+        counted lost twice)."""
         last = self._last_seq.get(comp)
         missing = self._missing.setdefault(comp, {})
         seen = self._seen.setdefault(comp, {})
@@ -425,6 +429,7 @@ class VehicleLink:
                 seen.pop((seq - 128 - k) % 256, None)
             seen[seq] = now
             self._last_seq[comp] = seq
+            self._restart_at.pop(comp, None)
             return _NEW
         if now - missing.get(seq, -math.inf) <= REORDER_WINDOW_S:
             del missing[seq]
@@ -433,6 +438,10 @@ class VehicleLink:
             return _LATE
         if now - seen.get(seq, -math.inf) <= REORDER_WINDOW_S:
             return _DUPLICATE
+        if self._restart_at.get(comp) != (seq - 1) % 256:
+            self._restart_at[comp] = seq
+            return _LATE
+        del self._restart_at[comp]
         missing.clear()
         seen.clear()
         seen[seq] = now

@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from fleetctl.client.command import CommandDenied, CommandPolicy
-from fleetctl.link import ADDRESS_HOLD_S, LinkError, MavNetwork, VehicleLink
+from fleetctl.link import ADDRESS_HOLD_S, REORDER_WINDOW_S, LinkError, MavNetwork, VehicleLink
 from fleetctl.vehicle import Vehicle
 from tests.fakevehicle.conftest import FakeVehicleProcess, free_udp_ports
 
@@ -287,18 +287,40 @@ def test_a_late_heartbeat_does_not_undo_a_newer_one() -> None:
     assert link.duplicates == 1
 
 
+def test_one_frame_very_late_is_not_a_restart_the_next_frame_confirms_one() -> None:
+    """A frame that comes later than ``REORDER_WINDOW_S`` after it was missed (its sender, or
+    the radio's queue, stalled under load) is late, not a restarted sender: the frames after
+    it are not counted lost again (seen in CI: 21 % measured on a 10 % link). A sender that
+    did restart is followed from its second frame."""
+    link = _bare_link()
+    t = 0.0
+    for seq in range(1, 101):
+        if seq != 60:  # lost on the way, for now
+            assert link._sequence(1, seq, t) == "new"
+        t += 0.01
+    assert link.lost == 1
+    t += REORDER_WINDOW_S + 1.0
+    assert link._sequence(1, 60, t) == "late"  # far too late to be taken back
+    assert link._sequence(1, 101, t) == "new"
+    assert link.lost == 1  # not 41 (the old restart at 60 counted 61..100 lost)
+    assert [link._sequence(1, seq, t + 0.1) for seq in (90, 91, 92)] == ["late", "new", "new"]
+    assert link.lost == 1 and link._last_seq[1] == 92  # restarted at 90: followed
+
+
 def test_a_vehicles_address_holds_against_another_sender_of_its_id() -> None:
     """While sysid 7 is heard at its address, frames claiming sysid 7 from elsewhere are
     dropped (its state is not theirs, commands still go to it); once it is silent there for
     ADDRESS_HOLD_S, the new address is taken (a vehicle restarted on another port)."""
     port = free_udp_ports(1)
     real, spoofer = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
-    enc = mav.MAVLink(None, srcSystem=7, srcComponent=1)
+    encoders = {s: mav.MAVLink(None, srcSystem=7, srcComponent=1) for s in (real, spoofer)}
 
     def beat(sock: socket.socket, armed: bool) -> None:
+        enc = encoders[sock]  # each sender numbers its own frames
         flags = mav.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         msg = enc.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, flags, 0, 4)
         sock.sendto(bytes(msg.pack(enc)), ("127.0.0.1", port))
+        enc.seq = (enc.seq + 1) % 256
 
     async def run() -> None:
         network = MavNetwork()
