@@ -39,6 +39,9 @@ _SENSORS = (
 
 
 _MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
+MAX_STREAM_HZ = 20.0
+"""Simulated Hz a stream is sent at, at most, whatever was asked (the autopilots accept up to
+their loop rate, 400-500 Hz: at 20x, 10 000 messages a wall second of one stream)."""
 
 
 def _u16(value: float) -> int:
@@ -93,9 +96,10 @@ class TelemetryService:
     def tick(self, t: float, wall: float) -> None:
         """Send the streams due by simulated time ``t`` (the end of a physics step). A stream
         faster than the step (ATTITUDE at 15 Hz, steps of 0.1 s) sends each message that came
-        due within it; one due before the step began (just requested) sends one and goes on
-        from now."""
+        due within it, at most ``MAX_STREAM_HZ`` worth; one due before the step began (just
+        requested) sends one and goes on from now."""
         last, self._last_tick_t = self._last_tick_t, t
+        most = max(1, math.ceil((t - last) * MAX_STREAM_HZ)) if last > -math.inf else 1
         next_due = self.next_due
         for mid, interval in self.interval_s.items():
             due = next_due.get(mid, 0.0)
@@ -105,10 +109,12 @@ class TelemetryService:
                 self.send_now(mid)
                 next_due[mid] = t + interval
                 continue
-            while due <= t:
+            sent = 0
+            while due <= t and sent < most:
                 self.send_now(mid)
+                sent += 1
                 due += interval
-            next_due[mid] = due
+            next_due[mid] = due if due > t else t + interval
 
     def send_now(self, msg_id: int) -> bool:
         """Send one message now; False if this vehicle cannot supply it (yet)."""
