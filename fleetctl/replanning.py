@@ -61,6 +61,7 @@ from mission.replan import (
     Event,
     LowBattery,
     MissionState,
+    ReplanResult,
     VehicleJoined,
     VehicleLost,
     replan,
@@ -324,9 +325,7 @@ class InFlightReplanner:
         try:
             state = await self._mission_state(active, record.at_s)
             event = VehicleLost(vehicle_id) if kind == "lost" else LowBattery(vehicle_id)
-            started = time.monotonic()
-            result = await asyncio.to_thread(replan, state, event)
-            record.planning_s = time.monotonic() - started
+            result = await self._replan(state, event, record)
         except Exception as exc:  # a re-plan that cannot be made must not stop the flights
             record.error = f"{type(exc).__name__}: {exc}"
             self._note(vehicle_id, f"re-plan after {cause} failed: {record.error}")
@@ -334,9 +333,7 @@ class InFlightReplanner:
                 with contextlib.suppress(CommandError, LinkTimeout):  # it was to fly home
                     await self.vehicles[vehicle_id].return_to_launch()
             return record
-        self.state = result.state
-        record.scope = result.scope
-        record.predicted_finish_s = result.predicted_finish_s
+        self._adopt(result, record)
         jobs = {
             vid: route
             for vid, route in result.routes.items()
@@ -393,17 +390,13 @@ class InFlightReplanner:
         try:
             state = await self._mission_state(active, record.at_s)
             event = job.make_event(state.area)
-            started = time.monotonic()
-            result = await asyncio.to_thread(replan, state, event)
-            record.planning_s = time.monotonic() - started
+            result = await self._replan(state, event, record)
         except Exception as exc:  # the change is refused; nothing changed
             record.error = str(exc) or type(exc).__name__
             await self._release(held)
             return record
         self.log.replans.append(record)
-        self.state = result.state
-        record.scope = result.scope
-        record.predicted_finish_s = result.predicted_finish_s
+        self._adopt(result, record)
         record.notes.extend(result.notes)
         jobs = {vid: r for vid, r in result.routes.items() if vid in active}
         jobs.update(self._detours(result.state, set(active)))
@@ -722,16 +715,12 @@ class InFlightReplanner:
             if pos is None:
                 raise PlanError("its position is unknown")
             event = VehicleJoined(self._spec(vid), (float(pos[0]), float(pos[1])))
-            started = time.monotonic()
-            result = await asyncio.to_thread(replan, mission_state, event)
-            record.planning_s = time.monotonic() - started
+            result = await self._replan(mission_state, event, record)
         except Exception as exc:  # it cannot rejoin: home, as a vehicle that does not
             record.error = f"{type(exc).__name__}: {exc}"
             self._go_home(vid, f"rejoin failed: {record.error}; sent home")
             return record
-        self.state = result.state
-        record.scope = result.scope
-        record.predicted_finish_s = result.predicted_finish_s
+        self._adopt(result, record)
         jobs = {
             v: route
             for v, route in result.routes.items()
@@ -763,6 +752,21 @@ class InFlightReplanner:
             self._back_watches[vid] = asyncio.get_running_loop().create_task(
                 self._home_when_back(vid), name=f"home-{vid}"
             )
+
+    async def _replan(
+        self, state: MissionState, event: Event, record: ReplanRecord
+    ) -> ReplanResult:
+        """``replan`` in a thread (it takes up to seconds of CPU), timed in ``record``."""
+        started = time.monotonic()
+        result = await asyncio.to_thread(replan, state, event)
+        record.planning_s = time.monotonic() - started
+        return result
+
+    def _adopt(self, result: ReplanResult, record: ReplanRecord) -> None:
+        """The re-plan's state is the mission's now; its scope and finish in ``record``."""
+        self.state = result.state
+        record.scope = result.scope
+        record.predicted_finish_s = result.predicted_finish_s
 
     def _spec(self, vid: str) -> VehicleSpec:
         return next(vp.vehicle for vp in self.plan.vehicles if vp.vehicle.id == vid)
