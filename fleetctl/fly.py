@@ -164,6 +164,7 @@ def _vehicle_report(flight: VehicleFlight, vp: Any) -> dict[str, Any]:
         "low_battery": flight.low_battery,
         "recalled": flight.recalled,
         "failsafe": flight.failsafe,
+        "overran": flight.overran,
         "lost_at_s": None if math.isnan(flight.lost_at_s) else round(flight.lost_at_s, 1),
         "reappeared_at_s": (
             None if math.isnan(flight.reappeared_at_s) else round(flight.reappeared_at_s, 1)

@@ -83,6 +83,7 @@ _FLAG_FIELDS = (
     "low_battery",
     "recalled",
     "failsafe",
+    "overran",
     "completed",
     "armed_at_s",
     "landed_at_s",

@@ -118,6 +118,7 @@ _CAUSES = {
     "low_battery": "low battery",
     "recalled": "recalled by the operator",
     "failsafe": "left its mission (autopilot failsafe)",
+    "overran": "overran its time budget",
 }
 
 
@@ -126,7 +127,7 @@ class _Job:
     """One item of the re-planner's queue: an orphaned vehicle's work, or an operator change
     (``make_event`` builds the event from the area as it is when the job's turn comes)."""
 
-    kind: str  # "lost" | "low_battery" | "recalled" | "failsafe" | "rejoin" | "change" | "stop"
+    kind: str  # "lost" | "low_battery" | "recalled" | "failsafe" | "overran" | "rejoin" | ...
     vehicle_id: str = ""
     cause: str = ""
     make_event: Callable[[Area], Event] | None = None
@@ -188,7 +189,8 @@ class InFlightReplanner:
     # ---------------------------------------------------------------------- interface
     def notify(self, vehicle_id: str, kind: str) -> None:
         """A watch (or the operator) reports an orphaned mission: ``kind`` "lost",
-        "low_battery", "failsafe" or "recalled" (sent home by the operator); or "holding": one
+        "low_battery", "failsafe", "overran" (past its time budget, sent home) or "recalled"
+        (sent home by the operator); or "holding": one
         on its way home holds (its fence stopped it): it gets a mission home around the
         no-fly zones. Never blocks."""
         if kind == "holding":

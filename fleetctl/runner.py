@@ -152,6 +152,7 @@ class VehicleFlight:
     low_battery: bool = False  # went under LOW_BATTERY_PCT in flight (sent home)
     recalled: bool = False  # the operator sent it home in flight (its work went to others)
     failsafe: bool = False  # its autopilot left the mission by itself (RTL, LAND, a fence hold)
+    overran: bool = False  # its mission took longer than its time budget (sent home)
     swapping: bool = False  # its mission is being replaced (it holds meanwhile)
     paused_at_wall: float | None = None  # monotonic s when the operator paused it, if paused
     lost_at_s: float = math.nan  # its vehicle time when last heard of, s
@@ -168,7 +169,7 @@ class VehicleFlight:
     def orphaned(self) -> bool:
         """Lost, or sent home before the end (low battery, the operator): its remaining work
         belongs to the others now."""
-        return self.lost or self.low_battery or self.recalled or self.failsafe
+        return self.lost or self.low_battery or self.recalled or self.failsafe or self.overran
 
     @property
     def distance_m(self) -> float:
@@ -392,17 +393,28 @@ async def fly_to_the_end(
     state = vehicle.state
     lost_after_s = max(LOST_AFTER_S / max(speedup, 1e-3), LOST_AFTER_MIN_WALL_S)
     # the last item of the mission it flies now: a re-plan may swap it (``assign_mission``)
-    await _watch(
-        vehicle,
-        record,
-        lambda s: (
-            _at_last_item(s, record.items - 1) or (not s.armed and _items_done(s, record) > 0)
-        ),
-        lambda: record.deadline_wall,
-        "the mission's last item",
-        lost_after_s,
-        notify,
-    )
+    try:
+        await _watch(
+            vehicle,
+            record,
+            lambda s: (
+                _at_last_item(s, record.items - 1) or (not s.armed and _items_done(s, record) > 0)
+            ),
+            lambda: record.deadline_wall,
+            "the mission's last item",
+            lost_after_s,
+            notify,
+        )
+    except LinkTimeout as exc:
+        if notify is None or record.orphaned:
+            raise  # nobody to hand its work to, or it was already on its way home
+        # one vehicle behind its time (held up by corrections, a slow swap) is sent home and
+        # its work handed over: the others fly on (it aborted the whole mission)
+        record.overran = True
+        record.event(f"overran its time budget ({exc}): sent RTL, its work goes to the others")
+        with contextlib.suppress(CommandError, LinkTimeout):
+            await vehicle.return_to_launch()
+        notify(record.vehicle_id, "overran")
     if not record.lost:
         landed_by = time.monotonic() + 120.0
         await _watch(
@@ -431,9 +443,9 @@ def mission_budget_s(vp: VehiclePlan, speedup: float) -> float:
 
 
 Notify = Callable[[str, str], None]
-"""Called with (vehicle id, "lost" | "low_battery" | "failsafe") when a watched vehicle's work
-is orphaned, and with (vehicle id, "holding") when one on its way home holds unasked (e.g. its
-fence stopped it at a no-fly zone): it needs a way home around the zones."""
+"""Called with (vehicle id, "lost" | "low_battery" | "failsafe" | "overran") when a watched
+vehicle's work is orphaned, and with (vehicle id, "holding") when one on its way home holds
+unasked (e.g. its fence stopped it at a no-fly zone): it needs a way home around the zones."""
 
 LEFT_MISSION_AFTER_S = 3.0
 """Wall seconds in RTL, LAND or an unasked hold before the runner takes it that the autopilot
