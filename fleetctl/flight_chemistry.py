@@ -310,6 +310,10 @@ class ChemistryPilot:
         # slow link) would leave the vehicle in guided, or in PX4's Hold after the stream
         # stopped; it is sent back to its mission then. index -> (seq, wall time given up)
         self._abandoned: dict[int, tuple[int, float]] = {}
+        # vehicles whose straying correction reached its bound still out of reach: their
+        # mission leads there (a re-planned route, the relays landed), and another correction
+        # would fight it again (soak: one vehicle held back until past its time budget)
+        self._stray_spent: set[int] = set()
         self.held: set[int] = set()  # vehicles whose mission is being replaced: not corrected
         self._bad_link_noted: set[int] = set()
 
@@ -359,6 +363,7 @@ class ChemistryPilot:
             return
         self.vplans[vid] = vp
         self.held.discard(self.ids.index(vid))
+        self._stray_spent.discard(self.ids.index(vid))
 
     # ------------------------------------------------------------------------- lifecycle
     def stop(self) -> None:
@@ -515,6 +520,9 @@ class ChemistryPilot:
         stray, stray_to = self._stray
         if self.plan_strays_at is not None:
             stray = np.zeros(n, dtype=bool)  # the plan itself leaves the range: not corrected
+        elif self._stray_spent:
+            stray = stray.copy()
+            stray[list(self._stray_spent)] = False
         wants = must_yield.any(axis=1) | must_dodge.any(axis=1)
         for i in np.flatnonzero(correctable & ~managed & (wants | stray)):
             self._start(int(i), snap, must_yield | must_dodge, d_cpa, stray[i])
@@ -776,6 +784,12 @@ class ChemistryPilot:
                 self._finish(act, f"vehicle left guided for {state.mode}")
                 return
             if elapsed >= cfg.max_correction_s - self.resume_margin_s:
+                if act.log.reason == STRAYING and act.index not in self._stray_spent:
+                    self._stray_spent.add(act.index)
+                    self.records[act.log.vehicle_id].event(
+                        "chemistry: still out of reach at the bound: no more straying "
+                        "corrections on this mission (it leads there)"
+                    )
                 self._resume(act, vehicle, "bound")
                 return
             if not self._link_ok(act.index):

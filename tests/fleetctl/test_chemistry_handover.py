@@ -75,3 +75,39 @@ async def test_a_correction_whose_link_degrades_resumes_the_mission(flown):  # n
     advance()
     await asyncio.sleep(0)
     assert act.phase == "resume" and act.log.ended == "link" and resumed == [3]
+
+
+@pytest.mark.asyncio
+async def test_a_straying_correction_that_ends_out_of_reach_is_not_started_again(flown):  # noqa: F811
+    """A straying correction that reaches its bound still out of reach means the mission leads
+    there (a re-planned route, the relays landed): no further straying correction on that
+    mission (repeated, they held a soak vehicle back past its time budget); a new mission
+    (``take_over``) may be corrected again."""
+    p, flights = flown
+    vids = [vp.vehicle.id for vp in p.vehicles]
+    records = {f.vehicle_id: f for f in flights}
+
+    async def resume_mission(_commands: object, seq: int) -> None:
+        return None
+
+    link = SimpleNamespace(rtt_s=0.05, loss_fraction=lambda: 0.0)
+    state = VehicleState(mode="GUIDED", mode_role=GUIDED, time_boot_ms=80_000)
+    vehicle = SimpleNamespace(
+        link=link, state=state, commands=None,
+        autopilot=SimpleNamespace(resume_mission=resume_mission),
+    )  # fmt: skip
+    config = ChemistryConfig()
+    pilot = ChemistryPilot(p, dict.fromkeys(vids, vehicle), records, config, ChemistryLog(config))
+    log = Correction(vids[2], "straying", None, 20.0, 45.0, seq=5, scanning_leg=True)
+    act = _Active(index=2, log=log, start_vt=30.0, phase="active", active_since_vt=30.0)
+    pilot.active[2] = act
+    none = np.zeros(len(vids), dtype=bool)
+    pilot._advance(
+        act, vehicle, {"seq": np.full(len(vids), 5)}, np.zeros(len(vids)), none, True, True
+    )
+    await asyncio.sleep(0)
+    assert act.phase == "resume" and act.log.ended == "bound"
+    assert pilot._stray_spent == {2}
+    assert any("no more straying corrections" in e for e in records[vids[2]].events)
+    pilot.take_over(vids[2], p.vehicles[2])
+    assert pilot._stray_spent == set()
