@@ -415,6 +415,8 @@ async def fly_to_the_end(
         with contextlib.suppress(CommandError, LinkTimeout):
             await vehicle.return_to_launch()
         notify(record.vehicle_id, "overran")
+        home_s = record.vp.return_s if record.vp is not None else 0.0  # its way home, about
+        record.deadline_wall = time.monotonic() + home_s / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
     if not record.lost:
         landed_by = time.monotonic() + 120.0
         await _watch(
