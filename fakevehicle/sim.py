@@ -110,6 +110,7 @@ class Simulation:
         )
         self.vehicles: list[Vehicle] = []
         self.nodes: list[VehicleNode] = []
+        self._missions: list[Any] = []  # each node's mission service (wall-time timers)
         self.endpoints: list[UdpEndpoint] = []
         self.scheduled = list(o.scheduled)
         self.truth = TruthLog(o.truth_log, o.truth_rate_hz) if o.truth_log else None
@@ -167,6 +168,7 @@ class Simulation:
             endpoint.attach(node)
             self.vehicles.append(vehicle)
             self.nodes.append(node)
+            self._missions.append(node.service("mission"))
             lat, lon, alt = self.frame.to_geodetic(self.world.pos_ned[i])
             host, port = endpoint.local_address
             local = f"{host}:{port}"
@@ -250,6 +252,9 @@ class Simulation:
                 self.truth.maybe_write(self.t, self.vehicles)
             for node in self.nodes:  # telemetry at simulated rates, even at high speedups
                 node.tick(self.t, wall)
+        if self.steps == first:  # no step due yet (at low speedups): the wall-time timers
+            for mission in self._missions:  # (mission re-requests) still run every wake-up
+                mission.tick(self.t, wall)
         self.ticks += 1
         return True
 
