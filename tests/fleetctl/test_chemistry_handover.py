@@ -37,28 +37,39 @@ async def test_a_vehicle_handed_over_gets_no_late_resume(flown):  # noqa: F811
     assert resume.cancelled() and not pilot._late
 
 
+def _pilot_of_guided_vehicles(
+    plan_and_flights: tuple, vehicle_s: float, resumed: list[int]
+) -> tuple[ChemistryPilot, SimpleNamespace]:
+    """A pilot over the plan's vehicles, all one stand-in: guided at ``vehicle_s`` vehicle s,
+    a good link (0.05 s round trip, no loss); resumes are appended to ``resumed``."""
+    p, flights = plan_and_flights
+
+    async def resume_mission(_commands: object, seq: int) -> None:
+        resumed.append(seq)
+
+    state = VehicleState(mode="GUIDED", mode_role=GUIDED, time_boot_ms=int(vehicle_s * 1000))
+    vehicle = SimpleNamespace(
+        link=SimpleNamespace(rtt_s=0.05, loss_fraction=lambda: 0.0), state=state, commands=None,
+        autopilot=SimpleNamespace(resume_mission=resume_mission),
+    )  # fmt: skip
+    vids = [vp.vehicle.id for vp in p.vehicles]
+    records = {f.vehicle_id: f for f in flights}
+    config = ChemistryConfig()
+    pilot = ChemistryPilot(p, dict.fromkeys(vids, vehicle), records, config, ChemistryLog(config))
+    return pilot, vehicle
+
+
 @pytest.mark.asyncio
 async def test_a_correction_whose_link_degrades_resumes_the_mission(flown):  # noqa: F811
     """A correction began over a good link; then its round trip grew past
     ``CORRECTION_MAX_RTT_S`` (20 vehicles on a loaded machine: 1.1 s, 9 vehicle s at 8x). Its
     setpoints now land too late to steer by: it resumes the mission at once instead of flying
     on to its bound (two such vehicles breached their fence in bench/soak.py)."""
-    p, flights = flown
+    p, _ = flown
     vids = [vp.vehicle.id for vp in p.vehicles]
-    records = {f.vehicle_id: f for f in flights}
     resumed: list[int] = []
-
-    async def resume_mission(_commands: object, seq: int) -> None:
-        resumed.append(seq)
-
-    link = SimpleNamespace(rtt_s=0.05, loss_fraction=lambda: 0.0)
-    state = VehicleState(mode="GUIDED", mode_role=GUIDED, time_boot_ms=30_000)
-    vehicle = SimpleNamespace(
-        link=link, state=state, commands=None,
-        autopilot=SimpleNamespace(resume_mission=resume_mission),
-    )  # fmt: skip
-    config = ChemistryConfig()
-    pilot = ChemistryPilot(p, dict.fromkeys(vids, vehicle), records, config, ChemistryLog(config))
+    pilot, vehicle = _pilot_of_guided_vehicles(flown, 30.0, resumed)
+    link = vehicle.link
     log = Correction(vids[1], "separation", vids[0], 20.0, 45.0, seq=3, scanning_leg=False)
     act = _Active(index=1, log=log, start_vt=29.0, phase="active", active_since_vt=29.0)
     pilot.active[1] = act
@@ -86,18 +97,7 @@ async def test_a_straying_correction_that_ends_out_of_reach_is_not_started_again
     p, flights = flown
     vids = [vp.vehicle.id for vp in p.vehicles]
     records = {f.vehicle_id: f for f in flights}
-
-    async def resume_mission(_commands: object, seq: int) -> None:
-        return None
-
-    link = SimpleNamespace(rtt_s=0.05, loss_fraction=lambda: 0.0)
-    state = VehicleState(mode="GUIDED", mode_role=GUIDED, time_boot_ms=80_000)
-    vehicle = SimpleNamespace(
-        link=link, state=state, commands=None,
-        autopilot=SimpleNamespace(resume_mission=resume_mission),
-    )  # fmt: skip
-    config = ChemistryConfig()
-    pilot = ChemistryPilot(p, dict.fromkeys(vids, vehicle), records, config, ChemistryLog(config))
+    pilot, vehicle = _pilot_of_guided_vehicles(flown, 80.0, [])
     log = Correction(vids[2], "straying", None, 20.0, 45.0, seq=5, scanning_leg=True)
     act = _Active(index=2, log=log, start_vt=30.0, phase="active", active_since_vt=30.0)
     pilot.active[2] = act
