@@ -102,6 +102,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PID",
         help="stop once process PID is gone (the orchestrator that started the simulator)",
     )
+    p.add_argument(
+        "--idle-exit",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --exit-with: once PID is gone, fly on (the missions are on board) and stop "
+        "when every vehicle is disarmed on the ground and no ground station has been heard for "
+        "S wall seconds (an orchestrator resumed meanwhile keeps the simulator going)",
+    )
     return p
 
 
@@ -213,6 +222,7 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
         stream_rate_hz=args.stream_rate,
         duration_s=args.duration,
         exit_with_pid=args.exit_with,
+        idle_exit_s=args.idle_exit,
         signing_key=_signing_key(args),
         signing_store=_signing_store(args.signing_store),
     )

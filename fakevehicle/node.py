@@ -9,7 +9,9 @@ vehicle's ``Events`` (STATUSTEXT, MISSION_ITEM_REACHED, MISSION_CURRENT, HOME_PO
 
 from __future__ import annotations
 
+import math
 import struct
+import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -67,6 +69,7 @@ class VehicleNode:
         self._ticks: list[Callable[[float, float], None]] = []
         self.sent = 0
         self.received = 0
+        self.last_received_wall = -math.inf  # monotonic s of the latest message taken in
         self._reached_repeat: list[float] = []  # [seq, repeats left, next simulated time]
         self.handler_errors = 0
         self.last_handler_error = ""
@@ -113,6 +116,7 @@ class VehicleNode:
             if msg_type == "HEARTBEAT" or target == self.sysid:
                 self.gcs_sysid, self.gcs_compid = src, msg.get_srcComponent()
         self.received += 1
+        self.last_received_wall = time.monotonic()
         handler = self.handlers.get(msg_type)
         if handler is None:
             return

@@ -73,6 +73,9 @@ class SimOptions:
     stream_rate_hz: float = 0.0
     duration_s: float | None = None
     exit_with_pid: int | None = None  # stop once this process is gone (e.g. the orchestrator)
+    # ... but only once every vehicle is disarmed on the ground and no ground station was
+    # heard for this many wall seconds (None: at once)
+    idle_exit_s: float | None = None
     signing_key: bytes | None = None  # MAVLink 2 signing: sign all, take in only signed
     signing_store: str | None = None  # file of keys installed by SETUP_SIGNING (per sysid)
     tick_s: float = 0.02
@@ -217,7 +220,7 @@ class Simulation:
                 break
             if o.exit_with_pid is not None and time.monotonic() >= next_parent_check:
                 next_parent_check = time.monotonic() + 1.0
-                if not _alive(o.exit_with_pid):
+                if not _alive(o.exit_with_pid) and self._may_exit_orphaned():
                     break
             next_wall += o.tick_s
             delay = next_wall - time.monotonic()
@@ -226,6 +229,17 @@ class Simulation:
                 delay = 0.0
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), timeout=max(delay, 0.0))
+
+    def _may_exit_orphaned(self) -> bool:
+        """The orchestrator is gone: stop now, or (``idle_exit_s``) once nothing flies and no
+        ground station has talked to any vehicle for that long (a resumed one may)."""
+        idle_s = self.options.idle_exit_s
+        if idle_s is None:
+            return True
+        if any(v.armed or v.airborne for v in self.vehicles):
+            return False
+        heard = max((n.last_received_wall for n in self.nodes), default=-math.inf)
+        return time.monotonic() - heard >= idle_s
 
     def step_to(self, target_t: float, wall_deadline: float = math.inf) -> bool:
         """Advance simulated time towards ``target_t`` in whole physics steps (what is left,

@@ -284,13 +284,18 @@ def mission_plan(
 
 @mission_app.command("fly")
 def mission_fly(
+    ctx: typer.Context,
     area: Annotated[
-        Path, typer.Option("--area", help="Scan area: GeoJSON polygon(s), WGS84 lon/lat.")
-    ],
+        Path | None,
+        typer.Option("--area", help="Scan area: GeoJSON polygon(s), WGS84 lon/lat. Required."),
+    ] = None,
     fleet: Annotated[
-        Path, typer.Option("--fleet", help="Fleet YAML: home, altitude, recipes, vehicles.")
-    ],
-    out: Annotated[Path, typer.Option("--out", help="Output directory (created if needed).")],
+        Path | None,
+        typer.Option("--fleet", help="Fleet YAML: home, altitude, recipes, vehicles. Required."),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Output directory (created if needed). Required.")
+    ] = None,
     no_fly: Annotated[
         Path | None,
         typer.Option("--no-fly", help="No-fly zones: GeoJSON polygon(s), WGS84 lon/lat."),
@@ -385,11 +390,64 @@ def mission_fly(
         str | None,
         typer.Option("--mission", help="Mission id on the bus (default: the --out folder's name)."),
     ] = None,
+    resume: Annotated[
+        Path | None,
+        typer.Option(
+            "--resume",
+            help="Fly on the mission in DIR (its journal) after its orchestrator died: "
+            "re-attach to the vehicles in the air and finish it. The area, fleet and options "
+            "come from the journal (only --json and the bus options may be given).",
+            metavar="DIR",
+        ),
+    ] = None,
 ) -> None:
     """Plan, preflight and fly the mission; report measured coverage and times.
 
     Ctrl-C at a terminal asks whether to keep flying, return all to launch or land all; a
     second Ctrl-C, SIGTERM, or SIGINT without a terminal returns every vehicle to launch."""
+    journaled = None  # --resume: the journal as the killed orchestrator left it
+    if resume is not None:
+        given = [
+            f"--{name.replace('_', '-')}"
+            for name in ctx.params
+            if name not in _RESUME_MAY_GIVE
+            and getattr(ctx.get_parameter_source(name), "name", "") == "COMMANDLINE"
+        ]
+        if given:
+            _fail(
+                f"--resume takes the area, fleet, output directory and options from the "
+                f"journal: drop {', '.join(given)}"
+            )
+        from fleetctl.journal import JournalError, read_journal
+        from fleetctl.resume import ResumeError, check_resumable
+
+        try:
+            journaled = read_journal(resume)
+            check_resumable(journaled, str(resume))
+        except (JournalError, ResumeError) as exc:
+            _fail(str(exc))
+        flown = json.loads(journaled.inputs["options"])
+        out = resume
+        sim, speedup = bool(flown["sim"]), float(flown["speedup"])
+        target_coverage, seed = float(flown["target_coverage"]), int(flown["seed"])
+        geofence, chemistry = bool(flown["geofence"]), bool(flown["chemistry"])
+        safety_radius, comm_range = float(flown["safety_radius_m"]), float(flown["comm_range_m"])
+        replan = bool(flown["replan"])
+        fired = "\n".join(t for texts in journaled.events.values() for t in texts)
+        from fleetctl.sim_faults import parse_sim_fault as fault_of
+
+        sim_fault = [  # those that fired before the crash do not fire again
+            f for f in flown.get("sim_faults", []) if f"sim fault {fault_of(f).label} " not in fired
+        ]
+        mission_id = mission_id or flown.get("mission_id")
+    else:
+        missing = [
+            n for n, v in (("--area", area), ("--fleet", fleet), ("--out", out)) if v is None
+        ]
+        if missing:
+            _fail(f"missing {', '.join(missing)}: mission fly needs the area, the fleet and an "
+                  "output directory (or --resume DIR)")  # fmt: skip
+    assert out is not None
     if not (0.0 < target_coverage <= 1.0):
         _fail(f"--target-coverage {target_coverage}: must be in (0, 1]")
     if not (math.isfinite(speedup) and 0.0 < speedup <= 100.0):
@@ -442,7 +500,7 @@ def mission_fly(
     faults: list = []
     signing: dict[str, bytes | None] = {"key": None}
 
-    fleet_path_text = str(fleet)
+    fleet_path_text = str(fleet) if journaled is None else journaled.inputs.get("fleet_path", "")
 
     def check_before_planning(fleet: Fleet) -> None:
         """The faulted vehicles are in the fleet, its signing key is at hand and every
@@ -468,11 +526,19 @@ def mission_fly(
                 checked.add(vehicle.connection)
 
     try:
-        scan_area, fleet_spec, _ = load_scan_inputs(area, fleet, no_fly, out, check_before_planning)
+        if journaled is None:
+            assert area is not None and fleet is not None
+            scan_area, fleet_spec, _ = load_scan_inputs(
+                area, fleet, no_fly, out, check_before_planning
+            )
+        else:
+            scan_area, fleet_spec = _journaled_scan_inputs(journaled, check_before_planning)
     except (MissionError, _Failure) as exc:
         _fail(str(exc))
 
     def plan_scan() -> Plan:
+        if journaled is not None:  # made again as it was flown, then checked against it
+            return _plan_again(scan_area, fleet_spec, journaled, target_coverage, seed)
         return _plan_scan(
             scan_area,
             fleet_spec,
@@ -526,7 +592,7 @@ def mission_fly(
         or SIGTERM while planning stops them and flies nothing."""
         nonlocal plan
         booting = None
-        if sim:
+        if sim and journaled is None:  # a resumed mission flies on with the simulators it had
             booting = asyncio.create_task(
                 boot_sim_fleet(fleet_spec, out, speedup, link_settings.flags(), signing["key"])
             )
@@ -582,12 +648,16 @@ def mission_fly(
             bus=bus,
             booting=booting,
             journal=journal,
+            resume=journaled,
         )
 
-    from fleetctl.journal import JournalError
+    from fleetctl.journal import JOURNAL_NAME, Journal, JournalError
 
     try:
-        journal = _open_journal(
+        if journaled is not None:  # it goes on writing the same journal
+            journal = Journal(out / JOURNAL_NAME)
+        else:
+            journal = _open_journal(
             out,
             {"area": area, "fleet": fleet, "no_fly": no_fly},
             {
@@ -597,7 +667,7 @@ def mission_fly(
                 "replan": in_flight_replanning, "sim_link": link_settings.flags(),
                 "sim_faults": list(sim_fault or []), "mission_id": mission_id,
             },
-        )  # fmt: skip
+            )  # fmt: skip
     except JournalError as exc:
         _fail(str(exc))
     try:
@@ -609,6 +679,51 @@ def mission_fly(
     if journal.error is not None:
         print(f"warning: {journal.error}", file=sys.stderr)
     raise typer.Exit(code)
+
+
+_RESUME_MAY_GIVE = {"resume", "as_json", "broker", "bus_config", "mission_id"}
+
+
+def _journaled_scan_inputs(
+    journaled: Any, check_fleet: Callable[[Fleet], None]
+) -> tuple[Area, Fleet]:
+    """The area and fleet of a journaled mission, from the texts it was made from (named by
+    their original paths in errors)."""
+    inputs = journaled.inputs
+    return scan_inputs_from_texts(
+        inputs["area_text"],
+        inputs.get("area_path", "area"),
+        inputs["fleet_text"],
+        inputs.get("fleet_path", "fleet"),
+        inputs.get("no_fly_text"),
+        inputs.get("no_fly_path"),
+        check_fleet,
+    )[:2]
+
+
+def _plan_again(
+    scan_area: Area, fleet: Fleet, journaled: Any, target_coverage: float, seed: int
+) -> Plan:
+    """The plan a journaled mission flew, made again (as ``mission fly`` made it, without the
+    vehicles it went on without), checked against the journal's first missions."""
+    import dataclasses
+
+    from fleetctl.resume import ResumeError, check_same_plan
+    from mission.plan import PlanOptions
+    from mission.plan import plan as make_plan
+
+    excluded = {v for body in journaled.records_of("excluded") for v in body.get("vehicles", [])}
+    if excluded:
+        fleet = dataclasses.replace(
+            fleet, vehicles=tuple(v for v in fleet.vehicles if v.id not in excluded)
+        )
+    options = PlanOptions(target_coverage=target_coverage, seed=seed)
+    made = make_plan(scan_area, fleet, options)
+    try:
+        check_same_plan(made, journaled, "the journal")
+    except ResumeError as exc:
+        raise _Failure(str(exc)) from None
+    return made
 
 
 def _open_journal(out: Path, files: dict[str, Path | None], options: dict[str, Any]) -> Any:
@@ -858,23 +973,45 @@ def load_scan_inputs(
     no_fly_text = _read_text(no_fly_path, "no-fly zone") if no_fly_path is not None else None
     if out_dir.exists() and not out_dir.is_dir():
         raise _Failure(f"{out_dir}: the output path exists and is not a directory; give --out DIR")
+    return scan_inputs_from_texts(
+        area_text,
+        str(area_path),
+        fleet_text,
+        str(fleet_path),
+        no_fly_text,
+        str(no_fly_path) if no_fly_path is not None else None,
+        check_fleet,
+    )
 
+
+def scan_inputs_from_texts(
+    area_text: str,
+    area_source: str,
+    fleet_text: str,
+    fleet_source: str,
+    no_fly_text: str | None,
+    no_fly_source: str | None,
+    check_fleet: Callable[[Fleet], None] | None = None,
+) -> tuple[Area, Fleet, str]:
+    """``load_scan_inputs`` from the files' texts (``*_source``: their names in errors)."""
     from mission.area import build_area, check_coverable, parse_geojson_polygons
     from mission.recipes import parse_fleet
 
-    fleet = parse_fleet(fleet_text, str(fleet_path))
+    fleet = parse_fleet(fleet_text, fleet_source)
     if check_fleet is not None:
         check_fleet(fleet)
-    area_lonlat = parse_geojson_polygons(area_text, str(area_path), role="area")
+    area_lonlat = parse_geojson_polygons(area_text, area_source, role="area")
     no_fly_lonlat = None
     if no_fly_text is not None:
-        no_fly_lonlat = parse_geojson_polygons(no_fly_text, str(no_fly_path), role="no-fly zone")
+        no_fly_lonlat = parse_geojson_polygons(
+            no_fly_text, no_fly_source or "no-fly zones", role="no-fly zone"
+        )
     scan_area = build_area(
         area_lonlat,
         no_fly_lonlat,
-        source=str(area_path),
+        source=area_source,
         reference_lonlat=fleet.home_lonlat,
-        no_fly_source=str(no_fly_path) if no_fly_path is not None else None,
+        no_fly_source=no_fly_source,
     )
     check_coverable(scan_area, fleet)
     return scan_area, fleet, fleet_text

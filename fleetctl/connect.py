@@ -66,13 +66,17 @@ async def attach_links(
     network: MavNetwork,
     connections: list[Connection],
     timeout_s: float = CONNECT_TIMEOUT_S,
+    needed: Iterable[str] | None = None,
 ) -> dict[str, int]:
     """Open every connection and map vehicle id -> the system id heard on it, waiting up to
-    ``timeout_s`` wall seconds for all of them (the missing ones are left out)."""
+    ``timeout_s`` wall seconds for all of them, or for the ``needed`` ones (those heard by
+    then are in too; the missing ones are left out)."""
     urls = await open_connections(network, connections)
     deadline = time.monotonic() + timeout_s
     sysids: dict[str, int] = {}
-    while len(sysids) < len(urls) and time.monotonic() < deadline:
+    wanted = set(urls) if needed is None else set(needed) & set(urls)
+    while not wanted <= set(sysids) and time.monotonic() < deadline:
         heard_sysids(network, urls, sysids)
         await asyncio.sleep(0.1)
+    heard_sysids(network, urls, sysids)
     return sysids

@@ -34,6 +34,7 @@ from rich.live import Live
 from rich.progress_bar import ProgressBar
 from rich.table import Table
 
+from fleetctl.autopilots import autopilot_for
 from fleetctl.autopilots.base import LAND, RTL
 from fleetctl.bus import MissionBus
 from fleetctl.connect import attach_links
@@ -41,14 +42,22 @@ from fleetctl.corrections import ChemistryConfig
 from fleetctl.export import plan_geojson, vehicle_file_stem
 from fleetctl.flight_chemistry import ChemistryLog
 from fleetctl.heatmap import render_heatmap
-from fleetctl.journal import Journal
-from fleetctl.link import LinkError, MavNetwork
+from fleetctl.journal import Journal, JournalContents
+from fleetctl.link import ConnectionUrl, LinkError, MavNetwork
 from fleetctl.live_coverage import LiveCoverage, measured_coverage
 from fleetctl.mission_commands import MissionCommands
 from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
 from fleetctl.prompt import ask
 from fleetctl.replanning import ReplanLog, ReplanRecord
-from fleetctl.runner import ArmRefused, FlightControl, VehicleFlight, fly, remaining_scan_s
+from fleetctl.resume import Resumption, rebuild_records, rebuild_replans, reconcile
+from fleetctl.runner import (
+    ArmRefused,
+    FlightControl,
+    VehicleFlight,
+    fly,
+    fly_on,
+    remaining_scan_s,
+)
 from fleetctl.signing import sim_signing
 from fleetctl.sim import SimError, SimFleet
 from fleetctl.sim_faults import FaultInjector, FaultTarget, SimFault
@@ -481,6 +490,7 @@ async def fly_mission(
     signing_key: bytes | None = None,
     booting: asyncio.Task[SimFleet] | None = None,
     journal: Journal | None = None,
+    resume: JournalContents | None = None,
 ) -> int:
     """Fly ``plan``; the exit code: 0 done, 3 preflight refused or arming refused and aborted,
     4 a vehicle failed (or was lost before the target coverage), 130 interrupted (SIGINT/SIGTERM).
@@ -501,7 +511,9 @@ async def fly_mission(
     ``booting``: with ``sim``, the simulators the caller started already (``boot_sim_fleet``
     with the same fleet, flags and key), while it planned; None: they are started here.
     ``journal``: the flight is written to it as it happens (``fleetctl.journal``): the
-    vehicles' events, tracks and missions, the re-plans and the end."""
+    vehicles' events, tracks and missions, the re-plans and the end. ``resume``: that journal
+    as a killed orchestrator left it (``plan`` made again from its inputs): the mission is
+    flown on from there (``fleetctl.resume``), with the simulators it started under ``sim``."""
     fleet = plan.fleet
     sim_fleet: SimFleet | None = None
     network = MavNetwork(signing_key=signing_key)
@@ -513,6 +525,13 @@ async def fly_mission(
     excluded: dict[str, str] = {}
     chem_log = ChemistryLog(chemistry) if chemistry is not None else None
     replan_log = ReplanLog() if replanning else None
+    resumed = None  # the records a resumed flight takes over (None: a flight from the start)
+    if resume is not None:
+        resumed = rebuild_records(plan, resume)
+        if not any(r.armed_at_s is not None for r in resumed.values()):
+            resumed = None  # nobody had armed: it is flown from the start (uploads again)
+        elif replan_log is not None:
+            replan_log = rebuild_replans(resume)
     feed = _BusFeed(bus) if bus is not None else None
     json_lines = emit
     commands: MissionCommands | None = None
@@ -541,12 +560,16 @@ async def fly_mission(
 
     control.on_replanned = replanned
     try:
-        if sim:
+        if sim and resume is not None:
+            sim_fleet = SimFleet.adopt(json.loads(resume.inputs.get("sim_fleet", "[]")))
+        elif sim:
             if booting is None:
                 booting = asyncio.create_task(
                     boot_sim_fleet(fleet, out, speedup, sim_flags, signing_key, sim_per_vehicle)
                 )
             sim_fleet = await booting
+            if journal is not None:  # for a resumed run to find them again
+                journal.inputs({"sim_fleet": json.dumps(sim_fleet.describe())})
         injector = None
         if sim_fleet is not None:
             connections = [(v.vehicle_id, v.connection, v.sysid) for v in sim_fleet.vehicles]
@@ -557,31 +580,39 @@ async def fly_mission(
                 injector = FaultInjector(list(sim_faults), targets, speedup)
         else:
             connections = [(v.id, v.connection, v.sysid) for v in fleet.vehicles]
-        sysids = await attach_links(network, connections)
+        # resumed: those lost or landed before the crash may be silent for good (not waited for)
+        needed = None if resumed is None else [v for v, r in resumed.items() if _may_fly(r)]
+        sysids = await attach_links(network, connections, needed=needed)
         for vehicle_id, sysid in sysids.items():
             network.vehicles[sysid].open_tlog(
-                out / "tlogs" / f"{vehicle_file_stem(vehicle_id)}.tlog"
+                out / "tlogs" / f"{vehicle_file_stem(vehicle_id)}.tlog", append=resume is not None
             )
-        members = [
-            FleetMember(
-                vp.vehicle.id,
-                sysids.get(vp.vehicle.id, -1),
-                vp.scan_end_s + vp.return_s,
-                vp.vehicle.endurance_s,
-                vp.vehicle.autopilot,
+        if journal is not None and resumed is None:  # who is who, for a resumed run
+            journal.inputs({"vehicles": json.dumps(_fleet_ids(plan, network, sysids))})
+        resumption: Resumption | None = None
+        if resumed is not None:
+            assert resume is not None
+            vehicles = await _reattach(plan, network, connections, sysids, resume)
+            for record in resumed.values():
+                record.journal = journal
+            resumption = await reconcile(plan, vehicles, resumed, resume)
+            records = resumed
+            if journal is not None:
+                journal.record("resumed", {"flying": resumption.flying,
+                                           "starting": resumption.starting})  # fmt: skip
+            console.print(
+                f"resumed from {out}: {len(resumption.flying)} vehicle(s) flown on, "
+                f"{len(resumption.starting)} started now"
             )
-            for vp in plan.vehicles
-        ]
-        by_sysid: dict[int, Vehicle] = {}
-        rows = await run_preflight(network, members, by_sysid, timeout_s=30.0)
-        console.print(_preflight_table(rows))
-        if emit:
-            emit({"event": "preflight", "rows": [dataclasses.asdict(r) for r in rows]})
-        if not all(r.ok for r in rows):
-            console.print("preflight failed: nothing was flown")
-            return EXIT_PREFLIGHT
-        vehicles = {vp.vehicle.id: by_sysid[sysids[vp.vehicle.id]] for vp in plan.vehicles}
-        records: dict[str, VehicleFlight] = {}
+            if emit:
+                emit({"event": "resumed", "flying": resumption.flying,
+                      "starting": resumption.starting})  # fmt: skip
+        else:
+            vehicles_or_code = await _preflight(plan, network, sysids, console, emit)
+            if isinstance(vehicles_or_code, int):
+                return vehicles_or_code
+            vehicles = vehicles_or_code
+            records = {}
         if bus is not None:
             commands = MissionCommands(plan, vehicles, records, control, operator.stop_all)
             commands_task = asyncio.create_task(commands.run(bus), name="operator-commands")
@@ -590,8 +621,8 @@ async def fly_mission(
         while True:
             fence = plan_geofence(plan) if geofence else None
             flying = {vp.vehicle.id: vehicles[vp.vehicle.id] for vp in plan.vehicles}
-            operator.flight_task = asyncio.create_task(
-                fly(
+            if resumption is None:
+                flight = fly(
                     plan,
                     flying,
                     speedup=speedup,
@@ -603,7 +634,22 @@ async def fly_mission(
                     replan_log=replan_log,
                     journal=journal,
                 )
-            )
+            else:
+                flight = fly_on(
+                    plan,
+                    flying,
+                    records,
+                    resumption.flying,
+                    resumption.starting,
+                    speedup=speedup,
+                    control=control,
+                    fence=fence,
+                    chemistry=chemistry,
+                    chemistry_log=chem_log,
+                    replan_log=replan_log,
+                    resumed=resumption.replanning,
+                )
+            operator.flight_task = asyncio.create_task(flight)
             await _monitor(
                 operator.flight_task,
                 plan,
@@ -639,6 +685,8 @@ async def fly_mission(
                     )
                     return EXIT_PREFLIGHT
                 excluded.update(refusal.reasons)
+                if journal is not None:  # a resumed run plans without them too
+                    journal.record("excluded", {"vehicles": sorted(excluded)})
                 console.print(f"re-planning without {', '.join(refusal.reasons)}")
                 assert replan is not None
                 try:
@@ -719,6 +767,77 @@ async def fly_mission(
             await sim_fleet.stop()
 
 
+async def _preflight(
+    plan: Plan,
+    network: MavNetwork,
+    sysids: dict[str, int],
+    console: Console,
+    emit: Callable[[dict[str, Any]], None] | None,
+) -> dict[str, Vehicle] | int:
+    """Preflight every planned vehicle: its ``Vehicle`` by id, or ``EXIT_PREFLIGHT``."""
+    members = [
+        FleetMember(
+            vp.vehicle.id,
+            sysids.get(vp.vehicle.id, -1),
+            vp.scan_end_s + vp.return_s,
+            vp.vehicle.endurance_s,
+            vp.vehicle.autopilot,
+        )
+        for vp in plan.vehicles
+    ]
+    by_sysid: dict[int, Vehicle] = {}
+    rows = await run_preflight(network, members, by_sysid, timeout_s=30.0)
+    console.print(_preflight_table(rows))
+    if emit:
+        emit({"event": "preflight", "rows": [dataclasses.asdict(r) for r in rows]})
+    if not all(r.ok for r in rows):
+        console.print("preflight failed: nothing was flown")
+        return EXIT_PREFLIGHT
+    return {vp.vehicle.id: by_sysid[sysids[vp.vehicle.id]] for vp in plan.vehicles}
+
+
+def _fleet_ids(plan: Plan, network: MavNetwork, sysids: dict[str, int]) -> list[dict[str, Any]]:
+    """Each planned vehicle's id, system id and stack (MAV_AUTOPILOT), as the journal keeps them."""
+    return [
+        {
+            "id": vp.vehicle.id,
+            "sysid": sysids.get(vp.vehicle.id, -1),
+            "autopilot": network.vehicles[sysids[vp.vehicle.id]].autopilot
+            if vp.vehicle.id in sysids
+            else None,
+        }
+        for vp in plan.vehicles
+    ]
+
+
+async def _reattach(
+    plan: Plan,
+    network: MavNetwork,
+    connections: list[tuple[str, str, int | None]],
+    sysids: dict[str, int],
+    resume: JournalContents,
+) -> dict[str, Vehicle]:
+    """Every planned vehicle of a resumed mission, heard again or not: one silent now gets a
+    link on its connection, unheard, with the system id and stack the journal has for it
+    (its watch finds it lost, or heard again)."""
+    known = {v["id"]: v for v in json.loads(resume.inputs.get("vehicles", "[]"))}
+    url_of = {vid: ConnectionUrl.parse(conn) for vid, conn, _ in connections}
+    vehicles = {}
+    for vp in plan.vehicles:
+        vid = vp.vehicle.id
+        if vid in sysids:
+            link = network.vehicles[sysids[vid]]
+            vehicles[vid] = Vehicle.attach(link, vp.vehicle.autopilot)
+            continue
+        entry = known.get(vid, {})
+        sysid = int(entry.get("sysid", -1))
+        if sysid <= 0:
+            raise LinkError(f"vehicle {vid}: not heard, and the journal has no system id for it")
+        link = network.vehicle(sysid, url_of.get(vid))
+        vehicles[vid] = Vehicle(link, autopilot_for(entry.get("autopilot"), vp.vehicle.autopilot))
+    return vehicles
+
+
 async def boot_sim_fleet(
     fleet: Fleet,
     out: Path,
@@ -771,19 +890,29 @@ async def _arm_decision(console: Console, operator: _Operator, policy: str) -> s
 
 
 def _state_event(v: Vehicle) -> dict[str, Any]:
+    """A vehicle's state for the JSON lines (unknown numbers, e.g. of one never heard, null)."""
     s = v.state
     return {
         "mode": s.mode,
         "armed": s.armed,
-        "lat": s.lat_deg,
-        "lon": s.lon_deg,
-        "rel_alt_m": s.rel_alt_m,
-        "battery_pct": s.battery_remaining_pct,
+        "lat": _known(s.lat_deg),
+        "lon": _known(s.lon_deg),
+        "rel_alt_m": _known(s.rel_alt_m),
+        "battery_pct": _known(s.battery_remaining_pct),
         "reached": len(s.reached),
         "mission_seq": s.mission_seq,
-        "vehicle_time_s": s.vehicle_time_s,
+        "vehicle_time_s": _known(s.vehicle_time_s),
         "loss": round(v.link.loss_fraction(), 3),
     }
+
+
+def _may_fly(record: VehicleFlight) -> bool:
+    """Whether the journal leaves this vehicle in the air or still to start."""
+    return not (record.lost or record.completed or record.landed_at_s is not None)
+
+
+def _known(value: float) -> float | None:
+    return value if math.isfinite(value) else None
 
 
 def _leaf_messages(exc: BaseException) -> list[str]:

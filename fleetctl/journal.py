@@ -93,6 +93,7 @@ _FLAG_FIELDS = (
     "mission_no",
     "reached",
     "retransmissions",
+    "battery_start_pct",
 )
 
 

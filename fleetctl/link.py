@@ -197,6 +197,7 @@ class _Endpoint(asyncio.DatagramProtocol):
         self.fixed_peer = None if url.listen else (url.host, url.port)
         self._out_addr: tuple[str, int] | None = None
         self.bad_datagrams = 0
+        self.closed = asyncio.Event()  # the socket is closed (connection_lost)
 
     # pymavlink's codec writes packed frames here
     def write(self, data: bytes) -> None:
@@ -225,6 +226,9 @@ class _Endpoint(asyncio.DatagramProtocol):
 
     def error_received(self, exc: Exception) -> None:
         pass  # ICMP unreachable while a vehicle is down: keep listening
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.closed.set()
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         p = self.parser
@@ -336,11 +340,12 @@ class VehicleLink:
             self._log(msg)
         return ok
 
-    def open_tlog(self, path: Path) -> None:
+    def open_tlog(self, path: Path, append: bool = False) -> None:
         """Log every message to and from this vehicle to ``path`` in the ``.tlog`` format
-        (each packet behind its 64-bit big-endian UNIX time in microseconds)."""
+        (each packet behind its 64-bit big-endian UNIX time in microseconds); ``append``:
+        after what is there (a resumed mission)."""
         path.parent.mkdir(parents=True, exist_ok=True)
-        self.tlog = path.open("wb")
+        self.tlog = path.open("ab" if append else "wb")
 
     def close_tlog(self) -> None:
         if self.tlog is not None:
@@ -647,7 +652,12 @@ class MavNetwork:
             with contextlib.suppress(asyncio.CancelledError):
                 await self._heartbeat_task
             self._heartbeat_task = None
+        closing = []
         for endpoint in self.endpoints.values():
             if endpoint.transport is not None:
                 endpoint.transport.close()
+                closing.append(endpoint.closed.wait())
         self.endpoints.clear()
+        if closing:  # the sockets are closed on a later turn of the loop: their ports free
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.gather(*closing), 2.0)

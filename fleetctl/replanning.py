@@ -28,7 +28,7 @@ import contextlib
 import dataclasses
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -69,7 +69,7 @@ from mission.replan import (
     state_from_plan,
 )
 
-__all__ = ["InFlightReplanner", "ReplanLog"]
+__all__ = ["InFlightReplanner", "ReplanLog", "ReplanRecord", "replanned_vehicle_plan"]
 
 
 @dataclass
@@ -187,6 +187,19 @@ class InFlightReplanner:
         )
 
     # ---------------------------------------------------------------------- interface
+    def take_over(self, state: MissionState | None, handled: Iterable[str]) -> None:
+        """A resumed flight (``fleetctl.resume``): the mission state an earlier orchestrator
+        left (None: as planned), and the vehicles whose work it handed over already. Those of
+        them lost are watched for as after ``notify``: heard again, sent home or rejoining."""
+        self.state = state
+        for vid in handled:
+            self.handled.add(vid)
+            record = self.records.get(vid)
+            if record is not None and record.lost and vid in self.vehicles:
+                self._back_watches[vid] = asyncio.get_running_loop().create_task(
+                    self._send_home_when_back(vid), name=f"back-{vid}"
+                )
+
     def notify(self, vehicle_id: str, kind: str) -> None:
         """A watch (or the operator) reports an orphaned mission: ``kind`` "lost",
         "low_battery", "failsafe", "overran" (past its time budget, sent home) or "recalled"
@@ -599,15 +612,7 @@ class InFlightReplanner:
         vehicle, record = self.vehicles[vid], self.records[vid]
         old = record.vp
         assert old is not None
-        vp = VehiclePlan(
-            vehicle=old.vehicle,
-            route=route,
-            strips=(),
-            area_m2=0.0,
-            scan_end_s=_scan_end(route),
-            return_s=float(route.t_end_s[-1] - _scan_end(route)) if route.segment_count else 0.0,
-            energy_j=math.nan,
-        )
+        vp = replanned_vehicle_plan(old.vehicle, route)
         items = build_mission_items(self.plan, vp)
         if self.hold is not None:
             self.hold(vid)
@@ -805,6 +810,21 @@ def _ground_speed(vehicle: Vehicle) -> float:
 
 def _anywhere(_vehicle_id: str) -> bool:
     return True
+
+
+def replanned_vehicle_plan(spec: VehicleSpec, route: Route) -> VehiclePlan:
+    """The ``VehiclePlan`` of a re-planned route (its times from the route's own start: the
+    scan's end and the way home after it; no strips, area or energy)."""
+    scan_end = _scan_end(route)
+    return VehiclePlan(
+        vehicle=spec,
+        route=route,
+        strips=(),
+        area_m2=0.0,
+        scan_end_s=scan_end,
+        return_s=float(route.t_end_s[-1] - scan_end) if route.segment_count else 0.0,
+        energy_j=math.nan,
+    )
 
 
 def _scan_end(route: Route) -> float:

@@ -27,7 +27,7 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -59,14 +59,17 @@ from mission.model import Plan, Route, VehiclePlan
 
 if TYPE_CHECKING:
     from fleetctl.replanning import InFlightReplanner, ReplanLog, ReplanRecord
+    from mission.replan import MissionState
 
 __all__ = [
     "ArmRefused",
     "FlightControl",
     "FlightError",
+    "ResumedReplanning",
     "VehicleFlight",
     "fence_items",
     "fly",
+    "fly_on",
     "remaining_scan_s",
     "scanning_seqs",
     "upload_fence",
@@ -439,6 +442,114 @@ async def fly_to_the_end(
     record.event("landed and disarmed" + ("" if record.completed else " before the end"))
 
 
+@dataclass(frozen=True)
+class ResumedReplanning:
+    """What a resumed flight's re-planner takes over from the journal: the mission state (the
+    assignments as they were; None: as planned), the vehicles whose work was handed over
+    already, and those orphaned whose work was not handed over yet, with their cause kind."""
+
+    state: MissionState | None
+    handled: frozenset[str]
+    unhandled: tuple[tuple[str, str], ...] = ()
+
+
+Start = Callable[[str, "Notify | None"], Awaitable[None]]
+"""Flies one vehicle (by id) to its landing, given the re-planner's ``notify`` (or None)."""
+
+
+async def _flights(
+    plan: Plan,
+    mine: dict[str, Vehicle],
+    records: dict[str, VehicleFlight],
+    speedup: float,
+    control: FlightControl,
+    fence: Geofence | None,
+    chemistry: ChemistryConfig | None,
+    chemistry_log: ChemistryLog | None,
+    replan_log: ReplanLog | None,
+    start: Start,
+    flying: Iterable[str] | None = None,
+    resumed: ResumedReplanning | None = None,
+) -> None:
+    """Phase 3, from the start (``fly``) or from a resumed journal (``fly_on``): one task per
+    vehicle in ``flying`` (default: all; ``start(vehicle id, notify)``), the chemistry pilot
+    and the re-planner beside them (``resumed``: the re-planner's state taken over)."""
+    pilot = None
+    if chemistry is not None:
+        pilot = ChemistryPilot(
+            plan,
+            mine,
+            records,
+            chemistry,
+            chemistry_log if chemistry_log is not None else ChemistryLog(chemistry),
+            speedup=speedup,
+            fence=fence,
+        )
+        control.pilot = pilot
+    replanner = None
+    if replan_log is not None:
+        from fleetctl.replanning import InFlightReplanner
+
+        replanner = InFlightReplanner(
+            plan,
+            mine,
+            records,
+            speedup,
+            replan_log,
+            on_swapped=pilot.take_over if pilot is not None else None,
+            hold=pilot.hand_over if pilot is not None else None,
+            fence=fence,
+        )
+        replanner.on_replanned = control.on_replanned
+        control.replanner = replanner
+        if resumed is not None:
+            replanner.take_over(resumed.state, resumed.handled)
+    notify = replanner.notify if replanner is not None else None
+    flights: list[asyncio.TaskGroup] = []  # while the flights go on
+
+    def watch_rejoined(vid: str) -> bool:
+        """A vehicle lost earlier flies a new mission now (it rejoined): watch it to its
+        end like the others. False once the flights are over."""
+        if not flights:
+            return False
+        try:
+            flights[0].create_task(
+                fly_to_the_end(mine[vid], records[vid], speedup, notify),
+                name=f"rejoined-{vid}",
+            )
+        except RuntimeError:  # the group has finished
+            return False
+        return True
+
+    if replanner is not None:
+        replanner.watch_rejoined = watch_rejoined
+
+    async def fly_all() -> None:
+        try:
+            async with asyncio.TaskGroup() as group:
+                flights.append(group)
+                for vid in mine if flying is None else flying:
+                    group.create_task(start(vid, notify), name=f"fly-{vid}")
+                if resumed is not None and notify is not None:
+                    for vid, kind in resumed.unhandled:  # orphaned just before the crash
+                        notify(vid, kind)
+        finally:
+            flights.clear()
+            if pilot is not None:
+                pilot.stop()
+            if replanner is not None:
+                replanner.stop()
+
+    # one task for the chemistry loop and one for the re-planner beside the flights; a
+    # failure of any cancels the others (and the abort below returns everyone)
+    async with asyncio.TaskGroup() as group:
+        if pilot is not None:
+            group.create_task(pilot.run(), name="chemistry")
+        if replanner is not None:
+            group.create_task(replanner.run(), name="replanner")
+        group.create_task(fly_all(), name="flights")
+
+
 def mission_budget_s(vp: VehiclePlan, speedup: float) -> float:
     """Wall seconds a vehicle may take to fly ``vp`` to its end: 1.5 × the plan, plus a margin."""
     return (vp.scan_end_s + vp.return_s) / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
@@ -495,7 +606,8 @@ async def _watch(
                         notify(record.vehicle_id, "failsafe")
         else:
             left_since = None
-        heard = link.last_heard_wall if link.last_heard_wall is not None else now
+        # never heard (a vehicle silent when a resumed mission attached): silent since the start
+        heard = link.last_heard_wall if link.last_heard_wall is not None else started
         if now - heard >= min(HEARTBEAT_TIMEOUT_S, lost_after_s / 2.0):
             if silent_since is None:
                 silent_since = heard
@@ -641,6 +753,7 @@ async def fly(
     items_of_fence = fence_items(fence, plan) if fence is not None else []
     started = time.monotonic()
     mine = {vp.vehicle.id: vehicles[vp.vehicle.id] for vp in plan.vehicles}
+    vp_of = {vp.vehicle.id: vp for vp in plan.vehicles}
     unsubscribers = [_record_track(mine[vid], records[vid]) for vid in mine]
     resent_before = {vid: v.retransmissions for vid, v in mine.items()}
     try:
@@ -658,90 +771,106 @@ async def fly(
             await asyncio.shield(_disarm_all(mine))
             raise ArmRefused(refused)
 
-        pilot = None
-        if chemistry is not None:
-            pilot = ChemistryPilot(
-                plan,
-                mine,
-                records,
-                chemistry,
-                chemistry_log if chemistry_log is not None else ChemistryLog(chemistry),
-                speedup=speedup,
-                fence=fence,
-            )
-            control.pilot = pilot
-        replanner = None
-        if replan_log is not None:
-            from fleetctl.replanning import InFlightReplanner
-
-            replanner = InFlightReplanner(
-                plan,
-                mine,
-                records,
-                speedup,
-                replan_log,
-                on_swapped=pilot.take_over if pilot is not None else None,
-                hold=pilot.hand_over if pilot is not None else None,
-                fence=fence,
-            )
-            replanner.on_replanned = control.on_replanned
-            control.replanner = replanner
-        notify = replanner.notify if replanner is not None else None
-        flights: list[asyncio.TaskGroup] = []  # while the flights go on
-
-        def watch_rejoined(vid: str) -> bool:
-            """A vehicle lost earlier flies a new mission now (it rejoined): watch it to its
-            end like the others. False once the flights are over."""
-            if not flights:
-                return False
-            try:
-                flights[0].create_task(
-                    fly_to_the_end(mine[vid], records[vid], speedup, notify),
-                    name=f"rejoined-{vid}",
-                )
-            except RuntimeError:  # the group has finished
-                return False
-            return True
-
-        if replanner is not None:
-            replanner.watch_rejoined = watch_rejoined
-
-        async def fly_all() -> None:
-            try:
-                async with asyncio.TaskGroup() as group:
-                    flights.append(group)
-                    for vp in plan.vehicles:
-                        vid = vp.vehicle.id
-                        group.create_task(
-                            _fly_armed(vp, mine[vid], records[vid], speedup, notify),
-                            name=f"fly-{vid}",
-                        )
-            finally:
-                flights.clear()
-                if pilot is not None:
-                    pilot.stop()
-                if replanner is not None:
-                    replanner.stop()
-
-        # one task for the chemistry loop and one for the re-planner beside the flights; a
-        # failure of any cancels the others (and the abort below returns everyone)
-        async with asyncio.TaskGroup() as group:
-            if pilot is not None:
-                group.create_task(pilot.run(), name="chemistry")
-            if replanner is not None:
-                group.create_task(replanner.run(), name="replanner")
-            group.create_task(fly_all(), name="flights")
+        await _flights(
+            plan,
+            mine,
+            records,
+            speedup,
+            control,
+            fence,
+            chemistry,
+            chemistry_log,
+            replan_log,
+            lambda vid, notify: _fly_armed(vp_of[vid], mine[vid], records[vid], speedup, notify),
+        )
     except ArmRefused:
         raise
     except BaseException:
         await asyncio.shield(_return_all(mine, control.abort_action))
         raise
     finally:
-        for unsubscribe in unsubscribers:
-            unsubscribe()
-        for vid, record in records.items():
-            if vid in mine:
-                record.reached = max(record.reached, _items_done(mine[vid].state, record))
-                record.retransmissions += mine[vid].retransmissions - resent_before[vid]
-                record.event(f"runner ended after {time.monotonic() - started:.1f} wall s")
+        _wrap_up(mine, records, unsubscribers, resent_before, started)
     return [records[vp.vehicle.id] for vp in plan.vehicles]
+
+
+async def fly_on(
+    plan: Plan,
+    vehicles: dict[str, Vehicle],
+    records: dict[str, VehicleFlight],
+    flying: Iterable[str],
+    starting: Iterable[str] = (),
+    speedup: float = 1.0,
+    control: FlightControl | None = None,
+    fence: Geofence | None = None,
+    chemistry: ChemistryConfig | None = None,
+    chemistry_log: ChemistryLog | None = None,
+    replan_log: ReplanLog | None = None,
+    resumed: ResumedReplanning | None = None,
+) -> list[VehicleFlight]:
+    """Fly on a mission that an earlier orchestrator started (``fleetctl.resume``): the
+    ``records`` rebuilt from its journal, the ``vehicles`` attached again. Every vehicle in
+    ``flying`` (in the air, its journaled mission on board) is watched to its landing as in
+    ``fly``'s phase 3, with the time its mission has left from where it is as its budget;
+    those in ``starting`` (on the ground, their mission on board, never started) are armed
+    and started first. The chemistry and the re-planner (which takes over ``resumed``) run
+    beside them. Failures and cancellation as in ``fly``."""
+    control = control or FlightControl()
+    mine = {vp.vehicle.id: vehicles[vp.vehicle.id] for vp in plan.vehicles}
+    flying = [vid for vid in flying if vid in mine]
+    starting = [vid for vid in starting if vid in mine and vid not in flying]
+    vp_of = {vp.vehicle.id: vp for vp in plan.vehicles}
+
+    def start(vid: str, notify: Notify | None) -> Awaitable[None]:
+        if vid in starting:
+            vp = records[vid].vp or vp_of[vid]
+            return _fly_armed(vp, mine[vid], records[vid], speedup, notify)
+        return fly_to_the_end(mine[vid], records[vid], speedup, notify)
+
+    for vid in flying:
+        record, state = records[vid], mine[vid].state
+        vp = record.vp
+        left_s = (
+            0.0 if vp is None else remaining_scan_s(vp, record, state.mission_seq) + vp.return_s
+        )
+        record.deadline_wall = time.monotonic() + left_s / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
+    started = time.monotonic()
+    unsubscribers = [_record_track(mine[vid], records[vid]) for vid in mine]
+    resent_before = {vid: v.retransmissions for vid, v in mine.items()}
+    try:
+        await _flights(
+            plan,
+            mine,
+            records,
+            speedup,
+            control,
+            fence,
+            chemistry,
+            chemistry_log,
+            replan_log,
+            start,
+            flying=flying + starting,
+            resumed=resumed,
+        )
+    except BaseException:
+        await asyncio.shield(_return_all(mine, control.abort_action))
+        raise
+    finally:
+        _wrap_up(mine, records, unsubscribers, resent_before, started)
+    return [records[vp.vehicle.id] for vp in plan.vehicles]
+
+
+def _wrap_up(
+    mine: dict[str, Vehicle],
+    records: dict[str, VehicleFlight],
+    unsubscribers: list[Callable[[], None]],
+    resent_before: dict[str, int],
+    started: float,
+) -> None:
+    """The end of a run of the runner: the tracks stop, items and retransmissions counted."""
+    for unsubscribe in unsubscribers:
+        unsubscribe()
+    for vid, record in records.items():
+        if vid in mine:
+            record.reached = max(record.reached, _items_done(mine[vid].state, record))
+            record.retransmissions += mine[vid].retransmissions - resent_before[vid]
+            record.event(f"runner ended after {time.monotonic() - started:.1f} wall s")

@@ -6,17 +6,25 @@ cruise power, scan width), starts one ``python -m fakevehicle`` per autopilot st
 fleet's home (vehicles a few metres apart, system ids 1..N in fleet order), each vehicle
 sending to its own free UDP port on 127.0.0.1, and gives back the connection string fleetctl
 listens on for each vehicle. ``stop()`` ends the processes (SIGTERM, then SIGKILL).
+
+The simulators outlive an orchestrator that is killed (kill -9, a crashed laptop) as real
+vehicles would: they fly their uploaded missions on, and stop by themselves once every vehicle
+is disarmed on the ground and no ground station has talked to them for ``IDLE_EXIT_S`` wall
+seconds. ``describe()`` gives what a resumed orchestrator needs to find them again
+(``SimFleet.adopt``), which the mission journal keeps.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import os
 import random
 import signal
 import socket
 import sys
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +37,8 @@ from mission.recipes import Fleet, VehicleSpec
 __all__ = ["SimError", "SimFleet", "SimVehicle", "physics_of"]
 
 _READY_TIMEOUT_S = 20.0
+IDLE_EXIT_S = 30.0  # wall s an orphaned simulator waits, all landed, for a resumed orchestrator
+_STOP_TIMEOUT_S = 10.0  # wall s after SIGTERM before SIGKILL
 _HOVER_SHARE = 0.8  # share of the recipe's cruise power spent hovering; the rest is drag
 
 
@@ -45,6 +55,7 @@ class SimVehicle:
     autopilot: str
     connection: str
     control_port: int  # its simulator's fault-injection channel (fakevehicle --control)
+    pid: int = 0  # its simulator's process id
 
 
 def physics_of(spec: VehicleSpec) -> dict[str, float]:
@@ -109,6 +120,29 @@ class SimFleet:
     vehicles: list[SimVehicle]
     processes: list[asyncio.subprocess.Process] = field(default_factory=list)
     truth_logs: list[Path] = field(default_factory=list)
+    adopted_pids: list[int] = field(default_factory=list)  # started by an earlier orchestrator
+
+    def describe(self) -> list[dict[str, Any]]:
+        """The vehicles and their simulators' processes, JSON-able, for ``adopt``."""
+        return [dataclasses.asdict(v) for v in self.vehicles]
+
+    @classmethod
+    def adopt(cls, described: list[dict[str, Any]]) -> SimFleet:
+        """The simulators an earlier orchestrator started (``describe()``), to fly on with
+        and stop at the end. SimError if one is gone (it stopped, or was never there)."""
+        try:
+            vehicles = [SimVehicle(**entry) for entry in described]
+        except TypeError as exc:
+            raise SimError(f"the journal's simulated fleet is malformed ({exc})") from None
+        pids = sorted({v.pid for v in vehicles})
+        for pid in pids:
+            if not _is_fakevehicle(pid):
+                gone = ", ".join(v.vehicle_id for v in vehicles if v.pid == pid)
+                raise SimError(
+                    f"the simulator of {gone} (process {pid}) is no longer running: "
+                    "it stopped after its vehicles landed"
+                )
+        return cls(vehicles=sorted(vehicles, key=lambda v: v.sysid), adopted_pids=pids)
 
     @classmethod
     async def start(
@@ -194,8 +228,10 @@ class SimFleet:
                 str(truth),
                 "--control",
                 f"udp://127.0.0.1:{control_port}",
-                "--exit-with",  # never outlive this orchestrator, even if it is killed
+                "--exit-with",  # once this orchestrator is gone: fly on, then stop when idle
                 str(os.getpid()),
+                "--idle-exit",
+                str(IDLE_EXIT_S),
                 *extra_flags,
             ]
             proc = await asyncio.create_subprocess_exec(
@@ -210,7 +246,14 @@ class SimFleet:
             await self._wait_ready(proc, len(run))
             for k, (sysid, spec) in enumerate(run):
                 self.vehicles.append(
-                    SimVehicle(spec.id, sysid, stack, f"udpin://127.0.0.1:{base + k}", control_port)
+                    SimVehicle(
+                        spec.id,
+                        sysid,
+                        stack,
+                        f"udpin://127.0.0.1:{base + k}",
+                        control_port,
+                        proc.pid,
+                    )
                 )
 
     @staticmethod
@@ -241,12 +284,44 @@ class SimFleet:
                     proc.send_signal(signal.SIGTERM)
         for proc in self.processes:
             try:
-                async with asyncio.timeout(10.0):
+                async with asyncio.timeout(_STOP_TIMEOUT_S):
                     await proc.wait()
             except TimeoutError:
                 with contextlib.suppress(ProcessLookupError):
                     proc.kill()
                 await proc.wait()
+        for pid in self.adopted_pids:  # not our children: signalled, then polled
+            if _is_fakevehicle(pid):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGTERM)
+        deadline = time.monotonic() + _STOP_TIMEOUT_S
+        while any(_is_fakevehicle(pid) for pid in self.adopted_pids):
+            if time.monotonic() >= deadline:
+                for pid in self.adopted_pids:
+                    with contextlib.suppress(ProcessLookupError):
+                        if _is_fakevehicle(pid):
+                            os.kill(pid, signal.SIGKILL)
+                break
+            await asyncio.sleep(0.1)
+
+
+def _is_fakevehicle(pid: int) -> bool:
+    """Whether process ``pid`` runs and is a fakevehicle simulator (not a reused pid)."""
+    if pid <= 0:
+        return False
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return False
+    return b"fakevehicle" in cmdline and not _is_zombie(pid)
+
+
+def _is_zombie(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rsplit(")", 1)[-1].split()[0] == "Z"
 
 
 async def _drain(proc: asyncio.subprocess.Process) -> None:

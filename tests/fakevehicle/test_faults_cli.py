@@ -211,6 +211,30 @@ def test_exit_with_stops_once_that_process_is_gone() -> None:
         proc.stop()
 
 
+def test_idle_exit_flies_on_after_the_orchestrator_is_gone_then_stops() -> None:
+    """``--idle-exit S``: with the orchestrator gone the vehicle flies on (its mission is on
+    board); once it has landed and no ground station talked for S wall s, it stops."""
+    parent = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    with vehicle_and_gcs(
+        "--autopilot", "px4", "--speedup", "5", "--exit-with", str(parent.pid),
+        "--idle-exit", "1.0",
+    ) as (proc, gcs, _port):  # fmt: skip
+        _fly_up(gcs)
+        parent.kill()
+        parent.wait()
+        time.sleep(2.5)  # airborne, nobody talking: it flies on
+        assert proc.proc.poll() is None
+        assert gcs.command(1, mav.MAV_CMD_NAV_LAND, *[float("nan")] * 7) == mav.MAV_RESULT_ACCEPTED
+        gcs.wait("EXTENDED_SYS_STATE", 30.0,
+                 lambda m: m.landed_state == mav.MAV_LANDED_STATE_ON_GROUND)  # fmt: skip
+        for _ in range(20):  # a ground station talking keeps it going, landed
+            gcs.heartbeat()
+            time.sleep(0.1)
+        assert proc.proc.poll() is None
+        proc.proc.wait(timeout=10.0)  # quiet for a second, disarmed: it stops by itself
+        assert proc.proc.returncode == 0
+
+
 @pytest.mark.parametrize(
     ("flags", "expect"),
     [
