@@ -4,6 +4,7 @@ simulated vehicles fly on, and a new orchestrator finishes the same mission from
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -22,6 +23,8 @@ from tests.fleetctl.test_fly_cli import (
     _truth_rows,
 )
 
+SPEEDUP = 5.0  # a scan of ~50 wall s: the resumed run (seconds to start) finds them flying
+
 
 def _resume(out: Path, *extra: str) -> subprocess.CompletedProcess:
     return subprocess.run(
@@ -34,23 +37,27 @@ def _resume(out: Path, *extra: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.slow
 def test_kill_9_mid_mission_then_resume_finishes_it(tmp_path: Path) -> None:
-    """Three vehicles at 8x; uav5 crashes at 10 % coverage and its work is re-planned onto the
-    others. Once the coverage is past 20 %, the orchestrator is killed with SIGKILL. The
-    vehicles fly on (their missions are on board); two seconds later ``--resume`` attaches
-    to them, rebuilds the flight from the journal (tracks, missions, the re-plan) and watches
-    them to their landings: the report covers the whole mission (≥ 95 %, in ground truth
-    too), every vehicle in the air was flown on, and nothing is left running."""
+    """Three vehicles of a signing fleet at 5x; uav5 crashes at 10 % coverage and its work
+    is re-planned onto the others. Once that is journaled and the coverage is past 15 %, the
+    orchestrator is killed with SIGKILL. The vehicles fly on (their missions are on board);
+    two seconds later ``--resume`` attaches to them, rebuilds the flight from the journal
+    (tracks, missions, the re-plan) and watches them to their landings (one that landed
+    meanwhile is closed as done): the report covers the whole mission (≥ 95 %, in ground
+    truth too), every vehicle in the air was flown on, and nothing is left running."""
     area = _small_area(tmp_path / "area.geojson")
-    fleet = _fleet_of(tmp_path / "fleet.yaml", "uav3", "uav4", "uav5")
+    key = tmp_path / "fleet.key"  # a signing fleet: the resumed run signs with the same key
+    key.write_bytes(os.urandom(32))
+    fleet = _fleet_of(tmp_path / "fleet.yaml", "uav3", "uav4", "uav5",
+                      extra=f"\nsigning: {{key_file: {key}}}\n")  # fmt: skip
     out = tmp_path / "out"
     proc = _fly(tmp_path, "--json", "--sim-fault", "uav5:crash@0.1", area=area, fleet=fleet,
-                speedup=8)  # fmt: skip
+                speedup=SPEEDUP)  # fmt: skip
     assert proc.stdout is not None
     coverage_at_kill = 0.0
     deadline = time.monotonic() + 120.0
     for line in proc.stdout:
         event = json.loads(line)
-        if event.get("event") != "state" or (event.get("coverage") or 0.0) < 0.2:
+        if event.get("event") != "state" or (event.get("coverage") or 0.0) < 0.15:
             continue
         if any(kind == "replan" for kind, _ in read_journal(out).records):
             coverage_at_kill = event["coverage"]
@@ -61,7 +68,7 @@ def test_kill_9_mid_mission_then_resume_finishes_it(tmp_path: Path) -> None:
     proc.stdout.close()
     assert proc.stderr is not None
     proc.stderr.close()
-    assert 0.2 <= coverage_at_kill < 0.9
+    assert 0.15 <= coverage_at_kill < 0.9
     assert not (out / "report.json").exists()  # the killed run wrote no report
     assert _fakevehicles_of(tmp_path), "the simulators died with the orchestrator"
     before = read_journal(out)
@@ -72,7 +79,8 @@ def test_kill_9_mid_mission_then_resume_finishes_it(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr[-3000:]
     events = [json.loads(line) for line in run.stdout.splitlines()]
     resumed = next(e for e in events if e["event"] == "resumed")
-    assert sorted(resumed["flying"]) == ["uav3", "uav4"], resumed  # uav5 crashed, known lost
+    flown_on = set(resumed["flying"])  # uav5 crashed (known lost); one may have landed by then
+    assert flown_on and flown_on <= {"uav3", "uav4"}, resumed
     report = json.loads((out / "report.json").read_text())
     assert report["status"] == "completed", report
     assert report["coverage"] >= 0.95
@@ -83,19 +91,23 @@ def test_kill_9_mid_mission_then_resume_finishes_it(tmp_path: Path) -> None:
         assert v["completed"] and not v["lost"], v["events"]
         # its history before the crash is kept: what was flown counts
         assert v["events"][: len(before.events[vid])] == before.events[vid]
-        assert any("after the orchestrator's restart" in e for e in v["events"]), v["events"]
-        assert v["items_reached"] == v["items"], v
+        if vid in flown_on:
+            assert any("after the orchestrator's restart" in e for e in v["events"]), v["events"]
+            assert v["items_reached"] == v["items"], v
+        else:  # it landed, its mission done, before the resumed run attached
+            assert "landed while the orchestrator was down" in v["events"], v["events"]
     assert by_id["uav5"]["lost"], by_id["uav5"]["events"]
     journal = read_journal(out)
     kinds = [k for k, _ in journal.records]
     assert kinds == ["replan", "resumed", "end"], kinds
-    for vid in ("uav3", "uav4"):  # the track goes on in the same journal
+    for vid in flown_on:  # the track goes on in the same journal
         assert len(journal.samples[vid]) > len(before.samples[vid]) + 20, vid
     # ground truth: the area is covered; everyone but the crashed one ended disarmed
     assert _truth_coverage(out, area, fleet) >= 0.95
     for sysid, rows in _truth_rows(out).items():
         assert rows[-1]["armed"] == "0" or rows[-1]["crashed"] == "1", (sysid, rows[-1])
     assert not _fakevehicles_of(tmp_path), "a simulator outlived the resumed mission"
+    assert report["link"]["unsigned_dropped"] == 0  # the simulators sign, as the fleet says
     # resumed again, there is nothing left to do
     again = _resume(out)
     assert again.returncode == 2
