@@ -76,6 +76,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="ArduPilot: start every stream group at this rate (as with SRn_* params set)",
     )
+    p.add_argument(
+        "--quiet-until-gcs",
+        action="store_true",
+        help="send only HEARTBEATs until a ground station is heard, then the streams (as PX4 "
+        "does on a UDP link before it knows its partner)",
+    )
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     p.add_argument(
         "--signing-key",
@@ -220,6 +226,7 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
         boot_s=args.boot_s,
         gps_lock_s=args.gps_lock_s,
         stream_rate_hz=args.stream_rate,
+        quiet_until_gcs=args.quiet_until_gcs,
         duration_s=args.duration,
         exit_with_pid=args.exit_with,
         idle_exit_s=args.idle_exit,

@@ -71,6 +71,7 @@ class SimOptions:
     boot_s: float = 1.0
     gps_lock_s: float = 3.0
     stream_rate_hz: float = 0.0
+    quiet_until_gcs: bool = False  # streams (not HEARTBEAT) only once a ground station is heard
     duration_s: float | None = None
     exit_with_pid: int | None = None  # stop once this process is gone (e.g. the orchestrator)
     # ... but only once every vehicle is disarmed on the ground and no ground station was
@@ -168,6 +169,7 @@ class Simulation:
                 node.add_service(service)
             if o.stream_rate_hz > 0:
                 node.service("telemetry").start_all_groups(o.stream_rate_hz)
+            node.service("telemetry").quiet_until_gcs = o.quiet_until_gcs
             endpoint.attach(node)
             self.vehicles.append(vehicle)
             self.nodes.append(node)

@@ -608,6 +608,10 @@ async def fly_mission(
                 emit({"event": "resumed", "flying": resumption.flying,
                       "starting": resumption.starting})  # fmt: skip
         else:
+            if resume is not None:  # killed before anyone took off: flown from the start
+                console.print(f"resumed from {out}: nobody had taken off; flown from the start")
+                if journal is not None:
+                    journal.record("resumed", {"from_start": True})
             vehicles_or_code = await _preflight(plan, network, sysids, console, emit)
             if isinstance(vehicles_or_code, int):
                 return vehicles_or_code

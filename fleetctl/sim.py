@@ -232,6 +232,7 @@ class SimFleet:
                 str(os.getpid()),
                 "--idle-exit",
                 str(IDLE_EXIT_S),
+                "--quiet-until-gcs",  # the boot's telemetry, while fleetctl plans, goes nowhere
                 *extra_flags,
             ]
             proc = await asyncio.create_subprocess_exec(

@@ -59,6 +59,7 @@ SHORT_SECOND_FILE = "test_geo.py"
 LONG_FILES = (
     "test_fly_lossy.py",
     "test_fly_link_cuts.py",
+    "test_fly_resume.py",
     "test_fly_fuzzed.py",
     "test_protocol.py",
     "test_plan_properties.py",

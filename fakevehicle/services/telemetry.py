@@ -88,6 +88,9 @@ class TelemetryService:
             mid: node.phase * interval for mid, interval in self.interval_s.items()
         }
         self._last_tick_t = -math.inf  # simulated time of the previous tick
+        # PX4 on a UDP link without a known partner broadcasts HEARTBEATs only: until a
+        # ground station is heard, no stream goes out (``--quiet-until-gcs``)
+        self.quiet_until_gcs = False
 
     def handlers(self) -> dict[str, Callable[[Any], None]]:
         return {"REQUEST_DATA_STREAM": self.on_request_data_stream}
@@ -98,6 +101,8 @@ class TelemetryService:
         faster than the step (ATTITUDE at 15 Hz, steps of 0.1 s) sends each message that came
         due within it, at most ``MAX_STREAM_HZ`` worth; one due before the step began (just
         requested) sends one and goes on from now."""
+        if self.quiet_until_gcs and not self.node.peer_seen:
+            return  # nobody to send to yet: each stream starts when one is heard
         last, self._last_tick_t = self._last_tick_t, t
         most = max(1, math.ceil((t - last) * MAX_STREAM_HZ)) if last > -math.inf else 1
         next_due = self.next_due

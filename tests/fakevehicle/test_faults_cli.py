@@ -235,6 +235,22 @@ def test_idle_exit_flies_on_after_the_orchestrator_is_gone_then_stops() -> None:
         assert proc.proc.returncode == 0
 
 
+def test_quiet_until_gcs_sends_heartbeats_only_until_a_ground_station_is_heard() -> None:
+    """``--quiet-until-gcs`` (as PX4 on a UDP link without a partner): no stream but the
+    HEARTBEAT (one-off event messages aside) until a ground station has sent something, then
+    the default streams."""
+    with vehicle_and_gcs("--autopilot", "px4", "--speedup", "10", "--quiet-until-gcs") as (
+        _proc,
+        gcs,
+        _port,
+    ):
+        heard = {m.get_type() for m in gcs.drain(1.0)}
+        assert "HEARTBEAT" in heard and heard <= {"HEARTBEAT", "STATUSTEXT", "HOME_POSITION"}
+        gcs.heartbeat()  # heard: the streams start
+        gcs.wait("GLOBAL_POSITION_INT", 5.0)
+        gcs.wait("SYS_STATUS", 5.0)
+
+
 @pytest.mark.parametrize(
     ("flags", "expect"),
     [
