@@ -337,11 +337,13 @@ def _valid(g: BaseGeometry) -> BaseGeometry:
 def _overlay(op, a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
     """``op(a, b)`` snapped to ``GRID_M``; if GEOS refuses an input ("side location
     conflict": e.g. a mitred buffer that folds onto itself is invalid), once more from the
-    inputs made valid."""
-    try:
-        return op(_areal(a), _areal(b), grid_size=GRID_M)
-    except shapely.errors.GEOSException:
-        return op(_valid(a), _valid(b), grid_size=GRID_M)
+    inputs made valid. GEOS's snap-rounding divides by zero inside (degenerate segments) and
+    handles it; numpy would report those floating-point flags as RuntimeWarnings."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        try:
+            return op(_areal(a), _areal(b), grid_size=GRID_M)
+        except shapely.errors.GEOSException:
+            return op(_valid(a), _valid(b), grid_size=GRID_M)
 
 
 def _inter(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:

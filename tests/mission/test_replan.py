@@ -134,7 +134,7 @@ boxes = st.lists(
 )
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(boxes, st.floats(-300, 300), st.floats(-300, 300), st.floats(0, 120), st.floats(5, 60))
 # GEOS refused the opening (a mitred buffer, invalid) in the snapped intersection
 @example(rects=[], nx=25.0, ny=-296.0, nr=26.0, min_width=57.875)
