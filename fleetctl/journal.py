@@ -48,6 +48,7 @@ from mission.model import LegKind, Route
 
 __all__ = [
     "COMMIT_S",
+    "FLAG_FIELDS",
     "JOURNAL_NAME",
     "Journal",
     "JournalContents",
@@ -78,7 +79,7 @@ CREATE TABLE IF NOT EXISTS flags (vehicle_id TEXT PRIMARY KEY, state TEXT NOT NU
 CREATE TABLE IF NOT EXISTS records (kind TEXT NOT NULL, wall REAL NOT NULL, body TEXT NOT NULL);
 """
 
-_FLAG_FIELDS = (
+FLAG_FIELDS = (  # the flight flags of a VehicleFlight kept with each of its events
     "lost",
     "low_battery",
     "recalled",
@@ -222,8 +223,8 @@ class Journal:
 
 
 def flags_of(record: Any) -> dict[str, Any]:
-    """The flight flags of a ``VehicleFlight`` that the journal keeps (``_FLAG_FIELDS``)."""
-    return {name: getattr(record, name) for name in _FLAG_FIELDS}
+    """The flight flags of a ``VehicleFlight`` that the journal keeps (``FLAG_FIELDS``)."""
+    return {name: getattr(record, name) for name in FLAG_FIELDS}
 
 
 # ------------------------------------------------------------------------------ reading

@@ -44,7 +44,7 @@ from shapely.geometry import LineString, Polygon
 from fleetctl.autopilots.base import GUIDED, HOLD
 from fleetctl.client.command import CommandError
 from fleetctl.client.mission import MissionTransferError, download, verify
-from fleetctl.journal import JournalContents
+from fleetctl.journal import FLAG_FIELDS, JournalContents
 from fleetctl.link import LinkTimeout
 from fleetctl.mission_items import MissionItem
 from fleetctl.replanning import ReplanLog, ReplanRecord, replanned_vehicle_plan
@@ -67,22 +67,8 @@ __all__ = [
 _TELEMETRY_WAIT_S = 10.0  # wall s for an attached vehicle's first position and mission item
 _RESUME_CONFIRM_S = 5.0  # wall s for the HEARTBEAT to show the mission mode again
 
-_RECORD_FIELDS = (  # flags of the journal that a rebuilt record takes over as they were
-    "lost",
-    "low_battery",
-    "recalled",
-    "failsafe",
-    "overran",
-    "completed",
-    "armed_at_s",
-    "landed_at_s",
-    "lost_at_s",
-    "reappeared_at_s",
-    "rejoined_at_s",
-    "reached",
-    "retransmissions",
-    "battery_start_pct",
-)
+# the journal's flags a rebuilt record takes over (its mission number comes from its missions)
+_RECORD_FIELDS = tuple(name for name in FLAG_FIELDS if name != "mission_no")
 
 
 class ResumeError(Exception):

@@ -27,7 +27,7 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Awaitable, Callable, Iterable
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -751,12 +751,9 @@ async def fly(
         vid = vp.vehicle.id
         records.setdefault(vid, VehicleFlight(vid, vehicles[vid].sysid)).journal = journal
     items_of_fence = fence_items(fence, plan) if fence is not None else []
-    started = time.monotonic()
     mine = {vp.vehicle.id: vehicles[vp.vehicle.id] for vp in plan.vehicles}
     vp_of = {vp.vehicle.id: vp for vp in plan.vehicles}
-    unsubscribers = [_record_track(mine[vid], records[vid]) for vid in mine]
-    resent_before = {vid: v.retransmissions for vid, v in mine.items()}
-    try:
+    async with _supervised(mine, records, control):
         async with asyncio.TaskGroup() as group:  # every mission on board (assign_mission)
             for vp in plan.vehicles:
                 group.create_task(
@@ -783,13 +780,6 @@ async def fly(
             replan_log,
             lambda vid, notify: _fly_armed(vp_of[vid], mine[vid], records[vid], speedup, notify),
         )
-    except ArmRefused:
-        raise
-    except BaseException:
-        await asyncio.shield(_return_all(mine, control.abort_action))
-        raise
-    finally:
-        _wrap_up(mine, records, unsubscribers, resent_before, started)
     return [records[vp.vehicle.id] for vp in plan.vehicles]
 
 
@@ -833,10 +823,7 @@ async def fly_on(
             0.0 if vp is None else remaining_scan_s(vp, record, state.mission_seq) + vp.return_s
         )
         record.deadline_wall = time.monotonic() + left_s / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
-    started = time.monotonic()
-    unsubscribers = [_record_track(mine[vid], records[vid]) for vid in mine]
-    resent_before = {vid: v.retransmissions for vid, v in mine.items()}
-    try:
+    async with _supervised(mine, records, control):
         await _flights(
             plan,
             mine,
@@ -851,26 +838,31 @@ async def fly_on(
             flying=flying + starting,
             resumed=resumed,
         )
+    return [records[vp.vehicle.id] for vp in plan.vehicles]
+
+
+@contextlib.asynccontextmanager
+async def _supervised(
+    mine: dict[str, Vehicle], records: dict[str, VehicleFlight], control: FlightControl
+) -> AsyncIterator[None]:
+    """One run of the runner (``fly``, ``fly_on``): the tracks recorded meanwhile; on any
+    failure or cancellation but ``ArmRefused`` (nothing left the ground) every vehicle still
+    armed gets the abort action; at the end, items and retransmissions counted."""
+    started = time.monotonic()
+    unsubscribers = [_record_track(mine[vid], records[vid]) for vid in mine]
+    resent_before = {vid: v.retransmissions for vid, v in mine.items()}
+    try:
+        yield
+    except ArmRefused:
+        raise
     except BaseException:
         await asyncio.shield(_return_all(mine, control.abort_action))
         raise
     finally:
-        _wrap_up(mine, records, unsubscribers, resent_before, started)
-    return [records[vp.vehicle.id] for vp in plan.vehicles]
-
-
-def _wrap_up(
-    mine: dict[str, Vehicle],
-    records: dict[str, VehicleFlight],
-    unsubscribers: list[Callable[[], None]],
-    resent_before: dict[str, int],
-    started: float,
-) -> None:
-    """The end of a run of the runner: the tracks stop, items and retransmissions counted."""
-    for unsubscribe in unsubscribers:
-        unsubscribe()
-    for vid, record in records.items():
-        if vid in mine:
-            record.reached = max(record.reached, _items_done(mine[vid].state, record))
-            record.retransmissions += mine[vid].retransmissions - resent_before[vid]
-            record.event(f"runner ended after {time.monotonic() - started:.1f} wall s")
+        for unsubscribe in unsubscribers:
+            unsubscribe()
+        for vid, record in records.items():
+            if vid in mine:
+                record.reached = max(record.reached, _items_done(mine[vid].state, record))
+                record.retransmissions += mine[vid].retransmissions - resent_before[vid]
+                record.event(f"runner ended after {time.monotonic() - started:.1f} wall s")
