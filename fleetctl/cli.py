@@ -426,19 +426,27 @@ def mission_fly(
             check_resumable(journaled, str(resume))
         except (JournalError, ResumeError) as exc:
             _fail(str(exc))
-        flown = json.loads(journaled.inputs["options"])
         out = resume
-        sim, speedup = bool(flown["sim"]), float(flown["speedup"])
-        target_coverage, seed = float(flown["target_coverage"]), int(flown["seed"])
-        geofence, chemistry = bool(flown["geofence"]), bool(flown["chemistry"])
-        safety_radius, comm_range = float(flown["safety_radius_m"]), float(flown["comm_range_m"])
-        replan = bool(flown["replan"])
-        fired = "\n".join(t for texts in journaled.events.values() for t in texts)
-        from fleetctl.sim_faults import parse_sim_fault as fault_of
+        try:
+            flown = json.loads(journaled.inputs["options"])
+            sim, speedup = bool(flown["sim"]), float(flown["speedup"])
+            target_coverage, seed = float(flown["target_coverage"]), int(flown["seed"])
+            geofence, chemistry = bool(flown["geofence"]), bool(flown["chemistry"])
+            safety_radius, comm_range = (
+                float(flown["safety_radius_m"]),
+                float(flown["comm_range_m"]),
+            )
+            replan = bool(flown["replan"])
+            fired = "\n".join(t for texts in journaled.events.values() for t in texts)
+            from fleetctl.sim_faults import parse_sim_fault as fault_of
 
-        sim_fault = [  # those that fired before the crash do not fire again
-            f for f in flown.get("sim_faults", []) if f"sim fault {fault_of(f).label} " not in fired
-        ]
+            sim_fault = [  # those that fired before the crash do not fire again
+                f
+                for f in flown.get("sim_faults", [])
+                if f"sim fault {fault_of(f).label} " not in fired
+            ]
+        except (KeyError, ValueError, TypeError) as exc:  # a journal edited or damaged by hand
+            _fail(f"{resume}: the journal's options are malformed ({exc!r}); cannot resume")
         mission_id = mission_id or flown.get("mission_id")
     else:
         missing = [

@@ -139,6 +139,16 @@ def test_resume_refuses_a_journal_that_is_not_resumable(tmp_path: Path) -> None:
     assert "lacks area_text, fleet_text, options" in run.stderr, run.stderr
 
 
+def test_resume_refuses_a_journal_with_malformed_options(tmp_path: Path) -> None:
+    journal = Journal(tmp_path / JOURNAL_NAME)
+    journal.inputs({"area_text": "{}", "fleet_text": "", "options": '{"sim": true}'})
+    journal.close()
+    run = _resume(tmp_path)
+    assert run.returncode == 2
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "options are malformed" in lines[0], run.stderr
+
+
 def test_mission_fly_without_its_inputs_names_what_is_missing(tmp_path: Path) -> None:
     run = subprocess.run(
         [sys.executable, "-m", "fleetctl", "mission", "fly", "--out", str(tmp_path)],
