@@ -49,7 +49,13 @@ from fleetctl.mission_commands import MissionCommands
 from fleetctl.preflight import FleetMember, PreflightRow, run_preflight
 from fleetctl.prompt import ask
 from fleetctl.replanning import ReplanLog, ReplanRecord
-from fleetctl.resume import Resumption, rebuild_records, rebuild_replans, reconcile
+from fleetctl.resume import (
+    Resumption,
+    journaled_vehicles,
+    rebuild_records,
+    rebuild_replans,
+    reconcile,
+)
 from fleetctl.runner import (
     ArmRefused,
     FlightControl,
@@ -824,7 +830,7 @@ async def _reattach(
     """Every planned vehicle of a resumed mission, heard again or not: one silent now gets a
     link on its connection, unheard, with the system id and stack the journal has for it
     (its watch finds it lost, or heard again)."""
-    known = {v["id"]: v for v in json.loads(resume.inputs.get("vehicles", "[]"))}
+    known = {v["id"]: v for v in journaled_vehicles(resume)}
     url_of = {vid: ConnectionUrl.parse(conn) for vid, conn, _ in connections}
     vehicles = {}
     for vp in plan.vehicles:

@@ -41,7 +41,7 @@ import shapely
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from shapely.geometry import LineString, Polygon
 
-from fleetctl.autopilots.base import GUIDED, HOLD
+from fleetctl.autopilots.base import GUIDED, HOLD, MISSION
 from fleetctl.client.command import CommandError
 from fleetctl.client.mission import MissionTransferError, download, verify
 from fleetctl.journal import FLAG_FIELDS, JournalContents
@@ -58,6 +58,7 @@ __all__ = [
     "Resumption",
     "check_resumable",
     "check_same_plan",
+    "journaled_vehicles",
     "rebuild_records",
     "rebuild_replans",
     "reconcile",
@@ -111,7 +112,7 @@ def rebuild_records(plan: Plan, contents: JournalContents) -> dict[str, VehicleF
     """Each planned vehicle's record as the journal has it: missions (``MissionLeg``s, the
     last one current), track, events and flags. Without a journal ``journal`` attached: set
     it afterwards, so that nothing rebuilt is written twice."""
-    sysids = {v["id"]: int(v["sysid"]) for v in _vehicles_input(contents)}
+    sysids = {v["id"]: int(v["sysid"]) for v in journaled_vehicles(contents)}
     records = {}
     for vp in plan.vehicles:
         vid = vp.vehicle.id
@@ -219,7 +220,7 @@ async def reconcile(
         )
         if record.orphaned:
             if vid not in replanned:  # the crash came before its work was handed over
-                unhandled.append((vid, _orphan_kind(record)))
+                unhandled.append((vid, record.orphan_kind or "failsafe"))
             if heard and airborne and not record.lost:
                 out.flying.append(vid)  # on its way home: watched to its landing
             return
@@ -282,20 +283,15 @@ async def reconcile(
 
 
 # ----------------------------------------------------------------------------- helpers
-def _vehicles_input(contents: JournalContents) -> list[dict[str, Any]]:
+def journaled_vehicles(contents: JournalContents) -> list[dict[str, Any]]:
+    """The fleet as the first run attached it: each vehicle's id, system id and stack
+    (MAV_AUTOPILOT, None if unheard)."""
     text = contents.inputs.get("vehicles")
     return json.loads(text) if text else []
 
 
 def _num(value: Any) -> float:
     return math.nan if value is None else float(value)
-
-
-def _orphan_kind(record: VehicleFlight) -> str:
-    for kind in ("lost", "low_battery", "recalled", "failsafe", "overran"):
-        if getattr(record, kind):
-            return kind
-    return "failsafe"
 
 
 def _swath(route: Route, vp: Any) -> Any:
@@ -349,8 +345,6 @@ async def _mission_differs(vehicle: Vehicle, items: Sequence[MissionItem] | None
 
 async def _back_on_mission(vehicle: Vehicle, record: VehicleFlight) -> None:
     """A vehicle the crash left holding or in a correction: its mission again where it was."""
-    from fleetctl.autopilots.base import MISSION
-
     seq = max(vehicle.state.mission_seq, record.first_item_seq)
     try:
         await vehicle.autopilot.resume_mission(vehicle.commands, seq)

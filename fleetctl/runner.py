@@ -172,7 +172,16 @@ class VehicleFlight:
     def orphaned(self) -> bool:
         """Lost, or sent home before the end (low battery, the operator): its remaining work
         belongs to the others now."""
-        return self.lost or self.low_battery or self.recalled or self.failsafe or self.overran
+        return self.orphan_kind is not None
+
+    @property
+    def orphan_kind(self) -> str | None:
+        """Why its work was orphaned: "lost", "low_battery", "recalled", "failsafe" or
+        "overran" (the first that holds, as the re-planner's ``notify`` names it), or None."""
+        for kind in ("lost", "low_battery", "recalled", "failsafe", "overran"):
+            if getattr(self, kind):
+                return kind
+        return None
 
     @property
     def distance_m(self) -> float:
@@ -419,7 +428,7 @@ async def fly_to_the_end(
             await vehicle.return_to_launch()
         notify(record.vehicle_id, "overran")
         home_s = record.vp.return_s if record.vp is not None else 0.0  # its way home, about
-        record.deadline_wall = time.monotonic() + home_s / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
+        record.deadline_wall = time.monotonic() + _wall_budget_s(home_s, speedup)
     if not record.lost:
         landed_by = time.monotonic() + 120.0
         await _watch(
@@ -552,7 +561,12 @@ async def _flights(
 
 def mission_budget_s(vp: VehiclePlan, speedup: float) -> float:
     """Wall seconds a vehicle may take to fly ``vp`` to its end: 1.5 × the plan, plus a margin."""
-    return (vp.scan_end_s + vp.return_s) / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
+    return _wall_budget_s(vp.scan_end_s + vp.return_s, speedup)
+
+
+def _wall_budget_s(vehicle_s: float, speedup: float) -> float:
+    """Wall seconds allowed for ``vehicle_s`` planned vehicle seconds: 1.5 ×, plus a margin."""
+    return vehicle_s / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
 
 
 Notify = Callable[[str, str], None]
@@ -822,7 +836,7 @@ async def fly_on(
         left_s = (
             0.0 if vp is None else remaining_scan_s(vp, record, state.mission_seq) + vp.return_s
         )
-        record.deadline_wall = time.monotonic() + left_s / max(speedup, 1e-3) * 1.5 + _WALL_MARGIN_S
+        record.deadline_wall = time.monotonic() + _wall_budget_s(left_s, speedup)
     async with _supervised(mine, records, control):
         await _flights(
             plan,
