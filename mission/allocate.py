@@ -266,19 +266,23 @@ def _partial_with_entry(
 
 def _handoff_band(w: float, w_next: float, sidelap: float, done: float, rest: float) -> float:
     """Height of the band shared by a partial lane (width w, ``done`` metres flown) and the
-    next vehicle (width w_next, ``rest`` metres to fly): whichever wastes less footprint.
+    next vehicle (width w_next, ``rest`` metres to fly): whichever wastes least footprint.
 
     The band is either w — the next vehicle re-sweeps it in as many of its own lanes as it
-    needs, overshooting on ``rest`` — or, when the next vehicle is narrower, w_next — then the
-    partial lane's footprint beyond it is swept twice along ``done``.
+    needs, overshooting on ``rest`` — or, when the next vehicle is narrower, a height it fills
+    exactly with m of its own lanes (w_next + (m − 1)·w_next·(1 − sidelap) < w, m ≥ 1) — then
+    the partial lane's footprint beyond it is swept twice along ``done``.
     """
-    step = w_next * (1.0 - sidelap)
-    lanes = 1 if w <= w_next else math.ceil((w - w_next) / step - 1e-9) + 1
-    waste_full = (w_next + (lanes - 1) * step - w) * rest
     if w_next >= w:
         return w
-    waste_narrow = (w - w_next) * done
-    return w if waste_full <= waste_narrow else w_next
+    step = w_next * (1.0 - sidelap)
+    lanes = math.ceil((w - w_next) / step - 1e-9) + 1
+    best, waste = w, (w_next + (lanes - 1) * step - w) * rest
+    for m in range(lanes - 1):
+        height = w_next + m * step
+        if (w - height) * done < waste:
+            best, waste = height, (w - height) * done
+    return best
 
 
 def _lane_centre(
