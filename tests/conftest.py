@@ -31,36 +31,56 @@ def pytest_sessionstart(session) -> None:  # type: ignore[no-untyped-def]
 
 # ------------------------------------------------------------------ parallel workers (xdist)
 # Each test file runs on one worker (its module fixtures, such as the capture replay or the
-# shared hypothesis plans, are built once), and the files whose tests load the machine hardest
-# (whole fleets flown at 20x, the fuzzer's 200 000 datagrams, the GA) share one group: they run
-# one after the other, never two at once. On this 2-core machine two fleet flights side by side
-# leave the simulators seconds behind, and the flights' waits fail for the machine's sake.
-# Two workers: the heavy chain on one, the rest on the other. (Three were tried again: 540 s
-# instead of 650 in the tree, but 665 s in a clean clone, every flight slower, and a pentagon
-# vehicle's correction, its setpoints late, ended in a fence breach.)
-HEAVY_FILES = frozenset(
+# shared hypothesis plans, are built once). The files whose tests fly whole fleets share a
+# chain: its files run one after the other on one worker, never two at once. On this 2-core
+# machine two whole-fleet flights at 20x side by side left the simulators seconds behind, and
+# the flights' waits failed for the machine's sake. There are two chains: the heaviest (whole
+# fleets at 20x, the fuzzer's 200 000 datagrams, the GA) and the lighter flights (three
+# vehicles, or slow radios: mostly waiting). Most other tests wait on simulated time too (a
+# whole suite keeps the two cores about half busy), so a third worker runs the rest beside the
+# chains, and shares them once the chains are done.
+CHAINS = {
+    "heavy": frozenset(
+        {
+            "test_fly_bus.py",
+            "test_fly_cli.py",
+            "test_fly_operator.py",
+            "test_fly_chemistry.py",
+            "test_sim_faults.py",
+            "test_optimize_cli.py",
+        }
+    ),
+    "flights": frozenset(
+        {
+            "test_fly_lossy.py",
+            "test_fly_link_cuts.py",
+            "test_fly_resume.py",
+            "test_fly_fuzzed.py",
+        }
+    ),
+}
+CHAIN_ORDER = ("heavy", "flights")
+
+
+# single tests that load the machine as hard (the fuzzer's flight, a simulator overloaded on
+# purpose), or that measure the simulator's pace against the wall clock (next to a fleet flight
+# the simulator is starved and its clock falls behind): they run in the heavy chain
+HEAVY_TESTS = frozenset(
     {
-        "test_fly_bus.py",
-        "test_fly_cli.py",
-        "test_fly_operator.py",
-        "test_fly_chemistry.py",
-        "test_sim_faults.py",
-        "test_optimize_cli.py",
+        "test_time_follows_speedup",
+        "test_fuzz_then_fly",
+        "test_overloaded_the_clock_slips_and_commands_are_answered_at_once",
     }
 )
 
 
-# xdist hands each worker two groups to start with: the worker that takes the heavy chain gets
-# this short file as its second (not a long one that would wait for the whole chain)
-SHORT_SECOND_FILE = "test_geo.py"
+# xdist hands each worker two groups to start with: a worker that takes a chain gets one of
+# these short files as its second (not a long one that would wait for the whole chain)
+SHORT_FILES = ("test_geo.py", "test_geofence.py", "test_recipes.py")
 
 
-# the other files that take longest (20 to 90 s each in a local run), longest first
+# the other files that take longest (10 to 40 s each in a local run), longest first
 LONG_FILES = (
-    "test_fly_lossy.py",
-    "test_fly_link_cuts.py",
-    "test_fly_resume.py",
-    "test_fly_fuzzed.py",
     "test_protocol.py",
     "test_plan_properties.py",
     "test_faults_cli.py",
@@ -74,40 +94,59 @@ LONG_FILES = (
     "test_client_mission.py",
     "test_mission_swap.py",
     "test_robustness.py",
+    "test_signing.py",
 )
 
 
-# single tests that load the machine as hard (the fuzzer's flight, a simulator overloaded on
-# purpose), or that measure the simulator's pace against the wall clock (next to a fleet flight
-# the simulator is starved and its clock falls behind): they run in the heavy group too
-HEAVY_TESTS = frozenset(
-    {
-        "test_time_follows_speedup",
-        "test_fuzz_then_fly",
-        "test_overloaded_the_clock_slips_and_commands_are_answered_at_once",
-    }
-)
+def _group(item) -> str:  # type: ignore[no-untyped-def]
+    if item.originalname in HEAVY_TESTS:
+        return "heavy"
+    for chain, files in CHAINS.items():
+        if item.path.name in files:
+            return chain
+    return str(item.path)
+
+
+def _workers(config) -> int:  # type: ignore[no-untyped-def]
+    n = getattr(config.option, "numprocesses", None)
+    return n if isinstance(n, int) and n > 0 else 1
+
+
+def group_order(groups: list[tuple[str, str]], workers: int) -> list[str]:
+    """The groups (name, file name) in the order xdist should hand them out to ``workers``
+    workers: it gives each worker one group, then each a second, then the rest as they free
+    up. So the chains come first (one per worker), long files for the other workers; then a
+    short file as each chain worker's second and long ones for the others; then the rest,
+    longest first."""
+    names = list(dict.fromkeys(g for g, _ in groups))
+    file_of = dict(groups)
+    chains = [c for c in CHAIN_ORDER if c in names][:workers]
+    rest = [g for g in names if g not in chains]
+    shorts = [g for g in rest if file_of[g] in SHORT_FILES]
+    longs = sorted(
+        (g for g in rest if file_of[g] in LONG_FILES), key=lambda g: LONG_FILES.index(file_of[g])
+    )
+    others = [g for g in rest if g not in shorts and g not in longs]
+    longs += others
+    order = list(chains)
+    order += [longs.pop(0) for _ in range(workers - len(chains)) if longs]
+    for k in range(workers):
+        pool = shorts if k < len(chains) else longs
+        if pool:
+            order.append(pool.pop(0))
+    order += longs + shorts
+    return order + [g for g in names if g not in order]
 
 
 def pytest_collection_modifyitems(config, items) -> None:  # type: ignore[no-untyped-def]
     import pytest
 
-    rank = {}
-    for item in items:
-        heavy = item.path.name in HEAVY_FILES or item.originalname in HEAVY_TESTS
-        item.add_marker(pytest.mark.xdist_group("heavy" if heavy else str(item.path)))
-        if heavy:
-            rank[item.nodeid] = -2
-        elif item.path.name == SHORT_SECOND_FILE:
-            rank[item.nodeid] = -1
-        elif item.path.name in LONG_FILES:
-            rank[item.nodeid] = LONG_FILES.index(item.path.name)
-        else:
-            rank[item.nodeid] = len(LONG_FILES)
-    # The heavy chain first, on one worker; the rest on the other, which both share once the
-    # chain is done, the longest files first (a short tail).
-    # xdist, with --no-loadscope-reorder in pyproject.toml, hands the groups out in this order;
-    # its default (most tests first) left the one-test bus flight, then a group of its own, to
-    # run alone at the end; run beside the chain instead, it starved the ArduPilot pentagon
-    # flight (an arming command unanswered four times), so it is in the chain now.
-    items.sort(key=lambda item: rank[item.nodeid])
+    groups = [(_group(item), item.path.name) for item in items]
+    for item, (group, _) in zip(items, groups, strict=True):
+        item.add_marker(pytest.mark.xdist_group(group))
+    # xdist, with --no-loadscope-reorder in pyproject.toml, hands the groups out in the order
+    # their first tests come; its default (most tests first) left a one-test flight, a group
+    # of its own, to run alone at the end.
+    rank = {g: k for k, g in enumerate(group_order(groups, _workers(config)))}
+    keyed = {item.nodeid: rank[group] for item, (group, _) in zip(items, groups, strict=True)}
+    items.sort(key=lambda item: keyed[item.nodeid])
