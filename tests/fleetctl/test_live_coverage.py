@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -107,9 +108,13 @@ def test_a_mission_flown_to_the_end_but_short_of_its_target_is_incomplete(flown,
     p, flights = flown
     done = _write_report(tmp_path / "a", p, flights, 0.95, "completed")
     assert done["status"] == "completed" and done["incomplete_reason"] is None
-    short = _write_report(tmp_path / "b", p, flights, 0.9999, "completed")
+    # The same flights, but the first vehicle's track stops halfway (its flags still say it
+    # completed): every mission ended, the ground it left is not seen.
+    cut = copy.deepcopy(flights)
+    cut[0].track[:] = cut[0].track[: len(cut[0].track) // 2]
+    seen = measured_coverage(p, cut, 0.95).coverage
+    assert seen < 0.95, seen
+    short = _write_report(tmp_path / "b", p, cut, 0.95, "completed")
     assert short["status"] == "incomplete"
-    assert short["incomplete_reason"].startswith("coverage 99.9% is short of the 99.99 % target")
-    assert _write_report(tmp_path / "c", p, flights, 0.9999, "interrupted")["status"] == (
-        "interrupted"
-    )
+    assert short["incomplete_reason"].startswith(f"coverage {seen:.1%} is short of the 95 % target")
+    assert _write_report(tmp_path / "c", p, cut, 0.95, "interrupted")["status"] == "interrupted"
