@@ -13,8 +13,10 @@ JSON line records it and the 1-minute load average at the end (other jobs slow t
 For each combination it runs ``mission.plan.plan()`` with the default options and prints a table:
 coverage, overlap, overlap beyond the configured sidelap, gap, predicted mission time, physical
 lower bound, efficiency, route length outside the area / inside no-fly zones, the other
-strategy's predicted time and the planning wall time. Combinations that ``check_coverable``
-rejects are listed as skipped, and those where ``plan()`` raises as failed, with the reason.
+strategy's predicted time and the planning wall time (of ``plan()``; the one-off import of
+scikit-learn, 1-2 s, is done first and reported as ``import_s``). Combinations that
+``check_coverable`` rejects are listed as skipped, and those where ``plan()`` raises as failed,
+with the reason.
 It also plans the naive baseline (one zigzag over the whole area cut into
 capability-proportional bands: ``strategy="regions", split="capability"``) on the pentagon
 with the heterogeneous fleet, then checks the issue's targets, and ends with ONE JSON line
@@ -313,6 +315,14 @@ def print_checks(console: Console, results: list[dict[str, Any]]) -> None:
         console.print(f"{mark}  {c['target']}  ({shown})")
 
 
+def _import_clustering() -> float:
+    """Import what the planner imports lazily (scikit-learn's KMeans); seconds it took."""
+    t0 = time.perf_counter()
+    import sklearn.cluster  # noqa: F401
+
+    return time.perf_counter() - t0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument(
@@ -334,6 +344,10 @@ def main(argv: list[str] | None = None) -> int:
         else [(a, f) for a in AREAS for f in FLEETS]
     )
     t0 = time.perf_counter()
+    # The planner imports scikit-learn when it first clusters (1.7 s here, even from
+    # bytecode): a once-per-process cost, like the imports above, not the planning time of
+    # the first row (each `fleetctl mission plan` pays it at start); `import_s` in the JSON
+    import_s = _import_clustering()
     results = []
     for case, fleet_name in combos:
         console.print(f"[dim]planning {case.name} × {fleet_name} ...[/dim]")
@@ -357,7 +371,10 @@ def main(argv: list[str] | None = None) -> int:
     print_checks(console, target_checks)
     total = time.perf_counter() - t0
     load = os.getloadavg()[0]
-    console.print(f"bench wall time {total:.1f} s, workers {args.workers}, load average {load:.2f}")
+    console.print(
+        f"bench wall time {total:.1f} s (scikit-learn import {import_s:.2f} s), "
+        f"workers {args.workers}, load average {load:.2f}"
+    )
 
     line = {
         "bench": "plan",
@@ -369,6 +386,7 @@ def main(argv: list[str] | None = None) -> int:
         "naive_pentagon_efficiency": naive.get("efficiency"),
         "checks": target_checks,
         "all_targets_met": all(c["pass"] for c in target_checks),
+        "import_s": round(import_s, 2),
         "wall_s": round(total, 2),
     }
     sys.stdout.write(json.dumps(line, ensure_ascii=False, allow_nan=False) + "\n")
