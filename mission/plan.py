@@ -420,9 +420,9 @@ def _dispatch_spurs(
 
 
 _FINALISTS = 3
+"""Best plans (by the quick estimate) whose time to the target coverage is rastered exactly."""
 _RESPUR_ITERATIONS = 6
 """Balancing passes with the wedge work fed back (each a fill and exact routes)."""
-"""Best plans (by the quick estimate) whose time to the target coverage is rastered exactly."""
 
 
 def _best_by_coverage(ctx: _Context, finalists: list[tuple]) -> tuple:

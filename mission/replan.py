@@ -147,12 +147,12 @@ class ReplanOptions:
     """Tolerance (metres) for simplifying the remaining work before it is decomposed (the
     covered geometry from telemetry has many vertices)."""
     angles: int = 1
+    """Lane directions tried per re-plan (the long side of the work's rotated bounding box,
+    its perpendicular, the area's original lane direction if known); the fastest is kept."""
     full_global_max: int = 10
     """Global events re-plan every vehicle in fleets up to this size; larger fleets re-plan
     the vehicles the change touches (their work changed, or their route crosses a new no-fly
     zone or leaves the new area) with their nearest neighbours, the rest keep their missions."""
-    """Lane directions tried per re-plan (the long side of the work's rotated bounding box,
-    its perpendicular, the area's original lane direction if known); the fastest is kept."""
 
 
 # -------------------------------------------------------------------------------- state
