@@ -97,7 +97,8 @@ class Vehicle:
         then: an ACK names only the command, so a late ACK of an earlier mode change may be
         taken for this one's while this one was lost (seen over a loaded 5 % loss link).
         LinkTimeout naming the mode if it is not seen within ``timeout_s``; CommandError if
-        the vehicle refuses it."""
+        the vehicle refuses it (CommandSuperseded if a newer mode change was sent meanwhile:
+        that one decides)."""
         deadline = time.monotonic() + timeout_s
         while True:
             if not sent:

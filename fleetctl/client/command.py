@@ -9,11 +9,19 @@ other result raises ``CommandDenied`` carrying the MAV_RESULT and the STATUSTEXT
 sent around it ("Arm: Need Position Estimate", "Arming denied: ..."), which is what the
 operator needs to see. Silence raises ``CommandTimeout``. "Accepted" means the vehicle will
 try; callers verify the effect from telemetry.
+
+A COMMAND_ACK names only the command id, so one vehicle never has two commands of one id in
+flight: a command waits until the vehicle's earlier command of its id is done. Commands that
+set what the vehicle does (mode changes, take-off, mission start, return, land: ``NEWEST_WINS``)
+do not wait: the newest wins, and an earlier one still being retried stops at once with
+``CommandSuperseded``. Otherwise a retry of a mode change whose ACK was lost could go out after
+a newer one and undo it (seen: a guided-mode retry after the resume of the mission).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 from collections import deque
@@ -24,7 +32,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from fleetctl.link import LinkTimeout, VehicleLink
 
-__all__ = ["CommandClient", "CommandDenied", "CommandError", "CommandPolicy", "CommandTimeout"]
+__all__ = [
+    "NEWEST_WINS",
+    "CommandClient",
+    "CommandDenied",
+    "CommandError",
+    "CommandPolicy",
+    "CommandSuperseded",
+    "CommandTimeout",
+]
 
 _REASON_WINDOW_S = 0.3  # STATUSTEXT this close before the command or after its ACK is its reason
 
@@ -51,6 +67,25 @@ class CommandDenied(CommandError):
 
 class CommandTimeout(CommandError):
     """No COMMAND_ACK after every retry."""
+
+
+class CommandSuperseded(CommandError):
+    """A newer command of ``NEWEST_WINS`` was sent to the vehicle before this one was
+    acknowledged: this one is no longer sent (the newer one decides what the vehicle does)."""
+
+
+NEWEST_WINS = frozenset(
+    {
+        mav.MAV_CMD_DO_SET_MODE,
+        mav.MAV_CMD_NAV_TAKEOFF,
+        mav.MAV_CMD_MISSION_START,
+        mav.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+        mav.MAV_CMD_NAV_LAND,
+        mav.MAV_CMD_DO_PAUSE_CONTINUE,
+        mav.MAV_CMD_DO_REPOSITION,
+    }
+)
+"""Commands that set what the vehicle is doing: of these, only the newest is sent."""
 
 
 def command_name(command: int) -> str:
@@ -81,6 +116,8 @@ class CommandClient:
         self.sent = 0
         self.retransmissions = 0
         self._texts: deque[tuple[float, int, str]] = deque(maxlen=32)
+        self._queues: dict[int, asyncio.Lock] = {}
+        self._newest: asyncio.Event | None = None  # set: the NEWEST_WINS command in flight lost
         link.subscribe("STATUSTEXT", self._on_text)
 
     def _on_text(self, msg: Any) -> None:
@@ -126,8 +163,48 @@ class CommandClient:
         return await self._run(command, build, policy or self.policy)
 
     async def _run(self, command: int, build: Any, policy: CommandPolicy) -> int:
+        if command in NEWEST_WINS:
+            if self._newest is not None:
+                self._newest.set()
+            mine = self._newest = asyncio.Event()
+            try:
+                return await self._attempts(command, build, policy, mine)
+            finally:
+                if self._newest is mine:
+                    self._newest = None
+        queue = self._queues.setdefault(command, asyncio.Lock())
+        async with queue:
+            return await self._attempts(command, build, policy, None)
+
+    async def _ack(self, timeout_s: float, predicate: Any, superseded: asyncio.Event | None) -> Any:
+        """The COMMAND_ACK matching ``predicate`` (LinkTimeout); None once ``superseded``."""
+        if superseded is None:
+            return await self.link.wait_for("COMMAND_ACK", timeout_s, predicate)
+        ack = asyncio.ensure_future(self.link.wait_for("COMMAND_ACK", timeout_s, predicate))
+        lost = asyncio.ensure_future(superseded.wait())
+        try:
+            await asyncio.wait((ack, lost), return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in (ack, lost):
+                task.cancel()
+        if superseded.is_set():
+            with contextlib.suppress(asyncio.CancelledError, LinkTimeout):
+                await ack
+            return None
+        return ack.result()
+
+    async def _attempts(
+        self, command: int, build: Any, policy: CommandPolicy, superseded: asyncio.Event | None
+    ) -> int:
         link = self.link
         started = time.monotonic() - _REASON_WINDOW_S
+
+        def given_up() -> CommandSuperseded:
+            return CommandSuperseded(
+                link.sysid,
+                command,
+                f"vehicle {link.sysid}: {command_name(command)} superseded by a newer command",
+            )
 
         def is_ack(msg: Any) -> bool:
             return msg.command == command
@@ -139,20 +216,22 @@ class CommandClient:
             link.send(build(attempt))
             self.sent += 1
             try:
-                ack = await link.wait_for(
-                    "COMMAND_ACK", link.answer_timeout(policy.ack_timeout_s), is_ack
-                )
+                ack = await self._ack(link.answer_timeout(policy.ack_timeout_s), is_ack, superseded)
             except LinkTimeout:
                 continue
+            if ack is None:
+                raise given_up()
             if ack.result == mav.MAV_RESULT_IN_PROGRESS:
                 try:
-                    ack = await link.wait_for(
-                        "COMMAND_ACK",
+                    ack = await self._ack(
                         policy.in_progress_timeout_s,
                         lambda m: is_ack(m) and m.result != mav.MAV_RESULT_IN_PROGRESS,
+                        superseded,
                     )
                 except LinkTimeout:
                     break
+                if ack is None:
+                    raise given_up()
             if ack.result == mav.MAV_RESULT_ACCEPTED:
                 return ack.result
             if not self.recent_texts(started + _REASON_WINDOW_S - 0.05):

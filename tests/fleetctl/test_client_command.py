@@ -90,3 +90,70 @@ async def test_a_mode_change_is_sent_again_until_the_heartbeat_shows_it() -> Non
             assert MODE_RESEND_S <= time.monotonic() - started < MODE_RESEND_S + 1.5
         finally:
             running.cancel()
+
+
+@pytest.mark.asyncio
+async def test_a_newer_mode_change_wins_and_the_older_is_never_sent_again() -> None:
+    """A guided-mode request whose ACK never comes is still being retried when the mission
+    mode is asked for: the older one stops at once (CommandSuperseded) and no retry of it
+    reaches the vehicle after the newer one, which would undo it (COMMAND_ACK names only the
+    command id, so the older retry's ACK could even be taken for the newer one's)."""
+    from fleetctl.client.command import CommandSuperseded
+
+    guided, auto = 4, 3
+    received: list[int] = []
+
+    async def autopilot(vehicle: _ScriptedVehicle) -> None:
+        while True:
+            cmd = await vehicle.next("COMMAND_LONG", 10.0)
+            received.append(int(cmd.param2))
+            if int(cmd.param2) != guided:  # the guided requests are lost
+                vehicle.mav.command_ack_send(cmd.command, mav.MAV_RESULT_ACCEPTED, 0, 0, 255, 190)
+
+    async with scripted() as (link, vehicle):
+        client = CommandClient(link, CommandPolicy(ack_timeout_s=0.3, retries=5))
+        running = asyncio.create_task(autopilot(vehicle))
+        try:
+            older = asyncio.create_task(client.long(mav.MAV_CMD_DO_SET_MODE, 1, guided))
+            await asyncio.sleep(0.4)  # its first try lost, its first retry out
+            started = time.monotonic()
+            assert await client.long(mav.MAV_CMD_DO_SET_MODE, 1, auto) == mav.MAV_RESULT_ACCEPTED
+            with pytest.raises(CommandSuperseded, match="superseded by a newer command"):
+                await older
+            assert time.monotonic() - started < 0.3  # at once, not after its next timeout
+            await asyncio.sleep(1.0)  # its retries would have come by now
+        finally:
+            running.cancel()
+    assert received[0] == guided and guided in received
+    assert auto in received and guided not in received[received.index(auto) :], received
+
+
+@pytest.mark.asyncio
+async def test_two_commands_of_one_id_are_sent_one_after_the_other() -> None:
+    """Two message-interval requests at once: the second goes out only once the first is
+    acknowledged, so neither takes the other's ACK for its own."""
+    events: list[tuple[str, float]] = []
+
+    async def autopilot(vehicle: _ScriptedVehicle) -> None:
+        while True:
+            cmd = await vehicle.next("COMMAND_LONG", 10.0)
+            events.append((f"got {int(cmd.param1)}", time.monotonic()))
+            await asyncio.sleep(0.3)  # slow to answer
+            vehicle.mav.command_ack_send(cmd.command, mav.MAV_RESULT_ACCEPTED, 0, 0, 255, 190)
+            events.append((f"acked {int(cmd.param1)}", time.monotonic()))
+
+    async with scripted() as (link, vehicle):
+        client = CommandClient(link, CommandPolicy(ack_timeout_s=1.0, retries=1))
+        running = asyncio.create_task(autopilot(vehicle))
+        try:
+            interval = mav.MAV_CMD_SET_MESSAGE_INTERVAL
+            results = await asyncio.gather(
+                client.long(interval, mav.MAVLINK_MSG_ID_ATTITUDE, 100_000),
+                client.long(interval, mav.MAVLINK_MSG_ID_GPS_RAW_INT, 200_000),
+            )
+        finally:
+            running.cancel()
+    assert results == [mav.MAV_RESULT_ACCEPTED] * 2 and client.retransmissions == 0
+    names = [name for name, _ in events]
+    first, second = mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_GPS_RAW_INT
+    assert names == [f"got {first}", f"acked {first}", f"got {second}", f"acked {second}"]
