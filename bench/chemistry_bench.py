@@ -65,7 +65,7 @@ class _PackingEndpoint:
         self.codec = mav.MAVLink(None, srcSystem=255, srcComponent=190)
         self.sent = 0
 
-    def send(self, msg: object, addr: object) -> bool:
+    def send(self, msg: object, addr: object, link_id: int = 0) -> bool:
         msg.pack(self.codec)  # type: ignore[attr-defined]
         self.sent += 1
         return True
