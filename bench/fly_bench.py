@@ -69,7 +69,8 @@ Definitions (per window):
 - marginal CPU per vehicle = Δ orchestrator CPU / Δ N between the smallest and the largest N
   (the fixed cost of the event loop, the heartbeat task and the view taken out);
 - msg/s/veh = Δ messages received over every ``VehicleLink`` / window / N (expected: the PX4
-  profile's default rates plus the 1 Hz HEARTBEAT); loss = Δ lost / Δ (received + lost) from
+  profile's default rates as fleetctl sets them up, ATTITUDE and VFR_HUD off, plus the 1 Hz
+  HEARTBEAT); loss = Δ lost / Δ (received + lost) from
   MAVLink sequence numbers; kernel drops = the ``drops`` column of ``/proc/net/udp`` for the
   orchestrator's sockets;
 - fake CPU = Δ(utime + stime) of the fakevehicle processes (``/proc/PID/stat``) / window, in
@@ -84,9 +85,11 @@ Definitions (per window):
 
 Targets (issue 4): orchestrator CPU ≤ 1 % of a core per vehicle at default telemetry rates, for
 every N and window (so 100 vehicles fit on one core); measured mission time within 15 % of the
-predicted one, per flight. Sanity checks that make those figures meaningful are listed too
-(every vehicle completed, report coverage ≥ the target coverage, telemetry at ≥ 90 % of the
-default rates in every window, every vehicle in the air in the ``fly`` window). The bench prints
+predicted one, per flight. The rates are PX4's defaults as fleetctl sets them up in preflight,
+as in every flight: ATTITUDE (15 Hz) and VFR_HUD (4 Hz), which it never reads, switched off (13
+messages a second instead of 32). Sanity checks that make those figures meaningful are listed
+too (every vehicle completed, report coverage ≥ the target coverage, telemetry at ≥ 90 % of
+those rates in every window, every vehicle in the air in the ``fly`` window). The bench prints
 the tables, PASS/FAIL per check and ends with ONE JSON line holding every figure. It is not part
 of the test suite.
 """
@@ -121,6 +124,7 @@ from rich.console import Console
 from rich.table import Table
 
 from fakevehicle.autopilots.px4 import Px4Profile
+from fleetctl.autopilots.px4 import Px4
 from fleetctl.connect import attach_links
 from fleetctl.fly import _live_view, _state_event
 from fleetctl.link import LinkError, MavNetwork
@@ -143,7 +147,20 @@ TIME_TOLERANCE = 0.15  # measured mission time within 15 % of the predicted one
 CPU_TARGET_PCT = 1.0  # orchestrator CPU per vehicle, % of one core
 ALT_TOLERANCE_M = 2.0
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-EXPECTED_MSG_HZ = 1.0 + sum(Px4Profile.default_rates_hz.values())  # + HEARTBEAT
+
+
+def _expected_msg_hz() -> float:
+    """Messages per second a PX4 vehicle sends fleetctl: its default streams, with the rates
+    fleetctl asks for (``Px4.streams_hz``) and without the ones it switches off
+    (``Px4.streams_off``: ATTITUDE and VFR_HUD, 60 % of the default traffic), plus the 1 Hz
+    HEARTBEAT."""
+    rates = dict(Px4Profile.default_rates_hz) | Px4.streams_hz
+    for msg_id in Px4.streams_off:
+        rates.pop(msg_id, None)
+    return 1.0 + sum(rates.values())
+
+
+EXPECTED_MSG_HZ = _expected_msg_hz()
 VIEW_HZ = 2.0  # the CLI's live table refresh and --json state events
 FLIGHT_TIMEOUT_S = 240.0
 CASE_ATTEMPTS = 3
@@ -729,7 +746,7 @@ def _pct(x: float | None) -> str:
 
 def print_cpu(console: Console, cases: list[dict[str, Any]]) -> None:
     table = Table(
-        title="part B: orchestrator (this process) CPU at 1×, PX4 default telemetry rates",
+        title="part B: orchestrator (this process) CPU at 1×, PX4 rates as fleetctl sets them",
         box=box.SIMPLE_HEAD,
     )
     heads = [
@@ -830,7 +847,7 @@ def checks(flights: list[dict[str, Any]], cases: list[dict[str, Any]]) -> list[d
                 w["cpu_per_vehicle_pct"] <= CPU_TARGET_PCT,
             )
             check(
-                f"{label}: telemetry ≥ 90 % of the default rates (sanity)",
+                f"{label}: telemetry ≥ 90 % of the rates fleetctl asks for (sanity)",
                 w["telemetry_ratio"],
                 w["telemetry_ratio"] >= 0.9,
             )
