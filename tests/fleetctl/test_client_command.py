@@ -111,17 +111,20 @@ async def test_a_newer_mode_change_wins_and_the_older_is_never_sent_again() -> N
                 vehicle.mav.command_ack_send(cmd.command, mav.MAV_RESULT_ACCEPTED, 0, 0, 255, 190)
 
     async with scripted() as (link, vehicle):
-        client = CommandClient(link, CommandPolicy(ack_timeout_s=0.3, retries=5))
+        client = CommandClient(link, CommandPolicy(ack_timeout_s=0.3))
         running = asyncio.create_task(autopilot(vehicle))
         try:
-            older = asyncio.create_task(client.long(mav.MAV_CMD_DO_SET_MODE, 1, guided))
-            await asyncio.sleep(0.4)  # its first try lost, its first retry out
+            patient = CommandPolicy(ack_timeout_s=1.5, retries=3)
+            older = asyncio.create_task(
+                client.long(mav.MAV_CMD_DO_SET_MODE, 1, guided, policy=patient)
+            )
+            await asyncio.sleep(0.2)  # its first try lost, waiting for its ACK
             started = time.monotonic()
             assert await client.long(mav.MAV_CMD_DO_SET_MODE, 1, auto) == mav.MAV_RESULT_ACCEPTED
             with pytest.raises(CommandSuperseded, match="superseded by a newer command"):
                 await older
-            assert time.monotonic() - started < 0.3  # at once, not after its next timeout
-            await asyncio.sleep(1.0)  # its retries would have come by now
+            assert time.monotonic() - started < 1.0  # at once, not after its 1.5 s timeout
+            await asyncio.sleep(2.0)  # its first retry would have come by now
         finally:
             running.cancel()
     assert received[0] == guided and guided in received
