@@ -37,6 +37,7 @@ from rich.table import Table
 from fleetctl.autopilots import autopilot_for
 from fleetctl.autopilots.base import LAND, RTL
 from fleetctl.bus import MissionBus
+from fleetctl.client.telemetry import VehicleState
 from fleetctl.connect import attach_links
 from fleetctl.corrections import ChemistryConfig
 from fleetctl.export import plan_geojson, vehicle_file_stem
@@ -62,6 +63,7 @@ from fleetctl.runner import (
     VehicleFlight,
     fly,
     fly_on,
+    items_done,
     remaining_scan_s,
 )
 from fleetctl.signing import sim_signing
@@ -157,7 +159,7 @@ def _live_view(
             s.mode,
             "yes" if s.armed else "no",
             "-" if math.isnan(s.battery_remaining_pct) else f"{s.battery_remaining_pct:.0f} %",
-            f"{len(s.reached)}/{max(s.mission_total, 0)}",
+            f"{_progress(s, records.get(vp.vehicle.id))}/{max(s.mission_total, 0)}",
             _fmt_eta(remaining[vp.vehicle.id]),
             "-" if math.isnan(s.rel_alt_m) else f"{s.rel_alt_m:.0f}",
             f"{v.link.loss_fraction():.0%}",
@@ -165,6 +167,12 @@ def _live_view(
             s.warnings[-1] if s.warnings else "",
         )
     return Group(header, table)
+
+
+def _progress(state: VehicleState, record: VehicleFlight | None) -> int:
+    """Mission items done, for the live view: reported reached or passed (a resumed run has
+    not seen the MISSION_ITEM_REACHED of the items flown before it started)."""
+    return len(state.reached) if record is None else items_done(state, record)
 
 
 def _vehicle_report(flight: VehicleFlight, vp: Any) -> dict[str, Any]:
@@ -405,7 +413,7 @@ async def _monitor(
                 {
                     "event": "state",
                     "coverage": None if coverage is None else round(coverage, 4),
-                    "vehicles": {k: _state_event(v) for k, v in vehicles.items()},
+                    "vehicles": {k: _state_event(v, records.get(k)) for k, v in vehicles.items()},
                 }
             )
 
@@ -455,7 +463,8 @@ class _BusFeed:
 
     def vehicles(self, vehicles: dict[str, Vehicle], records: dict[str, VehicleFlight]) -> None:
         for vid, v in vehicles.items():
-            self.bus.publish_telemetry(vid, {"vehicle": vid, **_state_event(v)})
+            event = _state_event(v, records.get(vid))
+            self.bus.publish_telemetry(vid, {"vehicle": vid, **event})
         for vid, record in records.items():
             sent = self._events_sent.get(vid, 0)
             for text in record.events[sent:]:
@@ -899,8 +908,9 @@ async def _arm_decision(console: Console, operator: _Operator, policy: str) -> s
         operator.prompting = False
 
 
-def _state_event(v: Vehicle) -> dict[str, Any]:
-    """A vehicle's state for the JSON lines (unknown numbers, e.g. of one never heard, null)."""
+def _state_event(v: Vehicle, record: VehicleFlight | None = None) -> dict[str, Any]:
+    """A vehicle's state for the JSON lines (unknown numbers, e.g. of one never heard, null);
+    ``reached``: its mission items done (``_progress``)."""
     s = v.state
     return {
         "mode": s.mode,
@@ -909,7 +919,7 @@ def _state_event(v: Vehicle) -> dict[str, Any]:
         "lon": _known(s.lon_deg),
         "rel_alt_m": _known(s.rel_alt_m),
         "battery_pct": _known(s.battery_remaining_pct),
-        "reached": len(s.reached),
+        "reached": _progress(s, record),
         "mission_seq": s.mission_seq,
         "vehicle_time_s": _known(s.vehicle_time_s),
         "loss": round(v.link.loss_fraction(), 3),

@@ -70,6 +70,7 @@ __all__ = [
     "fence_items",
     "fly",
     "fly_on",
+    "items_done",
     "remaining_scan_s",
     "scanning_seqs",
     "upload_fence",
@@ -410,7 +411,7 @@ async def fly_to_the_end(
             vehicle,
             record,
             lambda s: (
-                _at_last_item(s, record.items - 1) or (not s.armed and _items_done(s, record) > 0)
+                _at_last_item(s, record.items - 1) or (not s.armed and items_done(s, record) > 0)
             ),
             lambda: record.deadline_wall,
             "the mission's last item",
@@ -441,11 +442,11 @@ async def fly_to_the_end(
             notify,
         )
     if record.lost:
-        record.reached = _items_done(state, record)
+        record.reached = items_done(state, record)
         return
     record.landed_at_s = state.vehicle_time_s
     record.battery_end_pct = state.battery_remaining_pct
-    record.reached = _items_done(state, record)
+    record.reached = items_done(state, record)
     # the end of a mission home (sent home, its work handed over) is not its work done
     record.completed = _at_last_item(state, record.items - 1) and not record.orphaned
     record.event("landed and disarmed" + ("" if record.completed else " before the end"))
@@ -704,7 +705,7 @@ def _at_last_item(state: VehicleState, last_seq: int) -> bool:
     return last_seq in state.reached or state.max_mission_seq >= last_seq
 
 
-def _items_done(state: VehicleState, record: VehicleFlight) -> int:
+def items_done(state: VehicleState, record: VehicleFlight) -> int:
     """Mission items done: reported reached, or passed (the current item moved beyond them;
     MISSION_ITEM_REACHED is sent once and a lossy link can drop it)."""
     passed = range(record.first_item_seq, state.max_mission_seq)
@@ -877,6 +878,6 @@ async def _supervised(
             unsubscribe()
         for vid, record in records.items():
             if vid in mine:
-                record.reached = max(record.reached, _items_done(mine[vid].state, record))
+                record.reached = max(record.reached, items_done(mine[vid].state, record))
                 record.retransmissions += mine[vid].retransmissions - resent_before[vid]
                 record.event(f"runner ended after {time.monotonic() - started:.1f} wall s")

@@ -81,6 +81,12 @@ def test_kill_9_mid_mission_then_resume_finishes_it(tmp_path: Path) -> None:
     resumed = next(e for e in events if e["event"] == "resumed")
     flown_on = set(resumed["flying"])  # uav5 crashed (known lost); one may have landed by then
     assert flown_on and flown_on <= {"uav3", "uav4"}, resumed
+    # the live view counts the items flown before the restart as done (the items before the
+    # one it flies to), not only those whose MISSION_ITEM_REACHED this run saw
+    states = [e["vehicles"] for e in events if e["event"] == "state"]
+    for vid in flown_on:
+        furthest = max(state[vid]["mission_seq"] for state in states)
+        assert max(state[vid]["reached"] for state in states) >= furthest - 1, vid
     report = json.loads((out / "report.json").read_text())
     assert report["status"] == "completed", report
     assert report["coverage"] >= 0.95
