@@ -35,10 +35,10 @@ def pytest_sessionstart(session) -> None:  # type: ignore[no-untyped-def]
 # chain: its files run one after the other on one worker, never two at once. On this 2-core
 # machine two whole-fleet flights at 20x side by side left the simulators seconds behind, and
 # the flights' waits failed for the machine's sake. There are two chains: the heaviest (whole
-# fleets at 20x, the fuzzer's 200 000 datagrams, the GA) and the lighter flights (three
-# vehicles, or slow radios: mostly waiting). Most other tests wait on simulated time too (a
-# whole suite keeps the two cores about half busy), so a third worker runs the rest beside the
-# chains, and shares them once the chains are done.
+# fleets at 20x, the fuzzer's 200 000 datagrams, the GA) and the lighter flights (one to three
+# vehicles, or slow radios: mostly waiting). Most other tests wait on simulated time too (with
+# two workers a whole suite kept the two cores about half busy), so a third worker runs the
+# rest beside the chains, and the chain workers share it once their chains are done.
 CHAINS = {
     "heavy": frozenset(
         {
