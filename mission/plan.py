@@ -516,26 +516,34 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         raise PlanError("the scan zone has no sweepable area; check the area and no-fly zones")
     screened.sort(key=lambda s: s[0])
     if opts.split == "time" and 2 < n <= 10:
-        # Local search on the vehicle order of the best few: swap pairs while that helps.
-        for t_best, angle, vorder, style in list(screened[:2]):
-            improved = True
-            rounds = 0
-            while improved and rounds < 3:
-                improved = False
-                rounds += 1
-                for a_i in range(n - 1):
-                    for b_i in range(a_i + 1, n):
-                        trial = list(vorder)
-                        trial[a_i], trial[b_i] = trial[b_i], trial[a_i]
-                        t = screen(angle, trial, style)
-                        if t < t_best - 0.5:
-                            t_best, vorder, improved = t, trial, True
-            screened.append((t_best, angle, vorder, style))
+        # Local search on the vehicle order from the best candidate of each of the best few
+        # directions: the best of its neighbours (pairs swapped, one vehicle moved elsewhere)
+        # while that helps. Every order it screens is a candidate (the screen ranks close
+        # ones imperfectly: the refinement below picks among the best few).
+        # The searches step together: one batch of screens per round (forked once).
+        searching = _search_starts(screened)
+        for _ in range(_ORDER_ROUNDS):
+            batch = [
+                (a, trial, st) for _, a, vo, st in searching for trial in _order_neighbours(vo)
+            ]
+            if not batch:
+                break
+            times = iter(screen_all(batch))
+            screened += [(next(times), a, trial, st) for a, trial, st in batch]
+            moved = []
+            for t_best, angle, _, style in searching:
+                mine = [c for c in screened[-len(batch) :] if c[1] == angle and c[3] == style]
+                step = min(mine, key=lambda c: c[0])
+                if step[0] < t_best - 0.5:
+                    moved.append(step)
+            searching = moved
         screened.sort(key=lambda s: s[0])
     # Refine the best few of each fill style (the screen's estimate can misjudge them).
     picked = []
     for style in _FILL_STYLES:
-        picked += [c for c in screened if c[3] == style][: max(opts.refine_candidates - 1, 1)]
+        distinct = {(c[1], tuple(c[2])): c for c in reversed(screened) if c[3] == style}
+        ranked = sorted(distinct.values(), key=lambda s: s[0])
+        picked += ranked[: max(opts.refine_candidates - 1, 1)]
     screened = sorted(picked, key=lambda s: s[0])
     jobs = [(angle, tuple(vorder), style) for _, angle, vorder, style in screened]
     if opts.workers > 1 and len(jobs) > 1 and opts.split == "time":
@@ -600,6 +608,44 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         return chosen[1]
 
     return _Candidate("regions", routes, strips, regions, None, notes, finish, respur)
+
+
+_ORDER_ROUNDS = 2
+"""Improving moves the vehicle-order search makes from each start at most."""
+_ORDER_STARTS = 3
+"""Lane directions whose best screened candidate starts a vehicle-order search."""
+
+
+def _search_starts(screened: list[tuple]) -> list[tuple]:
+    """The best screened candidate (time, angle, order, style) of each of the
+    ``_ORDER_STARTS`` best lane directions (``screened`` is sorted, best first)."""
+    starts: list[tuple] = []
+    for cand in screened:
+        if all(cand[1] != s[1] for s in starts):
+            starts.append(cand)
+        if len(starts) == _ORDER_STARTS:
+            break
+    return starts
+
+
+def _order_neighbours(vorder: list[int]) -> list[list[int]]:
+    """The vehicle orders one move away: two vehicles swapped, or one moved to another place
+    (without repeats)."""
+    n = len(vorder)
+    out: dict[tuple[int, ...], None] = {}
+    for a in range(n - 1):
+        for b in range(a + 1, n):
+            trial = list(vorder)
+            trial[a], trial[b] = trial[b], trial[a]
+            out[tuple(trial)] = None
+    for i in range(n):
+        for j in range(n):
+            if i != j:
+                trial = list(vorder)
+                trial.insert(j, trial.pop(i))
+                out[tuple(trial)] = None
+    out.pop(tuple(vorder), None)
+    return [list(t) for t in out]
 
 
 def _plain_fill(

@@ -76,3 +76,22 @@ def test_plan_is_deterministic() -> None:
     assert a.strategy == b.strategy
     for va, vb in zip(a.vehicles, b.vehicles, strict=True):
         np.testing.assert_array_equal(va.route.points_en, vb.route.points_en)
+
+
+def test_the_vehicle_order_search_moves_a_vehicle_as_well_as_swapping_two() -> None:
+    """The bundled pentagon with the heterogeneous fleet: the fastest order of the vehicles'
+    regions found is one vehicle moved from the end of a screened order to its front, which no
+    single swap reaches (with swaps only the plan reaches 95 % at 561.9 s, efficiency 0.846).
+    The issue's target there is efficiency ≥ 0.85."""
+    from pathlib import Path
+
+    from mission.area import parse_geojson_polygons
+
+    configs = Path(__file__).resolve().parents[2] / "configs"
+    fleet = parse_fleet((configs / "fleet_heterogeneous5.yaml").read_text(), "fleet")
+    polys = parse_geojson_polygons((configs / "pentagon.geojson").read_text(), "pentagon")
+    area = build_area(polys, reference_lonlat=fleet.home_lonlat)
+    p = plan(area, fleet, PlanOptions(strategy="regions", workers=2))
+    assert p.coverage.coverage >= 0.995
+    assert p.predicted_mission_time_s <= 560.0, p.predicted_mission_time_s
+    assert p.efficiency >= 0.85, p.efficiency
