@@ -628,9 +628,14 @@ def _search_starts(screened: list[tuple]) -> list[tuple]:
     return starts
 
 
+_MOVE_MAX_VEHICLES = 6
+"""Up to this many vehicles the order search also moves single vehicles; beyond, it only
+swaps pairs (moves add about n² more screens per step: 10 vehicles planned 2× slower)."""
+
+
 def _order_neighbours(vorder: list[int]) -> list[list[int]]:
-    """The vehicle orders one move away: two vehicles swapped, or one moved to another place
-    (without repeats)."""
+    """The vehicle orders one move away: two vehicles swapped, or (up to
+    ``_MOVE_MAX_VEHICLES``) one moved to another place; without repeats."""
     n = len(vorder)
     out: dict[tuple[int, ...], None] = {}
     for a in range(n - 1):
@@ -638,7 +643,7 @@ def _order_neighbours(vorder: list[int]) -> list[list[int]]:
             trial = list(vorder)
             trial[a], trial[b] = trial[b], trial[a]
             out[tuple(trial)] = None
-    for i in range(n):
+    for i in range(n if n <= _MOVE_MAX_VEHICLES else 0):
         for j in range(n):
             if i != j:
                 trial = list(vorder)
