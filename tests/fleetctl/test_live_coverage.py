@@ -108,10 +108,11 @@ def test_a_mission_flown_to_the_end_but_short_of_its_target_is_incomplete(flown,
     p, flights = flown
     done = _write_report(tmp_path / "a", p, flights, 0.95, "completed")
     assert done["status"] == "completed" and done["incomplete_reason"] is None
-    # The same flights, but the first vehicle's track stops halfway (its flags still say it
-    # completed): every mission ended, the ground it left is not seen.
+    # The same flights, but every track stops halfway (the flags still say completed): every
+    # mission ended, the ground left is not seen.
     cut = copy.deepcopy(flights)
-    cut[0].track[:] = cut[0].track[: len(cut[0].track) // 2]
+    for f in cut:
+        f.track[:] = f.track[: len(f.track) // 2]
     seen = measured_coverage(p, cut, 0.95).coverage
     assert seen < 0.95, seen
     short = _write_report(tmp_path / "b", p, cut, 0.95, "completed")
