@@ -150,13 +150,10 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 def _expected_msg_hz() -> float:
-    """Messages per second a PX4 vehicle sends fleetctl: its default streams, with the rates
-    fleetctl asks for (``Px4.streams_hz``) and without the ones it switches off
-    (``Px4.streams_off``: ATTITUDE and VFR_HUD, 60 % of the default traffic), plus the 1 Hz
-    HEARTBEAT."""
-    rates = dict(Px4Profile.default_rates_hz) | Px4.streams_hz
-    for msg_id in Px4.streams_off:
-        rates.pop(msg_id, None)
+    """Messages per second a PX4 vehicle sends fleetctl: its default streams as fleetctl
+    sets them up (``Autopilot.stream_requests_hz``: ATTITUDE and VFR_HUD, 60 % of the default
+    traffic, off), plus the 1 Hz HEARTBEAT."""
+    rates = dict(Px4Profile.default_rates_hz) | Px4.stream_requests_hz()
     return 1.0 + sum(rates.values())
 
 

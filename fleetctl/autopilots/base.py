@@ -39,6 +39,11 @@ class Autopilot(ABC):
     # -1), which spares the radio, the vehicle and this process (a fleet of hundreds)
     streams_off: ClassVar[tuple[int, ...]] = ()
 
+    @classmethod
+    def stream_requests_hz(cls) -> dict[int, float]:
+        """What fleetctl asks of each stream after connecting: message id -> Hz, 0 = off."""
+        return dict(cls.streams_hz) | dict.fromkeys(cls.streams_off, 0.0)
+
     @abstractmethod
     def mode_params(self, role: str) -> tuple[float, float, float]:
         """DO_SET_MODE param1..3 for a mode role (HOLD, MISSION, RTL, LAND, GUIDED)."""

@@ -101,8 +101,10 @@ class TelemetryClient:
     async def request_streams(self, commands: CommandClient) -> None:
         """SET_MESSAGE_INTERVAL for every stream the autopilot behaviour names, and -1 (off)
         for the default streams fleetctl never reads."""
-        intervals = {msg_id: 1e6 / hz for msg_id, hz in self.autopilot.streams_hz.items()}
-        intervals.update(dict.fromkeys(self.autopilot.streams_off, -1.0))
+        intervals = {
+            msg_id: 1e6 / hz if hz > 0 else -1.0
+            for msg_id, hz in self.autopilot.stream_requests_hz().items()
+        }
         for msg_id, interval_us in intervals.items():
             try:
                 await commands.long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
