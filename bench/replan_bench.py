@@ -19,8 +19,11 @@ events to that state:
   the predicted time from the loss until the survivors finish scanning, over the ideal
   time = remaining area / Σ survivors' (scan width × speed) (no transits, no turns, no
   sidelap). For scale, ``plan_overhead`` is the same ratio for the original plan without
-  any loss (its remaining scan time / remaining area over everyone's capability), and
-  ``vs_no_loss`` is the time with the loss over the time without it. The coverage reached
+  any loss (its remaining scan time / remaining area over everyone's capability),
+  ``vs_plan`` = cost / plan_overhead (the re-plan's overhead over the plan's own on the same
+  remaining work: 1.0 means the survivors lose no more to turns, transits and sidelap than
+  the original plan did), and ``vs_no_loss`` is the time with the loss over the time
+  without it. The coverage reached
   is rastered by ``evaluate_coverage`` over the whole scan zone: what was flown before the
   loss plus the new routes (and the unchanged missions).
 
@@ -173,6 +176,9 @@ def loss_cost(p: Plan, k: int) -> list[dict[str, Any]]:
                 "ideal_s": round(ideal, 1),
                 "cost": round(res.predicted_finish_s / ideal, 3),
                 "plan_overhead": round(no_loss / (remaining / everyone), 3),
+                "vs_plan": round(
+                    res.predicted_finish_s / ideal / (no_loss / (remaining / everyone)), 3
+                ),
                 "vs_no_loss": round(res.predicted_finish_s / no_loss, 3),
                 "coverage": round(cov.coverage, 4),
             }
@@ -218,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
             "cost": _summary(rows, "cost"),
             "vs_no_loss": _summary(rows, "vs_no_loss"),
             "plan_overhead": _summary(rows, "plan_overhead"),
+            "vs_plan": _summary(rows, "vs_plan"),
             "coverage_min": min(r["coverage"] for r in rows),
         }
         if k == 2:

@@ -14,7 +14,9 @@ is responsible for; ``state_from_plan`` builds it from a ``Plan``).
 
 Events: ``VehicleLost`` and ``LowBattery`` hand the vehicle's remaining work to its nearest
 neighbours (a *local* re-plan: only those vehicles get new routes; a low-battery vehicle also
-gets its route home). ``VehicleJoined`` takes work from the newcomer's nearest neighbours
+gets its route home): each finishes its own work, then a share of the orphaned work, handed
+out lane by lane or cut into one band per helper (``ReplanOptions.split_rounds``), whichever
+finishes first. ``VehicleJoined`` takes work from the newcomer's nearest neighbours
 (local). ``NoFlyZoneAdded``, ``NoFlyZoneRemoved`` and ``AreaChanged`` change the area's
 topology (*global*): in fleets up to ``ReplanOptions.full_global_max`` every vehicle is
 re-planned (each finishing its own work with the rest shared, or the whole remainder
@@ -128,9 +130,19 @@ class ReplanOptions:
     local_mode: Literal["auto", "pool", "share", "best"] = "auto"
     """Local re-plans: "pool" re-partitions the group's remaining work with the orphaned
     work from scratch; "share" lets each finish its own and shares only the orphaned work;
-    "best" plans both and keeps the faster; "auto" pools when the group is every active
-    vehicle (a small fleet) and shares otherwise (a neighbourhood of a large fleet keeps the
-    partition's structure). Global re-plans always try both."""
+    "best" plans both and keeps the one the allocator predicts faster (both routed when
+    close, ``decide_margin``); "auto" shares. (It used to pool when the group was every
+    active vehicle, a small fleet. On the bench's pentagon, sharing with the orphaned work
+    cut into bands (``split_rounds``) finishes 1-18 % sooner after any one loss of five and
+    in 9 of the 10 pairs of losses; pooling each event as well, and keeping the faster,
+    never won.) Global re-plans in fleets up to ``full_global_max`` try both as "best"
+    does."""
+    split_rounds: int = 3
+    """Besides handing the shared work out lane by lane (``balanced_fill``), cut it into one
+    contiguous band per vehicle, sized so that all finish together, and keep whichever
+    finishes first: both cut directions (across the lanes and along them) are routed once,
+    the better one is resized from its exact routes' times this many − 1 more times. 0: no
+    bands."""
     rebalance: bool = False
     """Local re-plans fill the shared work a second time with half of each vehicle's error
     of the allocator's prediction (exact − predicted scan end, from the first routes) as an
@@ -853,6 +865,47 @@ def _plan_vehicles(
     return _complete(alloc, state, opts, inside, outside, rebalance=rebalance)
 
 
+def _sweep_work(
+    draft: RouteDraft,
+    work: BaseGeometry,
+    v: VehicleState,
+    pos: np.ndarray,
+    preferred_angle: float | None,
+    sidelap: float,
+    min_gap_m: float,
+    drop_budget_m2: float,
+    opts: ReplanOptions,
+    inside: FreeSpace,
+    outside: FreeSpace,
+    piece_offset: int = 0,
+) -> tuple[int, float]:
+    """Append to ``draft`` one vehicle's boustrophedon sweep of ``work`` (ENU) from ``pos``:
+    lanes along the preferred direction (else the work's long side), thin bands pruned within
+    ``drop_budget_m2`` (m²), chained shortest. Returns (lanes flown, ground the pruned lanes
+    leave out in m²)."""
+    if work.is_empty:
+        return 0, 0.0
+    angle = _angles(work, preferred_angle, 1)[0]
+    frame, cells = _sweep(work, angle)
+    if not cells:
+        return 0, 0.0
+    start_sw = frame.to_sweep(pos[None])[0]
+    order = _cell_order(cells, start_sw)
+    pieces, _, _ = fill(
+        cells, order, [v.spec], [0], [VehicleStart(start_sw, 0.0, v.airborne)],
+        np.array([math.inf]), sidelap=sidelap, inset_m=opts.inset_m,
+    )  # fmt: skip
+    kept_pieces, used = _prune(pieces, min_gap_m, drop_budget_m2)
+    lanes = _chain(kept_pieces[0], start_sw)
+    if not lanes:
+        return 0, used
+    build_route(
+        lanes, cells, frame, pos, None, inside, outside,
+        inset_m=opts.inset_m, draft=draft, piece_offset=piece_offset,
+    )  # fmt: skip
+    return len(lanes), used
+
+
 def _allocate(
     own_work: Sequence[BaseGeometry],
     shared: BaseGeometry,
@@ -886,28 +939,12 @@ def _allocate(
             draft.add(exit_path, LegKind.TRANSIT, False, -1)
         pos = exit_path[-1]
         work = own_work[i]
-        count = 0
-        claim: BaseGeometry = Polygon()
-        if not work.is_empty:
-            angle = _angles(work, state.lane_angle_rad, 1)[0]
-            frame, cells = _sweep(work, angle)
-            if cells:
-                start_sw = frame.to_sweep(pos[None])[0]
-                order = _cell_order(cells, start_sw)
-                pieces, _, _ = fill(
-                    cells, order, [v.spec], [0], [VehicleStart(start_sw, 0.0, v.airborne)],
-                    np.array([math.inf]), sidelap=sidelap, inset_m=opts.inset_m,
-                )  # fmt: skip
-                kept_pieces, used = _prune(pieces, min_gap, drop_budget_m2)
-                drop_budget_m2 -= used
-                own = _chain(kept_pieces[0], start_sw)
-                if own:
-                    build_route(
-                        own, cells, frame, pos, None, inside, outside,
-                        inset_m=opts.inset_m, draft=draft,
-                    )  # fmt: skip
-                    count = len(own)
-                    claim = work
+        count, used = _sweep_work(
+            draft, work, v, pos, state.lane_angle_rad, sidelap, min_gap, drop_budget_m2,
+            opts, inside, outside,
+        )  # fmt: skip
+        drop_budget_m2 -= used
+        claim: BaseGeometry = work if count else Polygon()
         drafts.append(draft)
         counts.append(count)
         claims.append(claim)
@@ -954,11 +991,7 @@ def _complete(
     vehicle's own work, then home. With ``rebalance``, the shared work is then filled
     again with each vehicle's error of the allocator's prediction (exact − predicted scan
     end) as an offset, and the routes of the two fills that finish first are kept."""
-    own_drafts = [
-        RouteDraft(list(d.points), list(d.kinds), list(d.scanning), list(d.piece))
-        for d in alloc.drafts
-    ]
-    work = _route_shared(alloc, alloc.pieces, alloc.drafts, state, opts, inside, outside)
+    work = _route_shared(alloc, alloc.pieces, _copies(alloc.drafts), state, opts, inside, outside)
     if not rebalance or alloc.pieces is None or len(alloc.vehicles) < 2:
         return work
     cells, order, specs, vorder, starts, sidelap = alloc.fill_args
@@ -970,8 +1003,16 @@ def _complete(
         cells, order, specs, vorder, starts,
         sidelap=sidelap, inset_m=opts.inset_m, offsets_s=offsets,
     )  # fmt: skip
-    again = _route_shared(alloc, pieces, own_drafts, state, opts, inside, outside)
+    again = _route_shared(alloc, pieces, _copies(alloc.drafts), state, opts, inside, outside)
     return again if max(again.scan_end_s) < max(work.scan_end_s) else work
+
+
+def _copies(drafts: Sequence[RouteDraft]) -> list[RouteDraft]:
+    """Independent copies of route drafts (the allocation's own-work drafts are extended by
+    more than one candidate)."""
+    return [
+        RouteDraft(list(d.points), list(d.kinds), list(d.scanning), list(d.piece)) for d in drafts
+    ]
 
 
 def _route_shared(
@@ -1005,6 +1046,19 @@ def _route_shared(
                 inset_m=opts.inset_m, draft=drafts[i], piece_offset=alloc.counts[i],
             )  # fmt: skip
             claims[i].extend(pieces_footprint(extra, cells, frame, opts.inset_m))
+    routes, ends = _routes_home(drafts, vehicles, alloc.climbs, home, outside)
+    return _Work(routes, ends, alloc.angle, claims, [*alloc.own_work, alloc.shared], pos_en)
+
+
+def _routes_home(
+    drafts: list[RouteDraft],
+    vehicles: Sequence[VehicleState],
+    climbs: Sequence[float],
+    home: np.ndarray,
+    outside: FreeSpace,
+) -> tuple[list[Route], list[float]]:
+    """Each draft finished with the transit home (around the no-fly zones): the routes (ENU,
+    seconds from now) and their scan ends (seconds from now)."""
     routes, ends = [], []
     for i, v in enumerate(vehicles):
         draft = drafts[i]
@@ -1014,10 +1068,138 @@ def _route_shared(
         draft.add(outside.path(here, home), LegKind.TRANSIT, False, -1)
         if not draft.kinds:  # already above home with nothing to do
             draft.add(np.array([here, here + np.array([1e-3, 0.0])]), LegKind.TRANSIT, False, -1)
-        route = _finish_route(draft, v.spec, alloc.climbs[i])
+        route = _finish_route(draft, v.spec, climbs[i])
         routes.append(route)
         ends.append(_scan_end(route))
-    return _Work(routes, ends, alloc.angle, claims, [*alloc.own_work, alloc.shared], pos_en)
+    return routes, ends
+
+
+def _band_areas(total_m2: float, rate: np.ndarray, ready_s: np.ndarray) -> np.ndarray:
+    """How much of ``total_m2`` each vehicle can sweep so that all finish together: the common
+    time T with Σ rateᵢ · max(T − readyᵢ, 0) = total (rates m²/s, ready times s)."""
+    lo, hi = float(ready_s.min()), float(ready_s.max()) + total_m2 / float(rate.sum()) + 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if float((rate * np.maximum(mid - ready_s, 0.0)).sum()) < total_m2:
+            lo = mid
+        else:
+            hi = mid
+    areas = rate * np.maximum(hi - ready_s, 0.0)
+    return areas * (total_m2 / areas.sum())
+
+
+def _cut_bands(work: BaseGeometry, frame: SweepFrame, areas_m2: Sequence[float]) -> list:
+    """``work`` (ENU) cut by lines along the frame's x into consecutive bands, lowest y first,
+    of the given areas (m²; they add up to the work's area). Returns the bands (ENU; empty
+    polygons for zero areas)."""
+    g = frame.geometry_to_sweep(work)
+    cells = decompose(g, vectorised=True)
+    if not cells:
+        return [Polygon() for _ in areas_m2]
+    # The cumulative area below y: per cell on its own dense grid (widths are piecewise
+    # linear in y, so the trapezoid sums are exact at the cell's vertices), summed.
+    grids, cums = [], []
+    for c in cells:
+        y = np.union1d(c.ys, np.linspace(c.y_lo, c.y_hi, 65))
+        left, right = c.chord(y)
+        widths = right - left
+        cum = np.concatenate([[0.0], np.cumsum(0.5 * (widths[1:] + widths[:-1]) * np.diff(y))])
+        grids.append(y)
+        cums.append(cum)
+    ys = np.unique(np.concatenate(grids))
+    below = np.zeros_like(ys)
+    for y, cum in zip(grids, cums, strict=True):
+        below += np.interp(ys, y, cum, left=0.0, right=cum[-1])
+    targets = np.cumsum(np.asarray(areas_m2, float))[:-1] * (below[-1] / max(sum(areas_m2), 1e-9))
+    cuts = np.interp(targets, below, ys)
+    x0, _, x1, _ = g.bounds
+    edges = [ys[0] - 1.0, *cuts.tolist(), ys[-1] + 1.0]
+    out = []
+    for k, a in enumerate(areas_m2):
+        if a <= 0.0 or edges[k + 1] - edges[k] <= 1e-6:
+            out.append(Polygon())
+            continue
+        band = _polygonal(_inter(g, box(x0 - 1.0, edges[k], x1 + 1.0, edges[k + 1])))
+        out.append(frame.geometry_to_en(band) if not band.is_empty else Polygon())
+    return out
+
+
+_SPLIT_RATE = 0.85
+"""First guess of how much of its lane rate (scan width × (1 − sidelap) × speed) a vehicle
+achieves on a band of shared work (turns and connectors take the rest); the bands are then
+resized from the exact routes' times."""
+
+
+def _split_shared(
+    alloc: _Alloc,
+    axes: Sequence[float],
+    state: MissionState,
+    opts: ReplanOptions,
+    inside: FreeSpace,
+    outside: FreeSpace,
+) -> _Work | None:
+    """The shared work cut into one contiguous band per vehicle instead of lanes handed out
+    in turn (``ReplanOptions.split_rounds``): cut by lines along an axis (``axes``, radians
+    ENU, each tried once, the best one refined), bands in the order of the vehicles'
+    positions across it, each sized so that the vehicles finish together (``_band_areas``)
+    and swept after the vehicle's own work with lanes in the area's direction. The sizes
+    start from a guess of each vehicle's rate and are corrected from the exact routes; the
+    routes that finish scanning first are kept. None when there is no shared work.
+
+    A long orphaned strip handed out lane by lane sends every helper its whole length and
+    the slowest a whole lane more than their share; cut across, each helper sweeps the end
+    nearest to it."""
+    shared, vehicles = alloc.shared, alloc.vehicles
+    n = len(vehicles)
+    if shared.is_empty or n == 0 or opts.split_rounds < 1 or not axes:
+        return None
+    sidelap = state.fleet.sidelap if opts.sidelap is None else opts.sidelap
+    specs = [v.spec for v in vehicles]
+    rate0 = _SPLIT_RATE * np.array([s.scan_width_m * (1.0 - sidelap) * s.speed_mps for s in specs])
+    dist = shapely.distance(shared, shapely.points(np.array(alloc.pos_en)))
+    ready = np.array(alloc.t_free, float) + dist / np.array([s.max_speed_mps for s in specs])
+    preferred = state.lane_angle_rad if state.lane_angle_rad is not None else alloc.angle
+
+    def once(axis: float, rate: np.ndarray) -> tuple[_Work, np.ndarray]:
+        frame = SweepFrame(axis)
+        order = np.argsort(frame.to_sweep(np.array(alloc.pos_en))[:, 1], kind="stable")
+        areas = _band_areas(shared.area, rate, ready)
+        bands = _cut_bands(shared, frame, areas[order].tolist())
+        chunk: list[BaseGeometry] = [Polygon()] * n
+        for k, i in enumerate(order.tolist()):
+            chunk[i] = bands[k]
+        drafts = _copies(alloc.drafts)
+        budget = alloc.drop_budget_m2
+        claims: list[list[BaseGeometry]] = [[c] for c in alloc.claims]
+        min_gap = opts.sliver_fraction * _widths(vehicles)
+        for i, v in enumerate(vehicles):
+            pos = alloc.pos_en[i]
+            if not drafts[i].points and not chunk[i].is_empty:
+                drafts[i].add(np.array([pos]), LegKind.TRANSIT, False, -1)
+            count, used = _sweep_work(
+                drafts[i], chunk[i], v, pos, preferred, sidelap, min_gap, budget,
+                opts, inside, outside, piece_offset=alloc.counts[i],
+            )  # fmt: skip
+            budget -= used
+            if count:
+                claims[i].append(chunk[i])
+        routes, ends = _routes_home(drafts, vehicles, alloc.climbs, state.home_en, outside)
+        pos_en = list(alloc.pos_en)
+        work = _Work(routes, ends, preferred, claims, [*alloc.own_work, shared], pos_en)
+        # each vehicle's rate on its band, as flown
+        achieved = rate.copy()
+        took = np.array(ends) - ready
+        ok = (areas > 1.0) & (took > 1.0)
+        achieved[ok] = areas[ok] / took[ok]
+        return work, achieved
+
+    tried = [(axis, *once(axis, rate0)) for axis in axes]
+    axis, best, rate = min(tried, key=lambda t: max(t[1].scan_end_s))
+    for _ in range(opts.split_rounds - 1):
+        work, rate = once(axis, rate)
+        if max(work.scan_end_s) < max(best.scan_end_s):
+            best = work
+    return best
 
 
 def _faster(
@@ -1188,8 +1370,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             f"{', '.join(v.spec.id for v in group) or 'nobody'}"
         )
         extra = orphan
-        everyone = len(group) == len(active)
-        pool_all = opts.local_mode == "pool" or (opts.local_mode == "auto" and everyone)
+        pool_all = opts.local_mode == "pool"
     elif isinstance(event, VehicleJoined):
         pos = np.asarray(event.position_en, float)
         newcomer = VehicleState(spec=event.spec, position_en=pos, airborne=event.airborne)
@@ -1258,6 +1439,14 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
                 )
         else:
             result = _complete(kept, state, opts, inside, outside, rebalance=rebalance)
+        # A lost vehicle's work cut into one band per helper, across the lanes and along
+        # them (global events already try two variants, within their latency budget).
+        base = state.lane_angle_rad if state.lane_angle_rad is not None else kept.angle
+        axes = (base + math.pi / 2, base) if scope == "local" else ()
+        split = _split_shared(kept, axes, state, opts, inside, outside)
+        if split is not None and max(split.scan_end_s) < max(result.scan_end_s):
+            result = split
+            notes.append(f"{scope}: the shared work cut into one band per vehicle")
     routes = dict(homing)
     new_vehicles = []
     ids = {v.spec.id: k for k, v in enumerate(group)}
