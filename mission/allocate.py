@@ -30,6 +30,7 @@ __all__ = [
     "LanePiece",
     "VehicleStart",
     "balanced_fill",
+    "cell_siblings",
     "fill",
     "split_fixed",
 ]
@@ -301,24 +302,90 @@ def _lane_centre(
 
 
 def _entry_base(cur: _Cursor, ci: int, width: float, sidelap: float) -> float:
-    """Where the sweep of cell ``ci`` starts: its bottom, or — when it sits on top of one
-    already swept cell that spans its whole bottom — above that cell's last footprint."""
+    """Where the sweep of cell ``ci`` starts (sweep-frame height, m): its bottom, or — when
+    already swept cells below it span its whole bottom together (one cell, or several where
+    the area merges above a hole) — above the lowest of their last footprints, less the
+    sidelap, so that no band along the join is swept twice."""
     cell = cur.cells[ci]
+    l_bot, r_bot = (float(v) for v in cell.chord(cell.y_lo))
     below = []
     for cj, top in cur.top_cover.items():
         other = cur.cells[cj]
         if abs(other.y_hi - cell.y_lo) > 1e-3:
             continue
         l_top, r_top = other.chord(other.y_hi)
-        l_bot, r_bot = cell.chord(cell.y_lo)
         if min(r_top, r_bot) - max(l_top, l_bot) > 1e-6:
-            below.append((cj, top, float(l_top), float(r_top)))
-    if len(below) == 1:
-        _, top, l_top, r_top = below[0]
-        l_bot, r_bot = cell.chord(cell.y_lo)
-        if l_top <= float(l_bot) + 1e-3 and r_top >= float(r_bot) - 1e-3:
-            return max(cell.y_lo, top - sidelap * width)
+            below.append((top, float(l_top), float(r_top)))
+    if below and _spans(l_bot, r_bot, [(lt, rt) for _, lt, rt in below]):
+        lowest = min(top for top, _, _ in below)
+        return max(cell.y_lo, lowest - sidelap * width)
     return cell.y_lo
+
+
+def cell_siblings(cells: list[Cell]) -> dict[int, tuple[int, ...]]:
+    """Cells that begin side by side where the area splits (around a hole, a no-fly zone or a
+    notch): for each such cell, the other cells whose bottoms lie on the tops of exactly the
+    same cells below (sweep frame). ``fill`` may sweep any of them next and takes the one
+    whose first lane is nearest to the vehicle."""
+    below: list[frozenset[int]] = []
+    for c in cells:
+        l_bot, r_bot = c.chord(c.y_lo)
+        under = set()
+        for j, other in enumerate(cells):
+            if other is c or abs(other.y_hi - c.y_lo) > 1e-3:
+                continue
+            l_top, r_top = other.chord(other.y_hi)
+            if min(r_top, r_bot) - max(l_top, l_bot) > 1e-6:
+                under.add(j)
+        below.append(frozenset(under))
+    out: dict[int, tuple[int, ...]] = {}
+    for i, under in enumerate(below):
+        twins = tuple(j for j, u in enumerate(below) if j != i and u and u == under)
+        if twins:
+            out[i] = twins
+    return out
+
+
+def _take_nearest_sibling(
+    cur: _Cursor,
+    siblings: dict[int, tuple[int, ...]],
+    pos: tuple[float, float],
+    width: float,
+    sidelap: float,
+    inset: float,
+) -> None:
+    """Before the sweep of ``cur.order[cur.k]`` starts: if sibling cells of it are still to
+    come, move the one whose first lane has an end nearest to ``pos`` (sweep frame, m) to the
+    front, so that the vehicle does not cross the split to reach the cell the order names."""
+    k = cur.k
+    twins = siblings.get(cur.order[k])
+    if not twins:
+        return
+    candidates = [j for j in range(k, len(cur.order)) if j == k or cur.order[j] in twins]
+    if len(candidates) < 2:
+        return
+
+    def gap(j: int) -> float:
+        ci = cur.order[j]
+        cell = cur.cells[ci]
+        y = min(_entry_base(cur, ci, width, sidelap) + width / 2, cell.y_hi)
+        left, right = cell.chord_at(y)
+        return min(math.hypot(left + inset - pos[0], y - pos[1]),
+                   math.hypot(right - inset - pos[0], y - pos[1]))  # fmt: skip
+
+    best = min(candidates, key=gap)
+    if best != k:
+        cur.order.insert(k, cur.order.pop(best))
+
+
+def _spans(lo: float, hi: float, intervals: list[tuple[float, float]], tol: float = 1e-3) -> bool:
+    """Do ``intervals`` together cover [lo, hi] (to ``tol`` metres)?"""
+    reach = lo
+    for a, b in sorted(intervals):
+        if a > reach + tol:
+            return False
+        reach = max(reach, b)
+    return reach >= hi - tol
 
 
 def fill(
@@ -333,6 +400,7 @@ def fill(
     inset_m: float,
     offsets_s: np.ndarray | None = None,
     style: FillStyle = FillStyle(),
+    siblings: dict[int, tuple[int, ...]] | None = None,
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
     """Give each vehicle lanes until its predicted time reaches ``finish_s[i]``.
 
@@ -340,6 +408,8 @@ def fill(
     of the work left unassigned in m² — 0 when the budgets suffice). ``offsets_s`` are added
     to each vehicle's approximate time (exact − approximate, from a previous pass).
     ``style`` chooses between equally valid ways to lay lanes (see ``FillStyle``).
+    ``siblings`` (``cell_siblings``): where the order reaches a cell with siblings still to
+    sweep, the one nearest to the vehicle is swept first (None: the order as given).
     """
     n = len(vehicles)
     offsets = np.zeros(n) if offsets_s is None else offsets_s
@@ -392,6 +462,8 @@ def fill(
                 if lo >= cell.y_hi - 1e-6:
                     cur.k += 1
                     if cur.k < len(cur.order):
+                        if siblings:
+                            _take_nearest_sibling(cur, siblings, (px, py), w, sidelap, inset_m)
                         cur.base = _entry_base(cur, cur.order[cur.k], w, sidelap)
                     continue
                 hi = min(cell.y_hi, lo + w)
@@ -482,6 +554,7 @@ def balanced_fill(
     inset_m: float,
     offsets_s: np.ndarray | None = None,
     style: FillStyle = FillStyle(),
+    siblings: dict[int, tuple[int, ...]] | None = None,
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
     """``fill`` with the common finishing time T that leaves no work and no idle vehicle.
 
@@ -500,6 +573,7 @@ def balanced_fill(
         res = fill(
             cells, cell_order, vehicles, vehicle_order, starts, np.full(n, t),
             sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s, style=style,
+            siblings=siblings,
         )  # fmt: skip
         idle = float((rate * np.maximum(t - res[1], 0.0)).sum())
         return res, res[2] - idle

@@ -29,7 +29,14 @@ from shapely.geometry import Point
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
-from mission.allocate import FillStyle, LanePiece, VehicleStart, balanced_fill, split_fixed
+from mission.allocate import (
+    FillStyle,
+    LanePiece,
+    VehicleStart,
+    balanced_fill,
+    cell_siblings,
+    split_fixed,
+)
 from mission.area import Area, check_home_clear
 from mission.cells import Cell, SweepFrame, decompose
 from mission.coverage import evaluate_coverage, unseen_area_along
@@ -448,7 +455,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     opts = ctx.opts
     scan = ctx.area.scan_en
     n = len(ctx.vehicles)
-    cache: dict[float, tuple[SweepFrame, list[Cell], list[int], np.ndarray]] = {}
+    cache: dict[float, tuple[SweepFrame, list[Cell], list[int], np.ndarray, dict]] = {}
     orders = _vehicle_orders(ctx.vehicles)
     widths = [v.scan_width_m for v in ctx.vehicles]
 
@@ -462,7 +469,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         return _plain_fill(ctx, cache, fills, angle, vorder, style)
 
     def screen(angle: float, vorder: list[int], style: FillStyle) -> float:
-        _, cells, _, _ = cache[angle]
+        _, cells, _, _, _ = cache[angle]
         if opts.split != "time":
             # Fixed splits do not balance; screen by lane count (fewest turns).
             return sum(c.y_hi - c.y_lo for c in cells)
@@ -490,7 +497,8 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         if not cells:
             continue
         home_sw = frame.to_sweep(ctx.home_en[None])[0]
-        cache[angle] = (frame, cells, _cell_order(cells, home_sw), home_sw)
+        order = _cell_order(cells, home_sw)
+        cache[angle] = (frame, cells, order, home_sw, cell_siblings(cells))
         jobs += [(angle, vorder, FillStyle()) for vorder in stage1]
     first = [(t, *job) for t, job in zip(screen_all(jobs), jobs, strict=True)]
     first.sort(key=lambda s: s[0])
@@ -555,7 +563,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     best = min(finalists, key=lambda f: f[0]) if finalists else None  # the first of the best
     assert best is not None
     _, routes, pieces, angle, fill_state = _best_by_coverage(ctx, finalists) if n <= 10 else best
-    frame, cells, order, home_sw = cache[angle]
+    frame, cells, order, home_sw, siblings = cache[angle]
     claims = [
         unary_union(pieces_footprint(pieces[i], cells, frame, opts.inset_m)) for i in range(n)
     ]
@@ -603,6 +611,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
             work, approx, _ = balanced_fill(
                 cells, order, ctx.vehicles, vorder, starts,
                 sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, style=style,
+                siblings=siblings,
             )  # fmt: skip
         assert chosen is not None
         return chosen[1]
@@ -660,11 +669,11 @@ def _plain_fill(
     computed once (``fills``); the caller gets its own lists."""
     key = (angle, tuple(vorder), style)
     if key not in fills:
-        _, cells, order, home_sw = cache[angle]
+        _, cells, order, home_sw, siblings = cache[angle]
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(len(ctx.vehicles))]
         fills[key] = balanced_fill(
             cells, order, ctx.vehicles, list(vorder), starts,
-            sidelap=ctx.sidelap, inset_m=ctx.opts.inset_m, style=style,
+            sidelap=ctx.sidelap, inset_m=ctx.opts.inset_m, style=style, siblings=siblings,
         )  # fmt: skip
     pieces, approx, t = fills[key]
     return [list(p) for p in pieces], approx.copy(), t
@@ -684,7 +693,7 @@ def _refine(
     n = len(ctx.vehicles)
     widths = [v.scan_width_m for v in ctx.vehicles]
     vorder_l = list(vorder)
-    frame, cells, order, home_sw = cache[angle]
+    frame, cells, order, home_sw, siblings = cache[angle]
     starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
     offsets = np.zeros(n)
     out: list[tuple] = []
@@ -695,6 +704,7 @@ def _refine(
             pieces, approx, _ = balanced_fill(
                 cells, order, ctx.vehicles, vorder_l, starts,
                 sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, style=style,
+                siblings=siblings,
             )  # fmt: skip
         else:
             pieces = split_fixed(

@@ -1,10 +1,15 @@
-"""The balanced fill's hand-over of a partial lane to the next vehicle."""
+"""The balanced fill: the hand-over of a partial lane to the next vehicle, and the cells
+around a hole."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
+from shapely import wkt
 
-from mission.allocate import _handoff_band
+from mission.allocate import FillStyle, VehicleStart, _handoff_band, balanced_fill, cell_siblings
+from mission.cells import decompose
+from mission.recipes import parse_fleet
 
 
 def test_a_narrow_successor_takes_a_band_it_fills_with_its_own_lanes() -> None:
@@ -22,3 +27,59 @@ def test_the_successor_re_sweeps_the_whole_band_when_little_is_left() -> None:
     assert _handoff_band(30.0, 50.0, 0.05, done=100.0, rest=100.0) == 30.0
     # One narrower lane leaves less than the partial lane's footprint beyond it.
     assert _handoff_band(60.0, 40.0, 0.05, done=10.0, rest=500.0) == 40.0
+
+
+# ------------------------------------------------------------------ cells around a hole
+
+_ONE_VEHICLE = """home: {lat: 50.45, lon: 30.52, alt: 0}
+altitude_m: 40
+sidelap: 0.05
+recipes:
+  r: {perception_radius_m: 150, speed_mps: 10, max_speed_mps: 12.5, cohesion: 0.2,
+      alignment: 0.3, separation: 1.0, random_steering: 0.02, self_propulsion: 0.5,
+      scan_width_m: 30, endurance_s: 20000}
+vehicles:
+  - {id: uav1, recipe: r, connection: "udpin://0.0.0.0:14541"}
+"""
+# A 400 m square (sweep frame: lanes along x) with a diamond hole: below it one cell, beside
+# it two (left, right), above it one that both side cells end under.
+_DIAMOND = (
+    "POLYGON ((0 0, 400 0, 400 400, 0 400, 0 0), (200 130, 250 180, 200 230, 150 180, 200 130))"
+)
+
+
+def _fill_around_the_hole(siblings: bool) -> tuple[list, list, float]:
+    cells = decompose(wkt.loads(_DIAMOND))
+    assert [(c.y_lo, c.y_hi) for c in cells] == [(0, 130), (130, 230), (130, 230), (230, 400)]
+    vehicles = list(parse_fleet(_ONE_VEHICLE, "t").vehicles)
+    start = VehicleStart(np.array([-50.0, -50.0]), 0.0)
+    pieces, _, t = balanced_fill(
+        cells, [0, 1, 2, 3], vehicles, [0], [start], sidelap=0.05, inset_m=0.5,
+        style=FillStyle(centre_last=False), siblings=cell_siblings(cells) if siblings else None,
+    )  # fmt: skip
+    return cells, pieces[0], t
+
+
+def test_a_cell_above_a_hole_continues_the_lanes_of_both_sides() -> None:
+    """The cell where the area joins again above the hole starts above the lower of the two
+    side cells' last footprints (less the sidelap), not at its bottom: a band along the join
+    would be swept twice."""
+    cells, pieces, _ = _fill_around_the_hole(siblings=True)
+    tops = [max(p.y + p.width_m / 2 for p in pieces if p.cell == c) for c in (1, 2)]
+    first_above = next(p for p in pieces if p.cell == 3)
+    assert min(tops) > cells[3].y_lo + 1.0
+    assert first_above.band[0] == pytest.approx(min(tops) - 0.05 * 30.0)
+
+
+def test_the_fill_sweeps_first_the_side_of_a_hole_it_ends_next_to() -> None:
+    """Below the hole the last lane ends at the right edge: the right side cell is swept next
+    (the order names the left one first), and the mission is shorter for it."""
+    _, pieces, t = _fill_around_the_hole(siblings=True)
+    last_below = [p for p in pieces if p.cell == 0][-1]
+    first_beside = next(p for p in pieces if p.cell in (1, 2))
+    assert last_below.xb > 390.0
+    assert first_beside.cell == 2
+    assert abs(first_beside.xa - last_below.xb) < 1.0
+    _, as_ordered, t_ordered = _fill_around_the_hole(siblings=False)
+    assert next(p for p in as_ordered if p.cell in (1, 2)).cell == 1
+    assert t < t_ordered - 2.0
