@@ -1086,11 +1086,18 @@ def _inline_spurs(
     return best
 
 
+_SPUR_SHARES = (1.1, 1.5, 2.0, 3.0, 4.0, math.inf)
+"""Multiples of the missing coverage the deferred wedge spurs are chosen to add, tried in
+turn (inf: every wedge over a third of a scan width). Each step adds spur work to every
+vehicle; a step from 1.5 to 4 at once left campus × heterogeneous5 with 36 s more mission time
+than the 2.0 step that balances it."""
+
+
 def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> Plan:
     """The same lanes with the wedges swept after them (``_Candidate.respur``): the bulk of
     the area is covered before any wedge work, the wedges complete the coverage. Only the
-    most valuable wedges first: enough for 1.5 times the missing coverage, then 4 times,
-    then every wedge over a third of a scan width."""
+    most valuable wedges first: enough for each of ``_SPUR_SHARES`` times the missing
+    coverage in turn, until the vehicles finish together covering enough."""
     assert cand.respur is not None
     lanes = best.coverage
     inside_m2 = float(lanes.inside.sum()) * lanes.cell_m**2
@@ -1102,7 +1109,7 @@ def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> P
         return (p.coverage.coverage < short, _unbalanced(p), p.predicted_mission_time_s)
 
     kept = None
-    for share in (1.1, 1.5, 4.0, math.inf):
+    for share in _SPUR_SHARES:
         budget = (lanes, share * missing) if math.isfinite(share) else None
         spurred = _package(ctx, replace(cand, routes=cand.respur(fraction, budget)), {}, t0)
         if kept is None or key(spurred) < key(kept):
