@@ -206,6 +206,11 @@ class _Cursor:
     pending: list[_Slot] = field(default_factory=list)
     top_cover: dict[int, float] = field(default_factory=dict)
     """Per swept cell, the upper edge of the footprint of its highest lane so far."""
+    bottom_cover: dict[int, float] = field(default_factory=dict)
+    """Per swept cell, the lower edge of the footprint of its lowest lane."""
+    stop: float = math.inf
+    """The current cell's sweep ends at this height (below its top where swept cells above
+    it reach down into it: ``_entry_base``)."""
 
     def __post_init__(self) -> None:
         if self.order:
@@ -301,25 +306,51 @@ def _lane_centre(
     return min(max(y, cell.y_lo + inset), cell.y_hi - inset)
 
 
-def _entry_base(cur: _Cursor, ci: int, width: float, sidelap: float) -> float:
-    """Where the sweep of cell ``ci`` starts (sweep-frame height, m): its bottom, or — when
-    already swept cells below it span its whole bottom together (one cell, or several where
-    the area merges above a hole) — above the lowest of their last footprints, less the
-    sidelap, so that no band along the join is swept twice."""
+def _neighbour_cover(
+    cur: _Cursor, ci: int, covers: dict[int, float], *, above: bool
+) -> float | None:
+    """The swept cells right above (``above``) or below cell ``ci``, when together they span
+    its top (bottom) chord: the highest of their lowest footprint edges (the lowest of their
+    highest ones), sweep-frame height in m; None when they do not span it."""
     cell = cur.cells[ci]
-    l_bot, r_bot = (float(v) for v in cell.chord(cell.y_lo))
-    below = []
-    for cj, top in cur.top_cover.items():
+    edge = cell.y_hi if above else cell.y_lo
+    lo_x, hi_x = (float(v) for v in cell.chord(edge))
+    found = []
+    for cj, cover in covers.items():
         other = cur.cells[cj]
-        if abs(other.y_hi - cell.y_lo) > 1e-3:
+        theirs = other.y_lo if above else other.y_hi
+        if abs(theirs - edge) > 1e-3:
             continue
-        l_top, r_top = other.chord(other.y_hi)
-        if min(r_top, r_bot) - max(l_top, l_bot) > 1e-6:
-            below.append((top, float(l_top), float(r_top)))
-    if below and _spans(l_bot, r_bot, [(lt, rt) for _, lt, rt in below]):
-        lowest = min(top for top, _, _ in below)
-        return max(cell.y_lo, lowest - sidelap * width)
-    return cell.y_lo
+        a, b = (float(v) for v in other.chord(theirs))
+        if min(b, hi_x) - max(a, lo_x) > 1e-6:
+            found.append((cover, a, b))
+    if not found or not _spans(lo_x, hi_x, [(a, b) for _, a, b in found]):
+        return None
+    return max(c for c, _, _ in found) if above else min(c for c, _, _ in found)
+
+
+def _entry_base(cur: _Cursor, ci: int, width: float, sidelap: float) -> tuple[float, float]:
+    """Where the sweep of cell ``ci`` starts and stops (sweep-frame heights, m).
+
+    When swept cells below it span its bottom together (one cell, or several where the area
+    joins again above a hole), it starts above the lowest of their last footprints, less the
+    sidelap. Else, when swept cells above it span its top (the order reached it from above),
+    its lanes are laid so that the last one's footprint meets theirs with the sidelap: the
+    first one starts below its bottom, and the sweep stops where their footprints begin.
+    Else it starts at its bottom. Either way no band along a join is swept twice.
+    """
+    cell = cur.cells[ci]
+    floor = _neighbour_cover(cur, ci, cur.top_cover, above=False)
+    if floor is not None:
+        return max(cell.y_lo, floor - sidelap * width), math.inf
+    ceiling = _neighbour_cover(cur, ci, cur.bottom_cover, above=True)
+    if ceiling is None:
+        return cell.y_lo, math.inf
+    top = ceiling + sidelap * width
+    step = width * (1.0 - sidelap)
+    height = top - cell.y_lo
+    lanes = 1 if height <= width else math.ceil((height - width) / step - 1e-9) + 1
+    return top - width - (lanes - 1) * step, ceiling
 
 
 def cell_siblings(cells: list[Cell]) -> dict[int, tuple[int, ...]]:
@@ -368,7 +399,7 @@ def _take_nearest_sibling(
     def gap(j: int) -> float:
         ci = cur.order[j]
         cell = cur.cells[ci]
-        y = min(_entry_base(cur, ci, width, sidelap) + width / 2, cell.y_hi)
+        y = min(_entry_base(cur, ci, width, sidelap)[0] + width / 2, cell.y_hi)
         left, right = cell.chord_at(y)
         return min(math.hypot(left + inset - pos[0], y - pos[1]),
                    math.hypot(right - inset - pos[0], y - pos[1]))  # fmt: skip
@@ -459,12 +490,12 @@ def fill(
                 ci = cur.order[cur.k]
                 cell = cells[ci]
                 lo = cur.base
-                if lo >= cell.y_hi - 1e-6:
+                if lo >= min(cell.y_hi, cur.stop) - 1e-6:
                     cur.k += 1
                     if cur.k < len(cur.order):
                         if siblings:
                             _take_nearest_sibling(cur, siblings, (px, py), w, sidelap, inset_m)
-                        cur.base = _entry_base(cur, cur.order[cur.k], w, sidelap)
+                        cur.base, cur.stop = _entry_base(cur, cur.order[cur.k], w, sidelap)
                     continue
                 hi = min(cell.y_hi, lo + w)
                 y = _lane_centre(cell, lo, hi, w, inset_m, centred=style.centre_last)
@@ -498,7 +529,7 @@ def fill(
                     cur.pending.pop(0)
                 else:
                     cur.base = lo + step if hi - lo >= w - 1e-9 else cell.y_hi
-                    cur.top_cover[slot.cell] = max(cur.top_cover.get(slot.cell, -1e18), y + w / 2)
+                    _note_cover(cur, slot.cell, y - w / 2, y + w / 2)
                 continue
             # Partial lane: as far as the budget allows, the rest goes to the next vehicle.
             ell = _partial_with_entry(kin, entry, budget - t - dt_link, xa, xb, y, length)
@@ -511,6 +542,10 @@ def fill(
                     band = _handoff_band(w, nxt_w, sidelap, ell, length - ell)
                     band_hi = min(lo + band, cell.y_hi)
                 pieces[i].append(LanePiece(slot.cell, y, xa, xc, w, (lo, band_hi)))
+                if not from_pending:
+                    # The rest goes to the next vehicle, at its own width: only the band's
+                    # lower edge is sure to be covered all along.
+                    _note_cover(cur, slot.cell, lo, None)
                 t += dt_link + kin.trap(ell, u_c, 0.0)
                 ended_at_rest = True
                 rest = _Slot(slot.cell, lo, band_hi, min(xc, xb), max(xc, xb), start_x=xc)
@@ -530,6 +565,13 @@ def fill(
         t_end[i] = t + offsets[i]
     left = _remaining_area(cur)
     return pieces, t_end, left
+
+
+def _note_cover(cur: _Cursor, ci: int, bottom: float, top: float | None) -> None:
+    """Record the heights a lane of cell ``ci`` covers all along (``_Cursor`` covers)."""
+    if top is not None:
+        cur.top_cover[ci] = max(cur.top_cover.get(ci, -math.inf), top)
+    cur.bottom_cover[ci] = min(cur.bottom_cover.get(ci, math.inf), bottom)
 
 
 def _remaining_area(cur: _Cursor) -> float:

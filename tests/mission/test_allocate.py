@@ -83,3 +83,28 @@ def test_the_fill_sweeps_first_the_side_of_a_hole_it_ends_next_to() -> None:
     _, as_ordered, t_ordered = _fill_around_the_hole(siblings=False)
     assert next(p for p in as_ordered if p.cell in (1, 2)).cell == 1
     assert t < t_ordered - 2.0
+
+
+def test_a_cell_reached_from_above_meets_the_lanes_swept_there() -> None:
+    """Swept top first (the order reaches the cells below from above), the side cells' lanes
+    are laid so that their last footprints meet the top cell's first one with the sidelap
+    (their first lanes hang below their bottoms instead), and so are the bottom cell's."""
+    cells = decompose(wkt.loads(_DIAMOND))
+    vehicles = list(parse_fleet(_ONE_VEHICLE, "t").vehicles)
+    start = VehicleStart(np.array([-50.0, 450.0]), 0.0)
+    pieces, _, _ = balanced_fill(
+        cells, [3, 1, 2, 0], vehicles, [0], [start], sidelap=0.05, inset_m=0.5,
+        style=FillStyle(centre_last=False), siblings=cell_siblings(cells),
+    )  # fmt: skip
+    lanes = pieces[0]
+
+    def lowest(c: int) -> float:
+        return min(p.y - p.width_m / 2 for p in lanes if p.cell == c)
+
+    def highest(c: int) -> float:
+        return max(p.y + p.width_m / 2 for p in lanes if p.cell == c)
+
+    for side in (1, 2):
+        assert highest(side) == pytest.approx(lowest(3) + 0.05 * 30.0)
+        assert lowest(side) < cells[side].y_lo
+    assert highest(0) == pytest.approx(max(lowest(1), lowest(2)) + 0.05 * 30.0)
