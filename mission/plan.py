@@ -54,6 +54,7 @@ from mission.order import plan_tour
 from mission.partition import exact_partition, kmeans_subregions
 from mission.recipes import Fleet, VehicleSpec
 from mission.sweep import (
+    CONNECTOR_WEDGE_SHARE,
     WEDGE_SPUR_FRACTION,
     RouteDraft,
     build_route,
@@ -97,6 +98,10 @@ class PlanOptions:
     min_plan_coverage: float = 0.995
     """Plans first leave the small wedges at slanted lane ends; if the coverage falls below this,
     the strategy is planned again with boundary spurs over those wedges."""
+    max_overlap_beyond_sidelap: float = 0.03
+    """Where the coverage is completed (wedge spurs, scanning connectors), plans whose overlap
+    (share of the area swept twice or more) exceeds the sidelap's own s / (1 − s) by more
+    than this lose to ones within it that are as balanced and cover as much."""
     workers: int = 1
     """Processes for the independent lane-direction screens of the regions strategy (forked,
     POSIX only; 1 = all in this process). The plan is the same for any count."""
@@ -117,6 +122,9 @@ class _Context:
     climb_s: np.ndarray
     opts: PlanOptions
     spur_fraction: float = math.inf
+    connector_share: float = 0.0
+    """Connectors scan next to lane ends whose wedge reaches beyond this × the scan width
+    (``build_route``'s ``connector_wedge_share``)."""
 
 
 @dataclass
@@ -322,7 +330,7 @@ def _exact_routes(
         draft = build_route(
             pieces[i], cells, frame, ctx.home_en, end, ctx.inside, ctx.outside,
             inset_m=ctx.opts.inset_m, wedge_spur_fraction=fraction,
-            defer_spurs=own if defer else None,
+            defer_spurs=own if defer else None, connector_wedge_share=ctx.connector_share,
         )  # fmt: skip
         drafts.append(draft)
         spurs.append(own)
@@ -430,6 +438,11 @@ _FINALISTS = 3
 """Best plans (by the quick estimate) whose time to the target coverage is rastered exactly."""
 _RESPUR_ITERATIONS = 6
 """Balancing passes with the wedge work fed back (each a fill and exact routes)."""
+_RESPUR_GAIN = 0.3
+"""Share of each vehicle's finishing-time error (wedge work included) fed back per pass. The
+wedges go to whichever vehicle is free first, so a vehicle relieved of lanes for its wedges
+draws others' wedges next pass: fed back in full, the finishing times swung 4-10 % apart
+for six passes on the campus (homogeneous fleet); at 0.3 they settle within 2.5 %."""
 
 
 def _best_by_coverage(ctx: _Context, finalists: list[tuple]) -> tuple:
@@ -607,7 +620,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 break
             for i in range(n):
                 if work[i]:
-                    offsets[i] += _damping(it) * (_scan_end(rts[i]) - approx[i])
+                    offsets[i] += _RESPUR_GAIN * _damping(it) * (_scan_end(rts[i]) - approx[i])
             work, approx, _ = balanced_fill(
                 cells, order, ctx.vehicles, vorder, starts,
                 sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, style=style,
@@ -781,7 +794,7 @@ def _append_pieces(
             build_route(
                 pieces[i], cells, frame, pos_en[i], None, ctx.inside, ctx.outside,
                 inset_m=ctx.opts.inset_m, draft=d, piece_offset=piece_offsets[i],
-                wedge_spur_fraction=ctx.spur_fraction,
+                wedge_spur_fraction=ctx.spur_fraction, connector_wedge_share=ctx.connector_share,
             )  # fmt: skip
         out.append(d)
     return out
@@ -1122,6 +1135,42 @@ def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> P
     return replace(kept, notes=(*kept.notes, "lane-end wedges swept after the lanes"))
 
 
+def _overlapping(ctx: _Context, p: Plan) -> bool:
+    """Does ``p`` sweep more than ``max_overlap_beyond_sidelap`` of the area twice beyond
+    the sidelap's own share s / (1 − s)?"""
+    s = p.sidelap
+    return p.coverage.overlap - s / (1.0 - s) > ctx.opts.max_overlap_beyond_sidelap
+
+
+def _rank(ctx: _Context, p: Plan) -> tuple[bool, bool, bool, float]:
+    """Order of the ways to complete a plan's coverage: balanced, covering enough, overlap
+    within ``max_overlap_beyond_sidelap``, then the earliest time to the target coverage."""
+    return (
+        _unbalanced(p),
+        p.coverage.coverage < ctx.opts.min_plan_coverage,
+        _overlapping(ctx, p),
+        p.predicted_mission_time_s,
+    )
+
+
+def _sparing_connectors(ctx: _Context, cand: _Candidate, t0: float) -> Plan:
+    """The same lanes with the connectors scanning only next to lane ends whose wedges reach
+    beyond ``CONNECTOR_WEDGE_SHARE`` × the scan width, then wedge spurs after the lanes if
+    the coverage falls short: lanes slightly slanted to an edge leave many shallow wedges,
+    whose scanned connectors sweep far more of the lanes' area again than they gain."""
+    assert cand.respur is not None
+    share = ctx.connector_share
+    ctx.connector_share = CONNECTOR_WEDGE_SHARE
+    try:
+        again = _package(ctx, replace(cand, routes=cand.respur(math.inf, None)), {}, t0)
+        if again.coverage.coverage < ctx.opts.min_plan_coverage:
+            again = _deferred_spurs(ctx, cand, again, t0)
+    finally:
+        ctx.connector_share = share
+    note = f"connectors scan only wedges beyond {CONNECTOR_WEDGE_SHARE:g} scan widths"
+    return replace(again, notes=(*again.notes, note))
+
+
 def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
     """Plan the coverage mission of ``area`` by ``fleet`` (pure: no I/O)."""
     t0 = time.perf_counter()
@@ -1142,18 +1191,14 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
         cand = make(ctx)
         best = _package(ctx, cand, {}, t0)
         plain = best
-        if cand.respur is not None and best.coverage.coverage < opts.min_plan_coverage:
-            best = _deferred_spurs(ctx, cand, best, t0)
+        short = best.coverage.coverage < opts.min_plan_coverage
+        if cand.respur is not None and (short or _overlapping(ctx, best)):
+            ways = [_deferred_spurs(ctx, cand, best, t0)] if short else [best]
+            ways.append(_sparing_connectors(ctx, cand, t0))
+            best = min(ways, key=lambda p: _rank(ctx, p))
         if best.coverage.coverage < opts.min_plan_coverage or _unbalanced(best):
             inline = _inline_spurs(ctx, make, plain, plans, t0)
-            best = min(
-                (best, inline),
-                key=lambda p: (
-                    _unbalanced(p),
-                    p.coverage.coverage < opts.min_plan_coverage,
-                    p.predicted_mission_time_s,
-                ),
-            )
+            best = min((best, inline), key=lambda p: _rank(ctx, p))
         plans.append(best)
     times = {p.strategy: p.predicted_mission_time_s for p in plans}
     chosen = min(plans, key=lambda p: (p.predicted_mission_time_s, p.scan_complete_s))

@@ -25,6 +25,7 @@ from mission.model import LegKind
 from mission.transit import FreeSpace
 
 __all__ = [
+    "CONNECTOR_WEDGE_SHARE",
     "WEDGE_SPUR_FRACTION",
     "RouteDraft",
     "build_route",
@@ -36,6 +37,15 @@ __all__ = [
 
 _SPUR_TOLERANCE_M = 0.5
 """A lane-end wedge narrower than this is not worth scanning the connector for."""
+CONNECTOR_WEDGE_SHARE = 0.15
+"""A sparing choice of ``build_route``'s ``connector_wedge_share`` (its default, 0, scans
+next to every lane end with a wedge beyond ``_SPUR_TOLERANCE_M``): only wedges reaching
+further than this share of the scan width w. Scanning the connector there sweeps some
+(w/2)² of the lanes' area again to gain the wedge, about (w/2)·d/2 for a wedge d deep, so
+shallower wedges cost over three times their area in overlap (lanes a few degrees off a
+straight edge scan every connector there); but where each vehicle has few lanes, scanning
+the connectors can complete the coverage with less overlap than spurs do. The planner
+tries both."""
 
 
 @dataclass
@@ -73,19 +83,23 @@ def _side(cell: Cell, x: float, y: float, inset: float) -> int:
     return 0
 
 
-def _needs_spur(cell: Cell, x: float, y0: float, y1: float, side: int, inset: float) -> bool:
-    """Does the cell reach beyond x (on ``side``) somewhere between heights y0 and y1?"""
+def _needs_spur(
+    cell: Cell, x: float, y0: float, y1: float, side: int, inset: float, tol: float
+) -> bool:
+    """Does the cell reach beyond x (on ``side``) somewhere between heights y0 and y1 by more
+    than ``tol`` (sweep frame, m)?"""
     lo, hi = min(y0, y1), max(y0, y1)
     left, right = cell.extent_x(lo, hi)
     if side > 0:
-        return right - inset > x + _SPUR_TOLERANCE_M
-    return left + inset < x - _SPUR_TOLERANCE_M
+        return right - inset > x + tol
+    return left + inset < x - tol
 
 
 def _connector(
-    cell: Cell, a: LanePiece, b: LanePiece, side: int, inset: float
+    cell: Cell, a: LanePiece, b: LanePiece, side: int, inset: float, share: float
 ) -> tuple[np.ndarray, list[bool]]:
-    """Boundary-following connector from a's end to b's start (sweep frame) and scan flags."""
+    """Boundary-following connector from a's end to b's start (sweep frame) and scan flags:
+    it scans next to a lane end whose wedge reaches beyond ``share`` × that lane's width."""
     ya, yb = a.y, b.y
     sgn = 1.0 if yb > ya else -1.0
     inner = cell.ys[(cell.ys - min(ya, yb) > 1e-6) & (max(ya, yb) - cell.ys > 1e-6)]
@@ -95,8 +109,10 @@ def _connector(
     pts = [a.end, *np.column_stack([xs, inner]), b.start]
     half_a = a.width_m / 2
     half_b = b.width_m / 2
-    spur_a = _needs_spur(cell, a.xb, ya, ya + sgn * half_a, side, inset)
-    spur_b = _needs_spur(cell, b.xa, yb - sgn * half_b, yb, side, inset)
+    tol_a = max(_SPUR_TOLERANCE_M, share * a.width_m)
+    tol_b = max(_SPUR_TOLERANCE_M, share * b.width_m)
+    spur_a = _needs_spur(cell, a.xb, ya, ya + sgn * half_a, side, inset, tol_a)
+    spur_b = _needs_spur(cell, b.xa, yb - sgn * half_b, yb, side, inset, tol_b)
     cuts = []
     if spur_a:
         cuts.append(ya + sgn * half_a)
@@ -187,9 +203,15 @@ def _fits(path_sw: np.ndarray, frame: SweepFrame, inside: FreeSpace) -> np.ndarr
 
 
 def _connectors(
-    pieces: list[LanePiece], cells: list[Cell], frame: SweepFrame, inside: FreeSpace, inset: float
+    pieces: list[LanePiece],
+    cells: list[Cell],
+    frame: SweepFrame,
+    inside: FreeSpace,
+    inset: float,
+    share: float,
 ) -> list[tuple[np.ndarray, list[bool]] | None]:
-    """connectors[k] joins piece k-1 to piece k along the cell boundary (None: transit)."""
+    """connectors[k] joins piece k-1 to piece k along the cell boundary (None: transit);
+    ``share`` as in ``_connector``."""
     out: list[tuple[np.ndarray, list[bool]] | None] = [None] * len(pieces)
     for k in range(1, len(pieces)):
         prev, pc = pieces[k - 1], pieces[k]
@@ -202,7 +224,7 @@ def _connectors(
             continue
         if abs(pc.y - prev.y) > 1.05 * max(prev.width_m, pc.width_m):
             continue
-        pts_sw, flags = _connector(cell, prev, pc, side_a, inset)
+        pts_sw, flags = _connector(cell, prev, pc, side_a, inset, share)
         pts_en = frame.to_en(pts_sw)
         if inside.segments_ok(pts_en[:-1], pts_en[1:]).all():
             out[k] = (pts_en, flags)
@@ -223,6 +245,7 @@ def build_route(
     piece_offset: int = 0,
     wedge_spur_fraction: float = WEDGE_SPUR_FRACTION,
     defer_spurs: list[tuple[np.ndarray, int]] | None = None,
+    connector_wedge_share: float = 0.0,
 ) -> RouteDraft:
     """Append to ``draft`` (or a new one) the flight from ``start_en`` through ``pieces``.
 
@@ -234,6 +257,8 @@ def build_route(
     (``math.inf``: no spurs). ``defer_spurs``: a list that receives the spurs (ENU boundary
     paths with their piece index) instead of flying them, for the caller to fly after the
     lanes (``fly_spur``), so that the bulk of the coverage is not delayed by them.
+    ``connector_wedge_share``: connectors scan next to lane ends whose wedge reaches beyond
+    this share of the scan width too (``CONNECTOR_WEDGE_SHARE``), not only beyond 0.5 m.
     """
     draft = draft or RouteDraft([], [], [], [])
     pos = np.asarray(start_en, float)
@@ -241,7 +266,7 @@ def build_route(
         if end_en is not None:
             draft.add(outside.path(pos, end_en), LegKind.TRANSIT, False, -1)
         return draft
-    links = _connectors(pieces, cells, frame, inside, inset_m)
+    links = _connectors(pieces, cells, frame, inside, inset_m, connector_wedge_share)
     approach = outside if not draft.points else inside
     for k, pc in enumerate(pieces):
         cell = cells[pc.cell]

@@ -12,6 +12,7 @@ from functools import cache
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from mission.area import Area, build_area, parse_geojson_polygons
 from mission.model import LegKind, Plan
@@ -42,12 +43,13 @@ def _plan(fleet_name: str, min_plan_coverage: float) -> Plan:
     return plan(_campus(fleet_name), _fleet(fleet_name), opts)
 
 
-def test_campus_meets_coverage_overlap_and_efficiency() -> None:
-    """Issue 2's targets on the campus with the homogeneous fleet: ≥ 99.5 % covered, overlap
-    ≤ 3 % beyond the sidelap, efficiency (lower bound / time to 95 %) ≥ 0.80, vehicles
-    finishing within 5 %. (The heterogeneous fleet still misses them: its deferred wedges
-    leave the vehicles 6.5 % apart, so it falls back to inline spurs.)"""
-    p = _plan("fleet_homogeneous5", PlanOptions().min_plan_coverage)
+@pytest.mark.parametrize("fleet_name", ["fleet_homogeneous5", "fleet_heterogeneous5"])
+def test_campus_meets_coverage_overlap_and_efficiency(fleet_name: str) -> None:
+    """Issue 2's targets on the campus: ≥ 99.5 % covered, overlap ≤ 3 % beyond the sidelap,
+    efficiency (lower bound / time to 95 %) ≥ 0.80, vehicles finishing within 5 %. (The
+    heterogeneous fleet swept 3.1 % beyond the sidelap twice while every connector scanned
+    its lane ends' wedges, most of them shallow: it now spares them.)"""
+    p = _plan(fleet_name, PlanOptions().min_plan_coverage)
     s = p.sidelap
     assert p.coverage.coverage >= 0.995
     assert p.coverage.overlap - s / (1 - s) <= 0.03
