@@ -163,15 +163,17 @@ def _candidate_angles(geom: BaseGeometry, opts: PlanOptions, full_turn: bool) ->
     return uniq
 
 
-def _cell_order(cells: list[Cell], start_sw: np.ndarray) -> list[int]:
-    """Cells in sweep order: first the one nearest the start, then always a cell touching the
-    last one swept (lowest first: the fill sweeps bottom to top), else the nearest."""
+def _cell_order(cells: list[Cell], start_sw: np.ndarray, first: int | None = None) -> list[int]:
+    """Cells in sweep order: first the one nearest the start (or ``first``), then always a
+    cell touching the last one swept (lowest first: the fill sweeps bottom to top), else the
+    nearest."""
     polys = np.array([c.polygon() for c in cells], dtype=object)
     boxes = np.array([p.bounds for p in polys]).reshape(-1, 4)
     left = list(range(len(cells)))
     start = Point(start_sw)
     to_start = shapely.distance(polys, start)
-    first = min(left, key=lambda c: (to_start[c], cells[c].y_lo))
+    if first is None:
+        first = min(left, key=lambda c: (to_start[c], cells[c].y_lo))
     order = [first]
     left.remove(first)
     while left:
@@ -468,6 +470,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     opts = ctx.opts
     scan = ctx.area.scan_en
     n = len(ctx.vehicles)
+    # Per layout key: the lane direction (radians), + 2π for its alternative cell order.
     cache: dict[float, tuple[SweepFrame, list[Cell], list[int], np.ndarray, dict]] = {}
     orders = _vehicle_orders(ctx.vehicles)
     widths = [v.scan_width_m for v in ctx.vehicles]
@@ -513,6 +516,15 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         order = _cell_order(cells, home_sw)
         cache[angle] = (frame, cells, order, home_sw, cell_siblings(cells))
         jobs += [(angle, vorder, FillStyle()) for vorder in stage1]
+        # Where the direction cuts the area into several cells, the order from the cell
+        # nearest home sweeps one way and comes back for the rest (a transit for someone):
+        # also screen the cells swept from the lowest one up, keyed by angle + 2π.
+        lowest = min(range(len(cells)), key=lambda c: (cells[c].y_lo, cells[c].centroid[0]))
+        if order[0] != lowest:
+            key = angle + 2 * math.pi
+            upward = _cell_order(cells, home_sw, first=lowest)
+            cache[key] = (frame, cells, upward, home_sw, cell_siblings(cells))
+            jobs += [(key, vorder, FillStyle()) for vorder in stage1]
     first = [(t, *job) for t, job in zip(screen_all(jobs), jobs, strict=True)]
     first.sort(key=lambda s: s[0])
     screened = list(first)
@@ -583,7 +595,9 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     regions = exact_partition(scan, claims)
     strips = [[g for g in getattr(r, "geoms", [r]) if not g.is_empty] for r in regions]
     finish = [{i: _scan_end(routes[i])} if pieces[i] else {} for i in range(n)]
-    notes = [f"regions: lanes at {math.degrees(angle) % 180:.0f}° from east"]
+    notes = [f"regions: lanes at {math.degrees(frame.angle_rad) % 180:.0f}° from east"]
+    if angle >= 2 * math.pi:
+        notes.append("regions: cells swept from the lowest one up, not from the one nearest home")
     kept = [list(p) for p in pieces]
 
     def respur(fraction: float, budget: tuple[CoverageReport, float] | None) -> list[Route]:

@@ -75,3 +75,28 @@ def test_wedges_are_swept_after_the_lanes_without_delaying_the_bulk() -> None:
         after = np.arange(len(kinds)) > lanes[-1]
         wedge_sweeps += int((after & v.route.scanning & (kinds == str(LegKind.CONNECTOR))).sum())
     assert wedge_sweeps > 0
+
+
+@cache
+def _campus_no_fly(fleet_name: str) -> Area:
+    text = (CONFIGS / "campus_with_hole.geojson").read_text()
+    area_ll = parse_geojson_polygons(text, "configs/campus_with_hole.geojson")
+    no_fly_text = (CONFIGS / "campus_no_fly.geojson").read_text()
+    no_fly_ll = parse_geojson_polygons(no_fly_text, "campus_no_fly.geojson", role="no-fly zone")
+    return build_area(
+        area_ll, no_fly_ll, source="campus_with_hole.geojson",
+        reference_lonlat=_fleet(fleet_name).home_lonlat, no_fly_source="campus_no_fly.geojson",
+    )  # fmt: skip
+
+
+def test_cells_may_be_swept_from_the_lowest_one_up() -> None:
+    """Lanes along the campus's arms cut it (with the no-fly zone) into cells around the lake
+    and the zone; swept from the cell nearest home, the fill comes back for the cells on the
+    other side. The planner also screens the cells swept from the lowest one up: with the
+    heterogeneous fleet that order wins (overlap beyond the sidelap 3.40 -> 3.00 %)."""
+    fleet = _fleet("fleet_heterogeneous5")
+    p = plan(_campus_no_fly("fleet_heterogeneous5"), fleet, PlanOptions(strategy="regions"))
+    assert any("from the lowest one up" in note for note in p.notes), p.notes
+    assert p.coverage.coverage >= 0.995
+    ends = np.array([v.scan_end_s for v in p.vehicles])
+    assert (ends.max() - ends.min()) / ends.max() <= 0.05
