@@ -579,7 +579,7 @@ def _remaining_area(cur: _Cursor) -> float:
     for s in cur.pending:
         area += (s.hi - s.lo) * abs(s.x1 - s.x0)
     if cur.k < len(cur.order):
-        area += cur.cells[cur.order[cur.k]].area_between(cur.base, 1e18)
+        area += cur.cells[cur.order[cur.k]].area_between(cur.base, cur.stop)
         for ci in cur.order[cur.k + 1 :]:
             area += cur.cells[ci].area_m2
     return area
