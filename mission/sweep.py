@@ -37,13 +37,13 @@ __all__ = [
 
 _SPUR_TOLERANCE_M = 0.5
 """A lane-end wedge narrower than this is not worth scanning the connector for."""
-CONNECTOR_WEDGE_SHARE = 0.15
+CONNECTOR_WEDGE_SHARE = 0.25
 """A sparing choice of ``build_route``'s ``connector_wedge_share`` (its default, 0, scans
 next to every lane end with a wedge beyond ``_SPUR_TOLERANCE_M``): only wedges reaching
 further than this share of the scan width w. Scanning the connector there sweeps some
 (w/2)² of the lanes' area again to gain the wedge, about (w/2)·d/2 for a wedge d deep, so
-shallower wedges cost over three times their area in overlap (lanes a few degrees off a
-straight edge scan every connector there); but where each vehicle has few lanes, scanning
+shallower wedges cost over twice their area in overlap (lanes a few degrees off a straight
+edge scan every connector there); but where each vehicle has few lanes, scanning
 the connectors can complete the coverage with less overlap than spurs do. The planner
 tries both."""
 

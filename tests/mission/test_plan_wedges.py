@@ -93,7 +93,8 @@ def test_cells_may_be_swept_from_the_lowest_one_up() -> None:
     """Lanes along the campus's arms cut it (with the no-fly zone) into cells around the lake
     and the zone; swept from the cell nearest home, the fill comes back for the cells on the
     other side. The planner also screens the cells swept from the lowest one up: with the
-    heterogeneous fleet that order wins (overlap beyond the sidelap 3.40 -> 3.00 %)."""
+    heterogeneous fleet that order wins (overlap beyond the sidelap 3.40 -> 3.00 % when it
+    was added)."""
     fleet = _fleet("fleet_heterogeneous5")
     p = plan(_campus_no_fly("fleet_heterogeneous5"), fleet, PlanOptions(strategy="regions"))
     assert any("from the lowest one up" in note for note in p.notes), p.notes

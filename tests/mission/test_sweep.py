@@ -29,12 +29,12 @@ def _flags(slope: float, share: float) -> list[bool]:
 
 def test_a_connector_scans_a_shallow_wedge_only_when_asked_to() -> None:
     """A 1 m wedge beyond a 40 m lane's end: the default scans the connector next to it; the
-    sparing share (0.15 × 40 m = 6 m) does not — its footprint would sweep some 400 m² of
+    sparing share (0.25 × 40 m = 10 m) does not — its footprint would sweep some 400 m² of
     the lanes again for about 10 m² of wedge."""
     assert any(_flags(0.05, 0.0))
     assert not any(_flags(0.05, CONNECTOR_WEDGE_SHARE))
 
 
 def test_a_deep_wedge_is_scanned_either_way() -> None:
-    assert any(_flags(0.5, 0.0))
-    assert any(_flags(0.5, CONNECTOR_WEDGE_SHARE))
+    assert any(_flags(0.8, 0.0))  # a 16 m wedge
+    assert any(_flags(0.8, CONNECTOR_WEDGE_SHARE))
