@@ -1156,12 +1156,13 @@ def _overlapping(ctx: _Context, p: Plan) -> bool:
     return p.coverage.overlap - s / (1.0 - s) > ctx.opts.max_overlap_beyond_sidelap
 
 
-def _rank(ctx: _Context, p: Plan) -> tuple[bool, bool, bool, float]:
-    """Order of the ways to complete a plan's coverage: balanced, covering enough, overlap
-    within ``max_overlap_beyond_sidelap``, then the earliest time to the target coverage."""
+def _rank(ctx: _Context, p: Plan) -> tuple[bool, float, bool, float]:
+    """Order of the ways to complete a plan's coverage: balanced, covering enough (else the
+    least short of ``min_plan_coverage``), overlap within ``max_overlap_beyond_sidelap``,
+    then the earliest time to the target coverage."""
     return (
         _unbalanced(p),
-        p.coverage.coverage < ctx.opts.min_plan_coverage,
+        max(ctx.opts.min_plan_coverage - p.coverage.coverage, 0.0),
         _overlapping(ctx, p),
         p.predicted_mission_time_s,
     )
