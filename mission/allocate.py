@@ -30,6 +30,7 @@ __all__ = [
     "LanePiece",
     "VehicleStart",
     "balanced_fill",
+    "cell_siblings",
     "fill",
     "split_fixed",
 ]
@@ -205,6 +206,11 @@ class _Cursor:
     pending: list[_Slot] = field(default_factory=list)
     top_cover: dict[int, float] = field(default_factory=dict)
     """Per swept cell, the upper edge of the footprint of its highest lane so far."""
+    bottom_cover: dict[int, float] = field(default_factory=dict)
+    """Per swept cell, the lower edge of the footprint of its lowest lane."""
+    stop: float = math.inf
+    """The current cell's sweep ends at this height (below its top where swept cells above
+    it reach down into it: ``_entry_base``)."""
 
     def __post_init__(self) -> None:
         if self.order:
@@ -300,25 +306,117 @@ def _lane_centre(
     return min(max(y, cell.y_lo + inset), cell.y_hi - inset)
 
 
-def _entry_base(cur: _Cursor, ci: int, width: float, sidelap: float) -> float:
-    """Where the sweep of cell ``ci`` starts: its bottom, or — when it sits on top of one
-    already swept cell that spans its whole bottom — above that cell's last footprint."""
+def _neighbour_cover(
+    cur: _Cursor, ci: int, covers: dict[int, float], *, above: bool
+) -> float | None:
+    """The swept cells right above (``above``) or below cell ``ci``, when together they span
+    its top (bottom) chord: the highest of their lowest footprint edges (the lowest of their
+    highest ones), sweep-frame height in m; None when they do not span it."""
     cell = cur.cells[ci]
-    below = []
-    for cj, top in cur.top_cover.items():
+    edge = cell.y_hi if above else cell.y_lo
+    lo_x, hi_x = (float(v) for v in cell.chord(edge))
+    found = []
+    for cj, cover in covers.items():
         other = cur.cells[cj]
-        if abs(other.y_hi - cell.y_lo) > 1e-3:
+        theirs = other.y_lo if above else other.y_hi
+        if abs(theirs - edge) > 1e-3:
             continue
-        l_top, r_top = other.chord(other.y_hi)
-        l_bot, r_bot = cell.chord(cell.y_lo)
-        if min(r_top, r_bot) - max(l_top, l_bot) > 1e-6:
-            below.append((cj, top, float(l_top), float(r_top)))
-    if len(below) == 1:
-        _, top, l_top, r_top = below[0]
-        l_bot, r_bot = cell.chord(cell.y_lo)
-        if l_top <= float(l_bot) + 1e-3 and r_top >= float(r_bot) - 1e-3:
-            return max(cell.y_lo, top - sidelap * width)
-    return cell.y_lo
+        a, b = (float(v) for v in other.chord(theirs))
+        if min(b, hi_x) - max(a, lo_x) > 1e-6:
+            found.append((cover, a, b))
+    if not found or not _spans(lo_x, hi_x, [(a, b) for _, a, b in found]):
+        return None
+    return max(c for c, _, _ in found) if above else min(c for c, _, _ in found)
+
+
+def _entry_base(cur: _Cursor, ci: int, width: float, sidelap: float) -> tuple[float, float]:
+    """Where the sweep of cell ``ci`` starts and stops (sweep-frame heights, m).
+
+    When swept cells below it span its bottom together (one cell, or several where the area
+    joins again above a hole), it starts above the lowest of their last footprints, less the
+    sidelap. Else, when swept cells above it span its top (the order reached it from above),
+    its lanes are laid so that the last one's footprint meets theirs with the sidelap: the
+    first one starts below its bottom, and the sweep stops where their footprints begin.
+    Else it starts at its bottom. Either way no band along a join is swept twice.
+    """
+    cell = cur.cells[ci]
+    floor = _neighbour_cover(cur, ci, cur.top_cover, above=False)
+    if floor is not None:
+        return max(cell.y_lo, floor - sidelap * width), math.inf
+    ceiling = _neighbour_cover(cur, ci, cur.bottom_cover, above=True)
+    if ceiling is None:
+        return cell.y_lo, math.inf
+    top = ceiling + sidelap * width
+    step = width * (1.0 - sidelap)
+    height = top - cell.y_lo
+    lanes = 1 if height <= width else math.ceil((height - width) / step - 1e-9) + 1
+    return top - width - (lanes - 1) * step, ceiling
+
+
+def cell_siblings(cells: list[Cell]) -> dict[int, tuple[int, ...]]:
+    """Cells that begin side by side where the area splits (around a hole, a no-fly zone or a
+    notch): for each such cell, the other cells whose bottoms lie on the tops of exactly the
+    same cells below (sweep frame). ``fill`` may sweep any of them next and takes the one
+    whose first lane is nearest to the vehicle."""
+    below: list[frozenset[int]] = []
+    for c in cells:
+        l_bot, r_bot = c.chord(c.y_lo)
+        under = set()
+        for j, other in enumerate(cells):
+            if other is c or abs(other.y_hi - c.y_lo) > 1e-3:
+                continue
+            l_top, r_top = other.chord(other.y_hi)
+            if min(r_top, r_bot) - max(l_top, l_bot) > 1e-6:
+                under.add(j)
+        below.append(frozenset(under))
+    out: dict[int, tuple[int, ...]] = {}
+    for i, under in enumerate(below):
+        twins = tuple(j for j, u in enumerate(below) if j != i and u and u == under)
+        if twins:
+            out[i] = twins
+    return out
+
+
+def _take_nearest_sibling(
+    cur: _Cursor,
+    siblings: dict[int, tuple[int, ...]],
+    pos: tuple[float, float],
+    width: float,
+    sidelap: float,
+    inset: float,
+) -> None:
+    """Before the sweep of ``cur.order[cur.k]`` starts: if sibling cells of it are still to
+    come, move the one whose first lane has an end nearest to ``pos`` (sweep frame, m) to the
+    front, so that the vehicle does not cross the split to reach the cell the order names."""
+    k = cur.k
+    twins = siblings.get(cur.order[k])
+    if not twins:
+        return
+    candidates = [j for j in range(k, len(cur.order)) if j == k or cur.order[j] in twins]
+    if len(candidates) < 2:
+        return
+
+    def gap(j: int) -> float:
+        ci = cur.order[j]
+        cell = cur.cells[ci]
+        y = min(_entry_base(cur, ci, width, sidelap)[0] + width / 2, cell.y_hi)
+        left, right = cell.chord_at(y)
+        return min(math.hypot(left + inset - pos[0], y - pos[1]),
+                   math.hypot(right - inset - pos[0], y - pos[1]))  # fmt: skip
+
+    best = min(candidates, key=gap)
+    if best != k:
+        cur.order.insert(k, cur.order.pop(best))
+
+
+def _spans(lo: float, hi: float, intervals: list[tuple[float, float]], tol: float = 1e-3) -> bool:
+    """Do ``intervals`` together cover [lo, hi] (to ``tol`` metres)?"""
+    reach = lo
+    for a, b in sorted(intervals):
+        if a > reach + tol:
+            return False
+        reach = max(reach, b)
+    return reach >= hi - tol
 
 
 def fill(
@@ -333,6 +431,7 @@ def fill(
     inset_m: float,
     offsets_s: np.ndarray | None = None,
     style: FillStyle = FillStyle(),
+    siblings: dict[int, tuple[int, ...]] | None = None,
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
     """Give each vehicle lanes until its predicted time reaches ``finish_s[i]``.
 
@@ -340,6 +439,8 @@ def fill(
     of the work left unassigned in m² — 0 when the budgets suffice). ``offsets_s`` are added
     to each vehicle's approximate time (exact − approximate, from a previous pass).
     ``style`` chooses between equally valid ways to lay lanes (see ``FillStyle``).
+    ``siblings`` (``cell_siblings``): where the order reaches a cell with siblings still to
+    sweep, the one nearest to the vehicle is swept first (None: the order as given).
     """
     n = len(vehicles)
     offsets = np.zeros(n) if offsets_s is None else offsets_s
@@ -389,10 +490,12 @@ def fill(
                 ci = cur.order[cur.k]
                 cell = cells[ci]
                 lo = cur.base
-                if lo >= cell.y_hi - 1e-6:
+                if lo >= min(cell.y_hi, cur.stop) - 1e-6:
                     cur.k += 1
                     if cur.k < len(cur.order):
-                        cur.base = _entry_base(cur, cur.order[cur.k], w, sidelap)
+                        if siblings:
+                            _take_nearest_sibling(cur, siblings, (px, py), w, sidelap, inset_m)
+                        cur.base, cur.stop = _entry_base(cur, cur.order[cur.k], w, sidelap)
                     continue
                 hi = min(cell.y_hi, lo + w)
                 y = _lane_centre(cell, lo, hi, w, inset_m, centred=style.centre_last)
@@ -426,7 +529,7 @@ def fill(
                     cur.pending.pop(0)
                 else:
                     cur.base = lo + step if hi - lo >= w - 1e-9 else cell.y_hi
-                    cur.top_cover[slot.cell] = max(cur.top_cover.get(slot.cell, -1e18), y + w / 2)
+                    _note_cover(cur, slot.cell, y - w / 2, y + w / 2)
                 continue
             # Partial lane: as far as the budget allows, the rest goes to the next vehicle.
             ell = _partial_with_entry(kin, entry, budget - t - dt_link, xa, xb, y, length)
@@ -439,6 +542,10 @@ def fill(
                     band = _handoff_band(w, nxt_w, sidelap, ell, length - ell)
                     band_hi = min(lo + band, cell.y_hi)
                 pieces[i].append(LanePiece(slot.cell, y, xa, xc, w, (lo, band_hi)))
+                if not from_pending:
+                    # The rest goes to the next vehicle, at its own width: only the band's
+                    # lower edge is sure to be covered all along.
+                    _note_cover(cur, slot.cell, lo, None)
                 t += dt_link + kin.trap(ell, u_c, 0.0)
                 ended_at_rest = True
                 rest = _Slot(slot.cell, lo, band_hi, min(xc, xb), max(xc, xb), start_x=xc)
@@ -460,12 +567,19 @@ def fill(
     return pieces, t_end, left
 
 
+def _note_cover(cur: _Cursor, ci: int, bottom: float, top: float | None) -> None:
+    """Record the heights a lane of cell ``ci`` covers all along (``_Cursor`` covers)."""
+    if top is not None:
+        cur.top_cover[ci] = max(cur.top_cover.get(ci, -math.inf), top)
+    cur.bottom_cover[ci] = min(cur.bottom_cover.get(ci, math.inf), bottom)
+
+
 def _remaining_area(cur: _Cursor) -> float:
     area = 0.0
     for s in cur.pending:
         area += (s.hi - s.lo) * abs(s.x1 - s.x0)
     if cur.k < len(cur.order):
-        area += cur.cells[cur.order[cur.k]].area_between(cur.base, 1e18)
+        area += cur.cells[cur.order[cur.k]].area_between(cur.base, cur.stop)
         for ci in cur.order[cur.k + 1 :]:
             area += cur.cells[ci].area_m2
     return area
@@ -482,6 +596,7 @@ def balanced_fill(
     inset_m: float,
     offsets_s: np.ndarray | None = None,
     style: FillStyle = FillStyle(),
+    siblings: dict[int, tuple[int, ...]] | None = None,
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
     """``fill`` with the common finishing time T that leaves no work and no idle vehicle.
 
@@ -500,6 +615,7 @@ def balanced_fill(
         res = fill(
             cells, cell_order, vehicles, vehicle_order, starts, np.full(n, t),
             sidelap=sidelap, inset_m=inset_m, offsets_s=offsets_s, style=style,
+            siblings=siblings,
         )  # fmt: skip
         idle = float((rate * np.maximum(t - res[1], 0.0)).sum())
         return res, res[2] - idle

@@ -29,7 +29,14 @@ from shapely.geometry import Point
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
-from mission.allocate import FillStyle, LanePiece, VehicleStart, balanced_fill, split_fixed
+from mission.allocate import (
+    FillStyle,
+    LanePiece,
+    VehicleStart,
+    balanced_fill,
+    cell_siblings,
+    split_fixed,
+)
 from mission.area import Area, check_home_clear
 from mission.cells import Cell, SweepFrame, decompose
 from mission.coverage import evaluate_coverage, unseen_area_along
@@ -47,6 +54,7 @@ from mission.order import plan_tour
 from mission.partition import exact_partition, kmeans_subregions
 from mission.recipes import Fleet, VehicleSpec
 from mission.sweep import (
+    CONNECTOR_WEDGE_SHARE,
     WEDGE_SPUR_FRACTION,
     RouteDraft,
     build_route,
@@ -90,6 +98,10 @@ class PlanOptions:
     min_plan_coverage: float = 0.995
     """Plans first leave the small wedges at slanted lane ends; if the coverage falls below this,
     the strategy is planned again with boundary spurs over those wedges."""
+    max_overlap_beyond_sidelap: float = 0.03
+    """Where the coverage is completed (wedge spurs, scanning connectors), plans whose overlap
+    (share of the area swept twice or more) exceeds the sidelap's own s / (1 − s) by more
+    than this lose to ones within it that are as balanced and cover as much."""
     workers: int = 1
     """Processes for the independent lane-direction screens of the regions strategy (forked,
     POSIX only; 1 = all in this process). The plan is the same for any count."""
@@ -110,6 +122,9 @@ class _Context:
     climb_s: np.ndarray
     opts: PlanOptions
     spur_fraction: float = math.inf
+    connector_share: float = 0.0
+    """Connectors scan next to lane ends whose wedge reaches beyond this × the scan width
+    (``build_route``'s ``connector_wedge_share``)."""
 
 
 @dataclass
@@ -148,15 +163,17 @@ def _candidate_angles(geom: BaseGeometry, opts: PlanOptions, full_turn: bool) ->
     return uniq
 
 
-def _cell_order(cells: list[Cell], start_sw: np.ndarray) -> list[int]:
-    """Cells in sweep order: first the one nearest the start, then always a cell touching the
-    last one swept (lowest first: the fill sweeps bottom to top), else the nearest."""
+def _cell_order(cells: list[Cell], start_sw: np.ndarray, first: int | None = None) -> list[int]:
+    """Cells in sweep order: first the one nearest the start (or ``first``), then always a
+    cell touching the last one swept (lowest first: the fill sweeps bottom to top), else the
+    nearest."""
     polys = np.array([c.polygon() for c in cells], dtype=object)
     boxes = np.array([p.bounds for p in polys]).reshape(-1, 4)
     left = list(range(len(cells)))
     start = Point(start_sw)
     to_start = shapely.distance(polys, start)
-    first = min(left, key=lambda c: (to_start[c], cells[c].y_lo))
+    if first is None:
+        first = min(left, key=lambda c: (to_start[c], cells[c].y_lo))
     order = [first]
     left.remove(first)
     while left:
@@ -315,7 +332,7 @@ def _exact_routes(
         draft = build_route(
             pieces[i], cells, frame, ctx.home_en, end, ctx.inside, ctx.outside,
             inset_m=ctx.opts.inset_m, wedge_spur_fraction=fraction,
-            defer_spurs=own if defer else None,
+            defer_spurs=own if defer else None, connector_wedge_share=ctx.connector_share,
         )  # fmt: skip
         drafts.append(draft)
         spurs.append(own)
@@ -423,6 +440,11 @@ _FINALISTS = 3
 """Best plans (by the quick estimate) whose time to the target coverage is rastered exactly."""
 _RESPUR_ITERATIONS = 6
 """Balancing passes with the wedge work fed back (each a fill and exact routes)."""
+_RESPUR_GAIN = 0.3
+"""Share of each vehicle's finishing-time error (wedge work included) fed back per pass. The
+wedges go to whichever vehicle is free first, so a vehicle relieved of lanes for its wedges
+draws others' wedges next pass: fed back in full, the finishing times swung 4-10 % apart
+for six passes on the campus (homogeneous fleet); at 0.3 they settle within 2.5 %."""
 
 
 def _best_by_coverage(ctx: _Context, finalists: list[tuple]) -> tuple:
@@ -448,7 +470,8 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     opts = ctx.opts
     scan = ctx.area.scan_en
     n = len(ctx.vehicles)
-    cache: dict[float, tuple[SweepFrame, list[Cell], list[int], np.ndarray]] = {}
+    # Per layout key: the lane direction (radians), + 2π for its alternative cell order.
+    cache: dict[float, tuple[SweepFrame, list[Cell], list[int], np.ndarray, dict]] = {}
     orders = _vehicle_orders(ctx.vehicles)
     widths = [v.scan_width_m for v in ctx.vehicles]
 
@@ -462,7 +485,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         return _plain_fill(ctx, cache, fills, angle, vorder, style)
 
     def screen(angle: float, vorder: list[int], style: FillStyle) -> float:
-        _, cells, _, _ = cache[angle]
+        _, cells, _, _, _ = cache[angle]
         if opts.split != "time":
             # Fixed splits do not balance; screen by lane count (fewest turns).
             return sum(c.y_hi - c.y_lo for c in cells)
@@ -490,8 +513,18 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         if not cells:
             continue
         home_sw = frame.to_sweep(ctx.home_en[None])[0]
-        cache[angle] = (frame, cells, _cell_order(cells, home_sw), home_sw)
+        order = _cell_order(cells, home_sw)
+        cache[angle] = (frame, cells, order, home_sw, cell_siblings(cells))
         jobs += [(angle, vorder, FillStyle()) for vorder in stage1]
+        # Where the direction cuts the area into several cells, the order from the cell
+        # nearest home sweeps one way and comes back for the rest (a transit for someone):
+        # also screen the cells swept from the lowest one up, keyed by angle + 2π.
+        lowest = min(range(len(cells)), key=lambda c: (cells[c].y_lo, cells[c].centroid[0]))
+        if order[0] != lowest:
+            key = angle + 2 * math.pi
+            upward = _cell_order(cells, home_sw, first=lowest)
+            cache[key] = (frame, cells, upward, home_sw, cell_siblings(cells))
+            jobs += [(key, vorder, FillStyle()) for vorder in stage1]
     first = [(t, *job) for t, job in zip(screen_all(jobs), jobs, strict=True)]
     first.sort(key=lambda s: s[0])
     screened = list(first)
@@ -555,14 +588,16 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     best = min(finalists, key=lambda f: f[0]) if finalists else None  # the first of the best
     assert best is not None
     _, routes, pieces, angle, fill_state = _best_by_coverage(ctx, finalists) if n <= 10 else best
-    frame, cells, order, home_sw = cache[angle]
+    frame, cells, order, home_sw, siblings = cache[angle]
     claims = [
         unary_union(pieces_footprint(pieces[i], cells, frame, opts.inset_m)) for i in range(n)
     ]
     regions = exact_partition(scan, claims)
     strips = [[g for g in getattr(r, "geoms", [r]) if not g.is_empty] for r in regions]
     finish = [{i: _scan_end(routes[i])} if pieces[i] else {} for i in range(n)]
-    notes = [f"regions: lanes at {math.degrees(angle) % 180:.0f}° from east"]
+    notes = [f"regions: lanes at {math.degrees(frame.angle_rad) % 180:.0f}° from east"]
+    if angle >= 2 * math.pi:
+        notes.append("regions: cells swept from the lowest one up, not from the one nearest home")
     kept = [list(p) for p in pieces]
 
     def respur(fraction: float, budget: tuple[CoverageReport, float] | None) -> list[Route]:
@@ -599,10 +634,11 @@ def _plan_regions(ctx: _Context) -> _Candidate:
                 break
             for i in range(n):
                 if work[i]:
-                    offsets[i] += _damping(it) * (_scan_end(rts[i]) - approx[i])
+                    offsets[i] += _RESPUR_GAIN * _damping(it) * (_scan_end(rts[i]) - approx[i])
             work, approx, _ = balanced_fill(
                 cells, order, ctx.vehicles, vorder, starts,
                 sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, style=style,
+                siblings=siblings,
             )  # fmt: skip
         assert chosen is not None
         return chosen[1]
@@ -660,11 +696,11 @@ def _plain_fill(
     computed once (``fills``); the caller gets its own lists."""
     key = (angle, tuple(vorder), style)
     if key not in fills:
-        _, cells, order, home_sw = cache[angle]
+        _, cells, order, home_sw, siblings = cache[angle]
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(len(ctx.vehicles))]
         fills[key] = balanced_fill(
             cells, order, ctx.vehicles, list(vorder), starts,
-            sidelap=ctx.sidelap, inset_m=ctx.opts.inset_m, style=style,
+            sidelap=ctx.sidelap, inset_m=ctx.opts.inset_m, style=style, siblings=siblings,
         )  # fmt: skip
     pieces, approx, t = fills[key]
     return [list(p) for p in pieces], approx.copy(), t
@@ -684,7 +720,7 @@ def _refine(
     n = len(ctx.vehicles)
     widths = [v.scan_width_m for v in ctx.vehicles]
     vorder_l = list(vorder)
-    frame, cells, order, home_sw = cache[angle]
+    frame, cells, order, home_sw, siblings = cache[angle]
     starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
     offsets = np.zeros(n)
     out: list[tuple] = []
@@ -695,6 +731,7 @@ def _refine(
             pieces, approx, _ = balanced_fill(
                 cells, order, ctx.vehicles, vorder_l, starts,
                 sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, style=style,
+                siblings=siblings,
             )  # fmt: skip
         else:
             pieces = split_fixed(
@@ -771,7 +808,7 @@ def _append_pieces(
             build_route(
                 pieces[i], cells, frame, pos_en[i], None, ctx.inside, ctx.outside,
                 inset_m=ctx.opts.inset_m, draft=d, piece_offset=piece_offsets[i],
-                wedge_spur_fraction=ctx.spur_fraction,
+                wedge_spur_fraction=ctx.spur_fraction, connector_wedge_share=ctx.connector_share,
             )  # fmt: skip
         out.append(d)
     return out
@@ -1076,11 +1113,18 @@ def _inline_spurs(
     return best
 
 
+_SPUR_SHARES = (1.1, 1.5, 2.0, 3.0, 4.0, math.inf)
+"""Multiples of the missing coverage the deferred wedge spurs are chosen to add, tried in
+turn (inf: every wedge over a third of a scan width). Each step adds spur work to every
+vehicle; a step from 1.5 to 4 at once left campus × heterogeneous5 with 36 s more mission time
+than the 2.0 step that balances it."""
+
+
 def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> Plan:
     """The same lanes with the wedges swept after them (``_Candidate.respur``): the bulk of
     the area is covered before any wedge work, the wedges complete the coverage. Only the
-    most valuable wedges first: enough for 1.5 times the missing coverage, then 4 times,
-    then every wedge over a third of a scan width."""
+    most valuable wedges first: enough for each of ``_SPUR_SHARES`` times the missing
+    coverage in turn, until the vehicles finish together covering enough."""
     assert cand.respur is not None
     lanes = best.coverage
     inside_m2 = float(lanes.inside.sum()) * lanes.cell_m**2
@@ -1092,7 +1136,7 @@ def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> P
         return (p.coverage.coverage < short, _unbalanced(p), p.predicted_mission_time_s)
 
     kept = None
-    for share in (1.1, 1.5, 4.0, math.inf):
+    for share in _SPUR_SHARES:
         budget = (lanes, share * missing) if math.isfinite(share) else None
         spurred = _package(ctx, replace(cand, routes=cand.respur(fraction, budget)), {}, t0)
         if kept is None or key(spurred) < key(kept):
@@ -1103,6 +1147,43 @@ def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> P
     if kept.coverage.coverage <= best.coverage.coverage:
         return best
     return replace(kept, notes=(*kept.notes, "lane-end wedges swept after the lanes"))
+
+
+def _overlapping(ctx: _Context, p: Plan) -> bool:
+    """Does ``p`` sweep more than ``max_overlap_beyond_sidelap`` of the area twice beyond
+    the sidelap's own share s / (1 − s)?"""
+    s = p.sidelap
+    return p.coverage.overlap - s / (1.0 - s) > ctx.opts.max_overlap_beyond_sidelap
+
+
+def _rank(ctx: _Context, p: Plan) -> tuple[bool, float, bool, float]:
+    """Order of the ways to complete a plan's coverage: balanced, covering enough (else the
+    least short of ``min_plan_coverage``), overlap within ``max_overlap_beyond_sidelap``,
+    then the earliest time to the target coverage."""
+    return (
+        _unbalanced(p),
+        max(ctx.opts.min_plan_coverage - p.coverage.coverage, 0.0),
+        _overlapping(ctx, p),
+        p.predicted_mission_time_s,
+    )
+
+
+def _sparing_connectors(ctx: _Context, cand: _Candidate, t0: float) -> Plan:
+    """The same lanes with the connectors scanning only next to lane ends whose wedges reach
+    beyond ``CONNECTOR_WEDGE_SHARE`` × the scan width, then wedge spurs after the lanes if
+    the coverage falls short: lanes slightly slanted to an edge leave many shallow wedges,
+    whose scanned connectors sweep far more of the lanes' area again than they gain."""
+    assert cand.respur is not None
+    share = ctx.connector_share
+    ctx.connector_share = CONNECTOR_WEDGE_SHARE
+    try:
+        again = _package(ctx, replace(cand, routes=cand.respur(math.inf, None)), {}, t0)
+        if again.coverage.coverage < ctx.opts.min_plan_coverage:
+            again = _deferred_spurs(ctx, cand, again, t0)
+    finally:
+        ctx.connector_share = share
+    note = f"connectors scan only wedges beyond {CONNECTOR_WEDGE_SHARE:g} scan widths"
+    return replace(again, notes=(*again.notes, note))
 
 
 def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
@@ -1125,18 +1206,14 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
         cand = make(ctx)
         best = _package(ctx, cand, {}, t0)
         plain = best
-        if cand.respur is not None and best.coverage.coverage < opts.min_plan_coverage:
-            best = _deferred_spurs(ctx, cand, best, t0)
+        short = best.coverage.coverage < opts.min_plan_coverage
+        if cand.respur is not None and (short or _overlapping(ctx, best)):
+            ways = [_deferred_spurs(ctx, cand, best, t0)] if short else [best]
+            ways.append(_sparing_connectors(ctx, cand, t0))
+            best = min(ways, key=lambda p: _rank(ctx, p))
         if best.coverage.coverage < opts.min_plan_coverage or _unbalanced(best):
             inline = _inline_spurs(ctx, make, plain, plans, t0)
-            best = min(
-                (best, inline),
-                key=lambda p: (
-                    _unbalanced(p),
-                    p.coverage.coverage < opts.min_plan_coverage,
-                    p.predicted_mission_time_s,
-                ),
-            )
+            best = min((best, inline), key=lambda p: _rank(ctx, p))
         plans.append(best)
     times = {p.strategy: p.predicted_mission_time_s for p in plans}
     chosen = min(plans, key=lambda p: (p.predicted_mission_time_s, p.scan_complete_s))
