@@ -718,7 +718,10 @@ def _draft_end_time(draft: RouteDraft, spec: VehicleSpec, t0: float) -> float:
 
 
 def _prune(
-    pieces: list[list[LanePiece]], min_gap_m: float, budget_m2: float = math.inf
+    pieces: list[list[LanePiece]],
+    min_gap_m: float,
+    budget_m2: float = math.inf,
+    cells: Sequence | None = None,
 ) -> tuple[list[list[LanePiece]], float]:
     """Drop lanes whose band (what they are responsible for, sweep frame) the other lanes'
     footprints already cover but for slivers narrower than ``min_gap_m`` (metres) or corners
@@ -730,10 +733,20 @@ def _prune(
     a transit at 12 m/s). What the dropped lanes leave uncovered adds up to at
     most ``budget_m2`` (m²; a lane beyond it is kept: a wide vehicle's corner can be a few
     per cent of a small area). Thinnest bands first; each list keeps its order. Returns the
-    lanes kept and the ground (m²) the dropped ones leave out."""
+    lanes kept and the ground (m²) the dropped ones leave out. With the ``cells`` the pieces
+    index, each band is taken within its cell's heights: a first lane laid to meet swept
+    footprints above hangs below its cell (``mission.allocate``), and the ground there is not
+    its work."""
     flat = [(i, k, pc) for i, own in enumerate(pieces) for k, pc in enumerate(own)]
     if len(flat) < 2:
         return pieces, 0.0
+
+    def band_of(pc: LanePiece) -> tuple[float, float]:
+        lo, hi = pc.band
+        if cells is None:
+            return lo, hi
+        cell = cells[pc.cell]
+        return max(lo, cell.y_lo), min(hi, cell.y_hi)
 
     # every lane's footprint strip, as boxes made at once (sweep frame)
     geo = np.array([(pc.xa, pc.xb, pc.y, pc.width_m) for _, _, pc in flat])
@@ -746,18 +759,19 @@ def _prune(
     def stub(pc: LanePiece) -> bool:
         return abs(pc.xb - pc.xa) < 0.5 * pc.width_m
 
+    bands = [band_of(pc) for _, _, pc in flat]
     thin = sorted(
         (
             j
             for j, (_, _, pc) in enumerate(flat)
-            if pc.band[1] - pc.band[0] < pc.width_m or stub(pc)
+            if bands[j][1] - bands[j][0] < pc.width_m or stub(pc)
         ),
-        key=lambda j: flat[j][2].band[1] - flat[j][2].band[0],
+        key=lambda j: bands[j][1] - bands[j][0],
     )
     for j in thin:
         pc = flat[j][2]
         lo, hi = min(pc.xa, pc.xb), max(pc.xa, pc.xb)
-        band = box(lo, pc.band[0], hi, pc.band[1])
+        band = box(lo, bands[j][0], hi, bands[j][1])
         near = [m for m in tree.query(band) if m != j and alive[m]]
         if not near and not stub(pc):
             continue
@@ -895,7 +909,7 @@ def _sweep_work(
         cells, order, [v.spec], [0], [VehicleStart(start_sw, 0.0, v.airborne)],
         np.array([math.inf]), sidelap=sidelap, inset_m=opts.inset_m,
     )  # fmt: skip
-    kept_pieces, used = _prune(pieces, min_gap_m, drop_budget_m2)
+    kept_pieces, used = _prune(pieces, min_gap_m, drop_budget_m2, cells)
     lanes = _chain(kept_pieces[0], start_sw)
     if not lanes:
         return 0, used
@@ -1033,7 +1047,7 @@ def _route_shared(
     claims: list[list[BaseGeometry]] = [[c] for c in alloc.claims]
     if shared_pieces is not None:
         frame, cells = alloc.frame, alloc.cells
-        pieces, _ = _prune(shared_pieces, min_gap, alloc.drop_budget_m2)
+        pieces, _ = _prune(shared_pieces, min_gap, alloc.drop_budget_m2, cells)
         for i in range(len(vehicles)):
             if not pieces[i]:
                 continue
