@@ -125,6 +125,9 @@ class _Context:
     connector_share: float = 0.0
     """Connectors scan next to lane ends whose wedge reaches beyond this × the scan width
     (``build_route``'s ``connector_wedge_share``)."""
+    upward: bool = True
+    """The regions search also screens the cells swept from the lowest one up (where the
+    one nearest home is not the lowest)."""
 
 
 @dataclass
@@ -520,7 +523,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         # nearest home sweeps one way and comes back for the rest (a transit for someone):
         # also screen the cells swept from the lowest one up, keyed by angle + 2π.
         lowest = min(range(len(cells)), key=lambda c: (cells[c].y_lo, cells[c].centroid[0]))
-        if order[0] != lowest:
+        if ctx.upward and order[0] != lowest:
             key = angle + 2 * math.pi
             upward = _cell_order(cells, home_sw, first=lowest)
             cache[key] = (frame, cells, upward, home_sw, cell_siblings(cells))
@@ -597,7 +600,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     finish = [{i: _scan_end(routes[i])} if pieces[i] else {} for i in range(n)]
     notes = [f"regions: lanes at {math.degrees(frame.angle_rad) % 180:.0f}° from east"]
     if angle >= 2 * math.pi:
-        notes.append("regions: cells swept from the lowest one up, not from the one nearest home")
+        notes.append(f"regions: {_UPWARD_NOTE}, not from the one nearest home")
     kept = [list(p) for p in pieces]
 
     def respur(fraction: float, budget: tuple[CoverageReport, float] | None) -> list[Route]:
@@ -645,6 +648,8 @@ def _plan_regions(ctx: _Context) -> _Candidate:
 
     return _Candidate("regions", routes, strips, regions, None, notes, finish, respur)
 
+
+_UPWARD_NOTE = "cells swept from the lowest one up"
 
 _ORDER_ROUNDS = 2
 """Improving moves the vehicle-order search makes from each start at most."""
@@ -1186,6 +1191,27 @@ def _sparing_connectors(ctx: _Context, cand: _Candidate, t0: float) -> Plan:
     return replace(again, notes=(*again.notes, note))
 
 
+def _complete_plan(
+    ctx: _Context, make: Callable[[_Context], _Candidate], plans: list[Plan], t0: float
+) -> Plan:
+    """One strategy's plan (``make``), its coverage completed (wedge spurs after the lanes or
+    sparing connectors, else spurs inline) where it falls short or overlaps too much."""
+    opts = ctx.opts
+    ctx.spur_fraction = math.inf
+    cand = make(ctx)
+    best = _package(ctx, cand, {}, t0)
+    plain = best
+    short = best.coverage.coverage < opts.min_plan_coverage
+    if cand.respur is not None and (short or _overlapping(ctx, best)):
+        ways = [_deferred_spurs(ctx, cand, best, t0)] if short else [best]
+        ways.append(_sparing_connectors(ctx, cand, t0))
+        best = min(ways, key=lambda p: _rank(ctx, p))
+    if best.coverage.coverage < opts.min_plan_coverage or _unbalanced(best):
+        inline = _inline_spurs(ctx, make, plain, plans, t0)
+        best = min((best, inline), key=lambda p: _rank(ctx, p))
+    return best
+
+
 def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
     """Plan the coverage mission of ``area`` by ``fleet`` (pure: no I/O)."""
     t0 = time.perf_counter()
@@ -1203,17 +1229,14 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
             if quick.predicted_mission_time_s > _QUICK_MARGIN * plans[0].predicted_mission_time_s:
                 plans.append(replace(quick, notes=(*quick.notes, "estimated by a quick plan")))
                 continue
-        cand = make(ctx)
-        best = _package(ctx, cand, {}, t0)
-        plain = best
-        short = best.coverage.coverage < opts.min_plan_coverage
-        if cand.respur is not None and (short or _overlapping(ctx, best)):
-            ways = [_deferred_spurs(ctx, cand, best, t0)] if short else [best]
-            ways.append(_sparing_connectors(ctx, cand, t0))
-            best = min(ways, key=lambda p: _rank(ctx, p))
-        if best.coverage.coverage < opts.min_plan_coverage or _unbalanced(best):
-            inline = _inline_spurs(ctx, make, plain, plans, t0)
-            best = min((best, inline), key=lambda p: _rank(ctx, p))
+        best = _complete_plan(ctx, make, plans, t0)
+        if _unbalanced(best) and any(_UPWARD_NOTE in note for note in best.notes):
+            # Its wedges could not be shared out evenly over the cells swept from the lowest
+            # up: the search again with only the order from home, if that balances.
+            ctx.upward = False
+            other = _complete_plan(ctx, make, plans, t0)
+            ctx.upward = True
+            best = min((best, other), key=lambda p: _rank(ctx, p))
         plans.append(best)
     times = {p.strategy: p.predicted_mission_time_s for p in plans}
     chosen = min(plans, key=lambda p: (p.predicted_mission_time_s, p.scan_complete_s))

@@ -741,6 +741,24 @@ PLAN_REGRESSIONS: list[tuple[str, Scenario, PlanOptions, str]] = [
         PlanOptions(strategy="regions"),
         "coverage99",
     ),
+    # test_finishing_times_agree with the cells swept from the lowest one up (the campus
+    # merge, 80b7d42): the lanes balanced within 3 %, the wedge spurs after them could not be
+    # shared out evenly (scan ends 1321-1436 s, 8 % apart); the order from home balances.
+    (
+        "finish_upward_wedges_4_regions",
+        Scenario(
+            "POLYGON ((-269.6 421.5, -48.8 1291.9, 207.5 249.7, 1335.3 -128.3, 593.3 -231.8, "
+            "542 -1295, 47 -331.6, -887.5 -678.7, -437.3 37.6, -702.3 506.2, -269.6 421.5), "
+            "(146.8 -173.5, 130.2 -222.1, -69 -130.1, -100.1 26, 84.4 142.6, 201.5 110.8, "
+            "146.8 -173.5))",
+            None,
+            (124.0, 1537.2),
+            ((47.0, 6.0), (32.0, 13.0), (44.0, 6.0), (58.0, 14.0)),
+            0.07,
+        ),
+        _opts("regions"),
+        "finish",
+    ),
 ]
 
 
