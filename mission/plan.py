@@ -1234,8 +1234,10 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
             # Its wedges could not be shared out evenly over the cells swept from the lowest
             # up: the search again with only the order from home, if that balances.
             ctx.upward = False
-            other = _complete_plan(ctx, make, plans, t0)
-            ctx.upward = True
+            try:
+                other = _complete_plan(ctx, make, plans, t0)
+            finally:
+                ctx.upward = True
             best = min((best, other), key=lambda p: _rank(ctx, p))
         plans.append(best)
     times = {p.strategy: p.predicted_mission_time_s for p in plans}
