@@ -1173,6 +1173,7 @@ def _split_shared(
     dist = shapely.distance(shared, shapely.points(np.array(alloc.pos_en)))
     ready = np.array(alloc.t_free, float) + dist / np.array([s.max_speed_mps for s in specs])
     preferred = state.lane_angle_rad if state.lane_angle_rad is not None else alloc.angle
+    min_gap = opts.sliver_fraction * _widths(vehicles)
 
     def once(axis: float, rate: np.ndarray) -> tuple[_Work, np.ndarray]:
         frame = SweepFrame(axis)
@@ -1185,7 +1186,6 @@ def _split_shared(
         drafts = _copies(alloc.drafts)
         budget = alloc.drop_budget_m2
         claims: list[list[BaseGeometry]] = [[c] for c in alloc.claims]
-        min_gap = opts.sliver_fraction * _widths(vehicles)
         for i, v in enumerate(vehicles):
             pos = alloc.pos_en[i]
             if not drafts[i].points and not chunk[i].is_empty:
