@@ -16,7 +16,8 @@ Events: ``VehicleLost`` and ``LowBattery`` hand the vehicle's remaining work to 
 neighbours (a *local* re-plan: only those vehicles get new routes; a low-battery vehicle also
 gets its route home): each finishes its own work, then a share of the orphaned work, handed
 out lane by lane or cut into one band per helper (``ReplanOptions.split_rounds``), whichever
-finishes first. ``VehicleJoined`` takes work from the newcomer's nearest neighbours
+finishes first. What a helper took over and has not begun yet (``VehicleState.adopted_en``)
+is handed out again with a later orphan, so that two losses close together are shared as one. ``VehicleJoined`` takes work from the newcomer's nearest neighbours
 (local). ``NoFlyZoneAdded``, ``NoFlyZoneRemoved`` and ``AreaChanged`` change the area's
 topology (*global*): in fleets up to ``ReplanOptions.full_global_max`` every vehicle is
 re-planned (each finishing its own work with the rest shared, or the whole remainder
@@ -192,6 +193,12 @@ class VehicleState:
     (seconds) at which that route's time 0 was: a global event leaves a vehicle of a large
     fleet its mission only when this route (from now on) stays clear of what changed."""
     route_t0_s: float = 0.0
+    adopted_en: BaseGeometry = field(default_factory=Polygon)
+    """The part of ``assigned_en`` it took over from a lost or recalled vehicle in a local
+    re-plan (ENU), to be swept after its own work, from ``adopted_from_s`` (mission clock,
+    seconds) on. Until then a later loss may hand it out again with the new orphan, so that
+    two losses close together are shared as one."""
+    adopted_from_s: float = math.inf
 
 
 @dataclass(frozen=True, eq=False)
@@ -1282,6 +1289,27 @@ def _partition(
     return [_polygonal(_union([c, *e])) if e else c for c, e in zip(out, extra, strict=True)]
 
 
+def _reclaim_adopted(
+    group: Sequence[VehicleState], remaining: BaseGeometry, now_s: float
+) -> tuple[list[VehicleState], BaseGeometry]:
+    """The work the ``group`` took over in earlier local re-plans and has not begun yet
+    (``VehicleState.adopted_from_s`` after ``now_s``, mission clock seconds), taken back:
+    (the group with those parts left out of their assignments, the remaining part of what
+    was taken back, ENU). Shared again with a new orphan, the two are cut as one."""
+    out: list[VehicleState] = []
+    back: list[BaseGeometry] = []
+    for v in group:
+        if v.adopted_en.is_empty or now_s >= v.adopted_from_s:
+            out.append(v)
+            continue
+        left = _polygonal(_inter(v.adopted_en, remaining))
+        if not left.is_empty:
+            back.append(left)
+        own = _polygonal(_diff(v.assigned_en, v.adopted_en))
+        out.append(replace(v, assigned_en=own, adopted_en=Polygon(), adopted_from_s=math.inf))
+    return out, (_union(back) if back else Polygon())
+
+
 def _estimate_end(v: VehicleState, remaining: BaseGeometry, now_s: float) -> float:
     """Seconds from now until ``v`` finishes its current work."""
     if v.scan_end_at_s is not None:
@@ -1383,8 +1411,14 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             f"{gone.spec.id}: {orphan.area:.0f} m² left, shared by "
             f"{', '.join(v.spec.id for v in group) or 'nobody'}"
         )
-        extra = orphan
+        group, reclaimed = _reclaim_adopted(group, remaining, state.now_s)
+        if not reclaimed.is_empty:
+            notes.append(
+                f"with {reclaimed.area:.0f} m² taken over earlier and not yet started, shared again"
+            )
+        extra = _union([orphan, reclaimed]) if not reclaimed.is_empty else orphan
         pool_all = opts.local_mode == "pool"
+        adopting = not pool_all
     elif isinstance(event, VehicleJoined):
         pos = np.asarray(event.position_en, float)
         newcomer = VehicleState(spec=event.spec, position_en=pos, airborne=event.airborne)
@@ -1397,6 +1431,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         extra = _diff(remaining, held) if not held.is_empty else remaining
         group = [*group, newcomer]
         pool_all = True
+        adopting = False
         active = [*active, newcomer]
         state = replace(state, vehicles=tuple(active))
     else:
@@ -1417,6 +1452,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         group = list(active)
         extra = remaining
         pool_all = False
+        adopting = False
         if len(active) > opts.full_global_max:
             group, extra = _touched(before, state, remaining, opts)
     inside = FreeSpace(state.area.scan_en)
@@ -1425,6 +1461,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
     rebalance = opts.rebalance and scope == "local"
     own = [_polygonal(_inter(v.assigned_en, remaining)) for v in group]
     held = _union(own) if own else Polygon()
+    t_free = [0.0] * len(group)  # when each begins the work it takes over (s from now)
     if pool_all:
         # Re-partition: the group's remaining work and the extra work, shared from scratch.
         shared = _polygonal(_inter(_union([held, extra]), remaining))
@@ -1437,6 +1474,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
         # shared so that they finish together. Global events also try the re-partition.
         shared = _polygonal(_diff(_inter(extra, remaining), held))
         kept = _allocate(own, shared, group, state, opts, inside, outside, spare)
+        t_free = kept.t_free
         small = len(active) <= opts.full_global_max
         if (scope == "global" and small) or opts.local_mode == "best":
             pooled = _polygonal(_union([held, shared]))
@@ -1444,6 +1482,7 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
                 [Polygon()] * len(group), pooled, group, state, opts, inside, outside, spare
             )
             result, pooled_won, both = _faster(kept, fresh, state, opts, inside, outside)
+            adopting = adopting and not pooled_won
             how = "both routed" if both else "the other predicted slower by the allocator"
             if pooled_won:
                 notes.append(f"{scope}: the group's remaining work re-partitioned ({how})")
@@ -1471,13 +1510,18 @@ def replan(state: MissionState, event: Event, options: ReplanOptions | None = No
             routes[v.spec.id] = result.routes[k]
             end = result.scan_end_s[k]
             ends.append(end)
+            claim = result.claims[k]
+            # what it holds beyond its own work, and when it begins it (local hand-overs)
+            adopted = _polygonal(_diff(claim, own[k])) if adopting else Polygon()
             new_vehicles.append(
                 replace(
                     v,
-                    assigned_en=result.claims[k],
+                    assigned_en=claim,
                     scan_end_at_s=state.now_s + end,
                     route=result.routes[k],
                     route_t0_s=state.now_s,
+                    adopted_en=adopted,
+                    adopted_from_s=(state.now_s + t_free[k] if not adopted.is_empty else math.inf),
                 )
             )
         else:

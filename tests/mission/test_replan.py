@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -312,6 +313,34 @@ def test_lose_two_of_five_the_survivors_cover_the_rest(mission):
     survivors = [state.vehicle(k).spec for k in ("uav1", "uav2", "uav4")]
     ratio = second.predicted_finish_s / _ideal_s(second.remaining_en, survivors)
     assert 1.0 < ratio < 1.8  # bench/replan_bench.py reports it against the 1.2 target
+
+
+def test_a_second_loss_shares_the_first_ones_work_not_yet_begun_again(mission):
+    # Losses close together: the helpers have not begun the first lost vehicle's work
+    # (they finish their own first), so the second re-plan hands it out again with the
+    # second orphan, both cut as one, instead of sharing one helper's leftover on its own.
+    _p, now, _covered, state = mission
+    gains = []
+    for first_id, second_id in (("uav1", "uav2"), ("uav1", "uav4"), ("uav4", "uav5")):
+        first = replan(state, VehicleLost(first_id))
+        helpers = [v for v in first.state.vehicles if not v.adopted_en.is_empty]
+        assert helpers and all(v.adopted_from_s > now for v in helpers)
+        for v in helpers:  # what it took over lies within its new assignment
+            assert v.adopted_en.difference(v.assigned_en).area < 1.0
+        second = replan(first.state, VehicleLost(second_id))
+        assert any("not yet started" in n for n in second.notes)
+        claims = [v.assigned_en for v in second.state.vehicles]
+        assert unary_union(claims).symmetric_difference(second.remaining_en).area < 1.0
+        # begun already (or no longer known): each keeps what it took over
+        begun = replace(
+            first.state,
+            vehicles=tuple(replace(v, adopted_from_s=now) for v in first.state.vehicles),
+        )
+        kept = replan(begun, VehicleLost(second_id))
+        assert not any("not yet started" in n for n in kept.notes)
+        assert second.predicted_finish_s <= kept.predicted_finish_s + 1e-6
+        gains.append(second.predicted_finish_s / kept.predicted_finish_s)
+    assert min(gains) < 0.97
 
 
 def test_global_replans_route_only_the_variant_predicted_faster_without_loss(mission):
