@@ -23,7 +23,10 @@ events to that state:
   ``vs_plan`` = cost / plan_overhead (the re-plan's overhead over the plan's own on the same
   remaining work: 1.0 means the survivors lose no more to turns, transits and sidelap than
   the original plan did), and ``vs_no_loss`` is the time with the loss over the time
-  without it. The coverage reached
+  without it. ``target_cost`` is the time from the loss until the whole area has the
+  target coverage (95 %, rastered as below: the mission time of issue 2's definition) over
+  the same ideal, and ``plan_target_overhead`` the original plan's (its time to the target
+  from the loss moment, over remaining area / everyone's capability). The coverage reached
   is rastered by ``evaluate_coverage`` over the whole scan zone: what was flown before the
   loss plus the new routes (and the unchanged missions).
 
@@ -169,6 +172,8 @@ def loss_cost(p: Plan, k: int) -> list[dict[str, Any]]:
             if vid in routes and vid not in lost:
                 flown.append((_shift(routes[vid], now), w))
         cov = evaluate_coverage(p.area.scan_en, flown, target_coverage=TARGET_COVERAGE)
+        to_target = cov.time_to_target_s - now
+        plan_to_target = p.predicted_mission_time_s - now
         rows.append(
             {
                 "lost": "+".join(lost),
@@ -180,6 +185,9 @@ def loss_cost(p: Plan, k: int) -> list[dict[str, Any]]:
                     res.predicted_finish_s / ideal / (no_loss / (remaining / everyone)), 3
                 ),
                 "vs_no_loss": round(res.predicted_finish_s / no_loss, 3),
+                "to_target_s": round(to_target, 1),
+                "target_cost": round(to_target / ideal, 3),
+                "plan_target_overhead": round(plan_to_target / (remaining / everyone), 3),
                 "coverage": round(cov.coverage, 4),
             }
         )
@@ -225,11 +233,15 @@ def main(argv: list[str] | None = None) -> int:
             "vs_no_loss": _summary(rows, "vs_no_loss"),
             "plan_overhead": _summary(rows, "plan_overhead"),
             "vs_plan": _summary(rows, "vs_plan"),
+            "target_cost": _summary(rows, "target_cost"),
+            "plan_target_overhead": _summary(rows, "plan_target_overhead"),
             "coverage_min": min(r["coverage"] for r in rows),
         }
         if k == 2:
             worst_cost = _summary(rows, "cost")["worst"]
             checks.append(("lose 2 of 5: worst cost ≤ 1.2 × ideal", worst_cost, TARGET_COST, "<="))
+            worst_t = _summary(rows, "target_cost")["worst"]
+            checks.append(("lose 2 of 5: until 95 % ≤ 1.2 × ideal", worst_t, TARGET_COST, "<="))
             worst_cov = figures["lose_2_of_5"]["coverage_min"]
             checks.append(("lose 2 of 5: min coverage ≥ 95 %", worst_cov, TARGET_COVERAGE, ">="))
 

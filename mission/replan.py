@@ -17,9 +17,10 @@ neighbours (a *local* re-plan: only those vehicles get new routes; a low-battery
 gets its route home): each finishes its own work, then a share of the orphaned work, handed
 out lane by lane or cut into one band per helper (``ReplanOptions.split_rounds``), whichever
 finishes first. What a helper took over and has not begun yet (``VehicleState.adopted_en``)
-is handed out again with a later orphan, so that two losses close together are shared as one. ``VehicleJoined`` takes work from the newcomer's nearest neighbours
-(local). ``NoFlyZoneAdded``, ``NoFlyZoneRemoved`` and ``AreaChanged`` change the area's
-topology (*global*): in fleets up to ``ReplanOptions.full_global_max`` every vehicle is
+is handed out again with a later orphan, so that two losses close together are shared as one.
+``VehicleJoined`` takes work from the newcomer's nearest neighbours (local).
+``NoFlyZoneAdded``, ``NoFlyZoneRemoved`` and ``AreaChanged`` change the area's topology
+(*global*): in fleets up to ``ReplanOptions.full_global_max`` every vehicle is
 re-planned (each finishing its own work with the rest shared, or the whole remainder
 re-partitioned, whichever finishes first: both are allocated, and only the one the lane
 allocator predicts faster is routed unless the two are within ``decide_margin``); larger
@@ -119,6 +120,13 @@ class ReplanOptions:
     """Fraction of scan width shared by neighbouring lanes; None = the fleet's."""
     inset_m: float = 0.5
     """Lanes end this far inside the work's boundary (metres)."""
+    wedge_spur_fraction: float = 2.0
+    """Wedges reaching further than this × the scan width beyond a lane end (where the lane
+    meets a slanted edge) get a spur along the boundary, as in ``mission.sweep.build_route``;
+    shallower ones are left. The plan sweeps them from one scan width on, after its lanes; a
+    re-plan flying them between its lanes finished later and reached its coverage target
+    later (on the bench's pentagon: the worst pair of losses of five 1.45 → 1.42 × the
+    ideal, whole-area coverage 99.3 → 98.9 %). ``math.inf``: no spurs."""
     sliver_fraction: float = SLIVER_FRACTION
     """Drop remaining parts narrower than this × the narrowest active scan width."""
     sliver_budget: float = 0.5
@@ -923,6 +931,7 @@ def _sweep_work(
     build_route(
         lanes, cells, frame, pos, None, inside, outside,
         inset_m=opts.inset_m, draft=draft, piece_offset=piece_offset,
+        wedge_spur_fraction=opts.wedge_spur_fraction,
     )  # fmt: skip
     return len(lanes), used
 
@@ -1065,6 +1074,7 @@ def _route_shared(
             build_route(
                 extra, cells, frame, start, None, inside, outside,
                 inset_m=opts.inset_m, draft=drafts[i], piece_offset=alloc.counts[i],
+                wedge_spur_fraction=opts.wedge_spur_fraction,
             )  # fmt: skip
             claims[i].extend(pieces_footprint(extra, cells, frame, opts.inset_m))
     routes, ends = _routes_home(drafts, vehicles, alloc.climbs, home, outside)

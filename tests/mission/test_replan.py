@@ -343,6 +343,31 @@ def test_a_second_loss_shares_the_first_ones_work_not_yet_begun_again(mission):
     assert min(gains) < 0.97
 
 
+def test_replans_leave_shallow_lane_end_wedges_and_still_reach_the_target(mission):
+    # Spurs into wedges under two scan widths deep, flown between the lanes, cost more time
+    # than the coverage they add is worth once the target is in reach.
+    p, now, _covered, state = mission
+    lean = replan(state, VehicleLost("uav1"))
+    spurred = replan(state, VehicleLost("uav1"), ReplanOptions(wedge_spur_fraction=1.0))
+    assert lean.predicted_finish_s < spurred.predicted_finish_s
+
+    def connectors_m(result):
+        total = 0.0
+        for r in result.routes.values():
+            legs = np.linalg.norm(np.diff(r.points_en, axis=0), axis=1)
+            total += float(legs[np.array([k == "connector" for k in r.kinds])].sum())
+        return total
+
+    # the same lanes (handed out in turn), with and without the spurs
+    lanes = ReplanOptions(split_rounds=0)
+    lean_lanes = replan(state, VehicleLost("uav1"), lanes)
+    spurred_lanes = replan(state, VehicleLost("uav1"), replace(lanes, wedge_spur_fraction=1.0))
+    assert connectors_m(lean_lanes) < connectors_m(spurred_lanes) - 100.0
+    flown = _flown_and_new(p, now, lean.routes)
+    cov = evaluate_coverage(p.area.scan_en, flown, target_coverage=0.95)
+    assert cov.coverage >= 0.97
+
+
 def test_global_replans_route_only_the_variant_predicted_faster_without_loss(mission):
     # Both variants (finish own work / re-partition) are allocated; only the one the
     # allocator predicts faster by more than decide_margin is routed. On these events that
