@@ -1303,13 +1303,15 @@ def _reclaim_adopted(
     group: Sequence[VehicleState], remaining: BaseGeometry, now_s: float
 ) -> tuple[list[VehicleState], BaseGeometry]:
     """The work the ``group`` took over in earlier local re-plans and has not begun yet
-    (``VehicleState.adopted_from_s`` after ``now_s``, mission clock seconds), taken back:
-    (the group with those parts left out of their assignments, the remaining part of what
-    was taken back, ENU). Shared again with a new orphan, the two are cut as one."""
+    (``VehicleState.adopted_from_s`` after ``now_s``, mission clock seconds, and the vehicle
+    not inside it: one ahead of its prediction may have begun), taken back: (the group with
+    those parts left out of their assignments, the remaining part of what was taken back,
+    ENU). Shared again with a new orphan, the two are cut as one."""
     out: list[VehicleState] = []
     back: list[BaseGeometry] = []
     for v in group:
-        if v.adopted_en.is_empty or now_s >= v.adopted_from_s:
+        begun = now_s >= v.adopted_from_s
+        if v.adopted_en.is_empty or begun or v.adopted_en.contains(Point(v.position_en)):
             out.append(v)
             continue
         left = _polygonal(_inter(v.adopted_en, remaining))

@@ -338,6 +338,20 @@ def test_a_second_loss_shares_the_first_ones_work_not_yet_begun_again(mission):
         )
         kept = replan(begun, VehicleLost(second_id))
         assert not any("not yet started" in n for n in kept.notes)
+        # one already inside what it took over (ahead of the prediction) keeps it too
+        early = next(v for v in helpers if v.spec.id != second_id)
+        inside = early.adopted_en.representative_point()
+        ahead = replace(
+            first.state,
+            vehicles=tuple(
+                replace(v, position_en=np.array(inside.coords[0]))
+                if v.spec.id == early.spec.id
+                else v
+                for v in first.state.vehicles
+            ),
+        )
+        after = replan(ahead, VehicleLost(second_id)).state.vehicle(early.spec.id)
+        assert early.adopted_en.difference(after.assigned_en).area < 1.0
         assert second.predicted_finish_s <= kept.predicted_finish_s + 1e-6
         gains.append(second.predicted_finish_s / kept.predicted_finish_s)
     assert min(gains) < 0.97
