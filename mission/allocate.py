@@ -138,10 +138,16 @@ class FillStyle:
     footprint starts where the previous lane's ends and overshoots the cell's top).
     ``reversible``: budget each vehicle as if its route may be flown from its far end when
     that is nearer to where it starts (else as laid, first piece first).
+    ``meet_split_tops``: where a cell's top lane is split between vehicles (a partial lane
+    and its rest), the cells above it start at the lowest top of the pieces' footprints less
+    the sidelap, as above a whole top lane (else at their bottom: a band along the join swept
+    twice). The planner's lane search leaves it off, and searches again with it where a plan
+    sweeps too much twice (``mission.plan``).
     """
 
     centre_last: bool = True
     reversible: bool = True
+    meet_split_tops: bool = False
 
 
 @dataclass
@@ -208,6 +214,12 @@ class _Cursor:
     """Per swept cell, the upper edge of the footprint of its highest lane so far."""
     bottom_cover: dict[int, float] = field(default_factory=dict)
     """Per swept cell, the lower edge of the footprint of its lowest lane."""
+    meet_split_tops: bool = False
+    """``FillStyle.meet_split_tops``."""
+    pending_top: dict[int, float] = field(default_factory=dict)
+    """Per cell with a band shared by several vehicles (a partial lane and its rest, still
+    pending): the lowest upper footprint edge of the pieces laid in it so far. The band is
+    covered all along up to there once its rest is laid (``_settle_pending``)."""
     stop: float = math.inf
     """The current cell's sweep ends at this height (below its top where swept cells above
     it reach down into it: ``_entry_base``)."""
@@ -446,7 +458,7 @@ def fill(
     offsets = np.zeros(n) if offsets_s is None else offsets_s
     pieces: list[list[LanePiece]] = [[] for _ in range(n)]
     t_end = np.array([s.t0_s for s in starts], dtype=float)
-    cur = _Cursor(cells, list(cell_order))
+    cur = _Cursor(cells, list(cell_order), meet_split_tops=style.meet_split_tops)
     for pos_in_order, i in enumerate(vehicle_order):
         veh = vehicles[i]
         kin = Kinematics.of(veh)
@@ -484,6 +496,7 @@ def fill(
                 x1 = min(slot.x1, right - inset_m)
                 if x1 - x0 < 1e-3:
                     cur.pending.pop(0)
+                    _settle_pending(cur)
                     continue
                 from_pending = True
             else:
@@ -527,6 +540,8 @@ def fill(
                 speed_in = u_c
                 if from_pending:
                     cur.pending.pop(0)
+                    _note_pending_top(cur, slot.cell, y + w / 2)
+                    _settle_pending(cur)
                 else:
                     cur.base = lo + step if hi - lo >= w - 1e-9 else cell.y_hi
                     _note_cover(cur, slot.cell, y - w / 2, y + w / 2)
@@ -542,10 +557,11 @@ def fill(
                     band = _handoff_band(w, nxt_w, sidelap, ell, length - ell)
                     band_hi = min(lo + band, cell.y_hi)
                 pieces[i].append(LanePiece(slot.cell, y, xa, xc, w, (lo, band_hi)))
+                # The rest goes to the next vehicle, at its own width: only the band's lower
+                # edge is sure to be covered all along until the rest is laid.
                 if not from_pending:
-                    # The rest goes to the next vehicle, at its own width: only the band's
-                    # lower edge is sure to be covered all along.
                     _note_cover(cur, slot.cell, lo, None)
+                _note_pending_top(cur, slot.cell, y + w / 2)
                 t += dt_link + kin.trap(ell, u_c, 0.0)
                 ended_at_rest = True
                 rest = _Slot(slot.cell, lo, band_hi, min(xc, xb), max(xc, xb), start_x=xc)
@@ -572,6 +588,23 @@ def _note_cover(cur: _Cursor, ci: int, bottom: float, top: float | None) -> None
     if top is not None:
         cur.top_cover[ci] = max(cur.top_cover.get(ci, -math.inf), top)
     cur.bottom_cover[ci] = min(cur.bottom_cover.get(ci, math.inf), bottom)
+
+
+def _note_pending_top(cur: _Cursor, ci: int, top: float) -> None:
+    """A piece of a shared band of cell ``ci`` whose footprint reaches up to ``top`` (m)."""
+    cur.pending_top[ci] = min(cur.pending_top.get(ci, math.inf), top)
+
+
+def _settle_pending(cur: _Cursor) -> None:
+    """Once no shared band is pending, its cells are covered all along up to the lowest top
+    of its pieces' footprints (at least; sweep-frame height, m). With ``meet_split_tops`` that
+    is noted, so the cells above them start there less the sidelap, not at their bottom."""
+    if cur.pending:
+        return
+    if cur.meet_split_tops:
+        for ci, top in cur.pending_top.items():
+            cur.top_cover[ci] = max(cur.top_cover.get(ci, -math.inf), top)
+    cur.pending_top.clear()
 
 
 def _remaining_area(cur: _Cursor) -> float:

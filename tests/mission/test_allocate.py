@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 from shapely import wkt
 
-from mission.allocate import FillStyle, VehicleStart, _handoff_band, balanced_fill, cell_siblings
+from mission.allocate import (
+    FillStyle,
+    VehicleStart,
+    _handoff_band,
+    balanced_fill,
+    cell_siblings,
+    fill,
+)
 from mission.cells import decompose
 from mission.recipes import parse_fleet
 
@@ -108,3 +115,52 @@ def test_a_cell_reached_from_above_meets_the_lanes_swept_there() -> None:
         assert highest(side) == pytest.approx(lowest(3) + 0.05 * 30.0)
         assert lowest(side) < cells[side].y_lo
     assert highest(0) == pytest.approx(max(lowest(1), lowest(2)) + 0.05 * 30.0)
+
+
+# ------------------------------------------------------- a cell's top lane split in two
+
+_TWO_VEHICLES = _ONE_VEHICLE + '  - {id: uav2, recipe: r, connection: "udpin://0.0.0.0:14542"}\n'
+# A 400 m wide, 130 m tall cell (sweep frame: lanes along x) under a 200 m wide one up to 400 m.
+_STEP = "POLYGON ((0 0, 400 0, 400 130, 200 130, 200 400, 0 400, 0 0))"
+
+
+def _fill_the_step(first_budget_s: float, meet_split_tops: bool) -> tuple[list, float]:
+    """The fill of ``_STEP`` by two 30 m vehicles; the first one's budget given (s)."""
+    cells = decompose(wkt.loads(_STEP))
+    assert [(c.y_lo, c.y_hi) for c in cells] == [(0, 130), (130, 400)]
+    vehicles = list(parse_fleet(_TWO_VEHICLES, "t").vehicles)
+    starts = [VehicleStart(np.array([-50.0, -50.0]), 0.0)] * 2
+    pieces, _, left = fill(
+        cells, [0, 1], vehicles, [0, 1], starts, np.array([first_budget_s, 1e6]),
+        sidelap=0.05, inset_m=0.5,
+        style=FillStyle(centre_last=True, meet_split_tops=meet_split_tops),
+    )  # fmt: skip
+    assert left == pytest.approx(0.0, abs=1e-6)
+    top_lanes = [p for ps in pieces for p in ps if p.cell == 0 and p.band[1] == 130.0]
+    assert sum(p.length for p in top_lanes) == pytest.approx(399.0)
+    assert len(top_lanes) == (2 if first_budget_s == 200.0 else 1)
+    reach = max(p.y + p.width_m / 2 for p in top_lanes)
+    first_above = min((p for ps in pieces for p in ps if p.cell == 1), key=lambda p: p.y)
+    return first_above.band, reach
+
+
+@pytest.mark.parametrize("first_budget_s", [150.0, 200.0])
+def test_a_top_lane_split_between_vehicles_is_met_by_the_cell_above(
+    first_budget_s: float,
+) -> None:
+    """The lower cell's top lane (30 m footprint on the last 16 m: it reaches 7 m into the
+    cell above) is flown by the second vehicle alone (150 s budget for the first) or split
+    between the two (200 s): with ``meet_split_tops`` either way the cell above starts at that
+    footprint's top less the sidelap."""
+    band, reach = _fill_the_step(first_budget_s, meet_split_tops=True)
+    assert reach > 135.0
+    assert band[0] == pytest.approx(reach - 0.05 * 30.0)
+
+
+def test_without_meet_split_tops_a_split_top_lane_leaves_the_cell_above_at_its_bottom() -> None:
+    """The lane search's fills (the style's default): the rest of a split top lane is not
+    noted as covered, and the cell above starts at its bottom, sweeping a 5.5 m band along
+    the join twice (0.5 % of the campus with its no-fly zone for 50 drones)."""
+    band, reach = _fill_the_step(200.0, meet_split_tops=False)
+    assert band[0] == pytest.approx(130.0)
+    assert _fill_the_step(150.0, meet_split_tops=False)[0][0] == pytest.approx(reach - 1.5)
