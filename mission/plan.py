@@ -1137,8 +1137,15 @@ def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> P
     fraction = WEDGE_SPUR_FRACTION / 3
     short = ctx.opts.min_plan_coverage
 
-    def key(p: Plan) -> tuple[bool, bool, float]:
-        return (p.coverage.coverage < short, _unbalanced(p), p.predicted_mission_time_s)
+    def key(p: Plan) -> tuple[bool, bool, bool, float]:
+        # Overlap as ``_rank`` weighs it: a larger share of spurs may finish sooner (the
+        # lanes re-balance around it) but sweep the lanes' area again beyond the limit.
+        return (
+            p.coverage.coverage < short,
+            _unbalanced(p),
+            _overlapping(ctx, p),
+            p.predicted_mission_time_s,
+        )
 
     kept = None
     for share in _SPUR_SHARES:
