@@ -128,6 +128,9 @@ class _Context:
     upward: bool = True
     """The regions search also screens the cells swept from the lowest one up (where the
     one nearest home is not the lowest)."""
+    meet_split_tops: bool = False
+    """The regions strategy's fills meet top lanes split between vehicles
+    (``FillStyle.meet_split_tops``); tried where a plan sweeps too much twice."""
 
 
 @dataclass
@@ -607,6 +610,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         """Routes with the wedges swept after the lanes; the lanes re-balanced (exact times
         with the wedge work fed back into the fill) until the vehicles finish together."""
         vorder, style, offsets, approx = fill_state
+        style = replace(style, meet_split_tops=ctx.meet_split_tops)
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
         offsets = offsets.copy()
         work = [list(p) for p in kept]
@@ -705,7 +709,8 @@ def _plain_fill(
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(len(ctx.vehicles))]
         fills[key] = balanced_fill(
             cells, order, ctx.vehicles, list(vorder), starts,
-            sidelap=ctx.sidelap, inset_m=ctx.opts.inset_m, style=style, siblings=siblings,
+            sidelap=ctx.sidelap, inset_m=ctx.opts.inset_m, siblings=siblings,
+            style=replace(style, meet_split_tops=ctx.meet_split_tops),
         )  # fmt: skip
     pieces, approx, t = fills[key]
     return [list(p) for p in pieces], approx.copy(), t
@@ -735,8 +740,8 @@ def _refine(
         elif opts.split == "time":
             pieces, approx, _ = balanced_fill(
                 cells, order, ctx.vehicles, vorder_l, starts,
-                sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, style=style,
-                siblings=siblings,
+                sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, siblings=siblings,
+                style=replace(style, meet_split_tops=ctx.meet_split_tops),
             )  # fmt: skip
         else:
             pieces = split_fixed(
@@ -1199,10 +1204,15 @@ def _sparing_connectors(ctx: _Context, cand: _Candidate, t0: float) -> Plan:
 
 
 def _complete_plan(
-    ctx: _Context, make: Callable[[_Context], _Candidate], plans: list[Plan], t0: float
+    ctx: _Context,
+    make: Callable[[_Context], _Candidate],
+    plans: list[Plan],
+    t0: float,
+    inline_for_balance: bool = True,
 ) -> Plan:
     """One strategy's plan (``make``), its coverage completed (wedge spurs after the lanes or
-    sparing connectors, else spurs inline) where it falls short or overlaps too much."""
+    sparing connectors, else spurs inline) where it falls short or overlaps too much. Spurs
+    inline are also tried for a plan left unbalanced, unless ``inline_for_balance`` is off."""
     opts = ctx.opts
     ctx.spur_fraction = math.inf
     cand = make(ctx)
@@ -1213,7 +1223,8 @@ def _complete_plan(
         ways = [_deferred_spurs(ctx, cand, best, t0)] if short else [best]
         ways.append(_sparing_connectors(ctx, cand, t0))
         best = min(ways, key=lambda p: _rank(ctx, p))
-    if best.coverage.coverage < opts.min_plan_coverage or _unbalanced(best):
+    unbalanced = inline_for_balance and _unbalanced(best)
+    if best.coverage.coverage < opts.min_plan_coverage or unbalanced:
         inline = _inline_spurs(ctx, make, plain, plans, t0)
         best = min((best, inline), key=lambda p: _rank(ctx, p))
     return best
@@ -1246,6 +1257,19 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
             finally:
                 ctx.upward = True
             best = min((best, other), key=lambda p: _rank(ctx, p))
+        if name == "regions" and _overlapping(ctx, best):
+            # Many vehicles split many cells' top lanes, each leaving a band along the join
+            # above swept twice: the search again with the cells above meeting them. (Not
+            # with spurs inline for balance: they sweep the most twice, 3.7-6.7 % beyond the
+            # sidelap on the campus for 50 drones, and cost another search.)
+            ctx.meet_split_tops = True
+            try:
+                other = _complete_plan(ctx, make, plans, t0, inline_for_balance=False)
+            finally:
+                ctx.meet_split_tops = False
+            if _rank(ctx, other) < _rank(ctx, best):
+                note = "regions: cells above a split top lane start where its footprints end"
+                best = replace(other, notes=(*other.notes, note))
         plans.append(best)
     times = {p.strategy: p.predicted_mission_time_s for p in plans}
     chosen = min(plans, key=lambda p: (p.predicted_mission_time_s, p.scan_complete_s))
