@@ -1230,6 +1230,13 @@ def _complete_plan(
     return best
 
 
+_SPLIT_TOPS_MIN_VEHICLES = 10
+"""The regions search is made again with ``FillStyle.meet_split_tops`` for a plan sweeping
+too much twice only in fleets larger than this: a few vehicles split a few top lanes (the
+5-drone examples never kept it), and the second search doubled the planning of small random
+areas in the property tests."""
+
+
 def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
     """Plan the coverage mission of ``area`` by ``fleet`` (pure: no I/O)."""
     t0 = time.perf_counter()
@@ -1257,7 +1264,8 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
             finally:
                 ctx.upward = True
             best = min((best, other), key=lambda p: _rank(ctx, p))
-        if name == "regions" and _overlapping(ctx, best):
+        many = len(ctx.vehicles) > _SPLIT_TOPS_MIN_VEHICLES
+        if name == "regions" and many and _overlapping(ctx, best):
             # Many vehicles split many cells' top lanes, each leaving a band along the join
             # above swept twice: the search again with the cells above meeting them. (Not
             # with spurs inline for balance: they sweep the most twice, 3.7-6.7 % beyond the
