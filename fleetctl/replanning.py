@@ -164,6 +164,7 @@ class InFlightReplanner:
         self._homing: set[str] = set()  # vehicles being given a way home
         self._stopping = False
         self._back_watches: dict[str, asyncio.Task] = {}  # lost vehicles: until heard again
+        self._homing_back: set[str] = set()  # heard again and sent home: watched until landed
         # the runner's watch for a vehicle that rejoined (False: the flights are over)
         self.watch_rejoined: Callable[[str], bool] | None = None
 
@@ -255,8 +256,21 @@ class InFlightReplanner:
                 if self.on_replanned is not None and record is not None:
                     self.on_replanned(record)
         finally:
+            # the others' missions are over: one sent home after it was heard again is still
+            # watched until it lands (bounded), so that the report and the simulators end
+            # with it on the ground; the rest of the watches end now
+            homing = [
+                w
+                for vid, w in self._back_watches.items()
+                if vid in self._homing_back and not w.done()
+            ]
             for watch in self._back_watches.values():
-                watch.cancel()
+                if watch not in homing:
+                    watch.cancel()
+            if homing:
+                await asyncio.wait(homing, timeout=_HOME_BACK_WAIT_VEHICLE_S / self.speedup)
+                for watch in homing:
+                    watch.cancel()
             while not self.queue.empty():
                 job = self.queue.get_nowait()
                 if job.done is not None and not job.done.done():
@@ -692,7 +706,17 @@ class InFlightReplanner:
         record.event(
             f"heard again {away:.1f} wall s after it was lost, its work with the others: sent home"
         )
+        self._homing_back.add(vehicle_id)
         await self._home_when_back(vehicle_id)
+        await self._until_landed(vehicle_id)
+
+    async def _until_landed(self, vehicle_id: str) -> None:
+        """Watch a vehicle sent home until it is on the ground and disarmed (an event); the
+        end of the missions waits for it (``_HOME_BACK_WAIT_VEHICLE_S``)."""
+        vehicle = self.vehicles[vehicle_id]
+        while vehicle.state.armed or vehicle.state.in_air:
+            await asyncio.sleep(_BACK_POLL_S)
+        self.records[vehicle_id].event("landed and disarmed after it was sent home")
 
     async def _home_when_back(self, vehicle_id: str) -> None:
         """RTL to ``vehicle_id`` (heard again) until its autopilot shows RTL or LAND."""
@@ -786,6 +810,7 @@ class InFlightReplanner:
 _BACK_POLL_S = 0.1  # wall s between looks at a lost vehicle's link
 _BACK_HEARD_S = 0.5  # wall s between the first and a later HEARTBEAT: it is back
 _BACK_RETRY_S = 1.0  # wall s between RTL attempts to a vehicle back from being lost
+_HOME_BACK_WAIT_VEHICLE_S = 300.0  # vehicle s the end waits for one sent home to land
 REJOIN_MIN_BATTERY_PCT = 40.0  # a lost vehicle heard again rejoins with at least this left
 _STILL_MPS = 1.0  # horizontal m/s under which a holding vehicle counts as stopped
 _SETTLE_VEHICLE_S = 8.0  # vehicle s a vehicle may take to stop after the hold mode
