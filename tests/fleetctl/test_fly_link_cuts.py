@@ -52,6 +52,8 @@ def test_link_cuts_short_flies_on_long_is_lost_then_sent_home_or_rejoins(tmp_pat
     assert long_["lost"] and not long_["completed"], long_["events"]
     assert long_["reappeared_at_s"] is not None, long_["events"]
     assert any("after it was lost" in e and e.endswith("sent home") for e in long_["events"])
+    # the end waits for it to land (the simulators would stop with it in the air)
+    assert "landed and disarmed after it was sent home" in long_["events"], long_["events"]
     causes = [r["cause"] for r in report["replans"]]
     assert causes == ["uav5 lost", "uav3 lost", "uav3 back"], report["replans"]
     back = by_id["uav3"]
