@@ -141,8 +141,8 @@ class FillStyle:
     ``meet_split_tops``: where a cell's top lane is split between vehicles (a partial lane
     and its rest), the cells above it start at the lowest top of the pieces' footprints less
     the sidelap, as above a whole top lane (else at their bottom: a band along the join swept
-    twice). The planner's lane search leaves it off, and searches again with it where a plan
-    sweeps too much twice (``mission.plan``).
+    twice). The planner's lane search leaves it off, and searches again with it where a plan of
+    more than 10 vehicles sweeps too much twice (``mission.plan``).
     """
 
     centre_last: bool = True

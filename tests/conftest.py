@@ -38,15 +38,15 @@ def pytest_sessionstart(session) -> None:  # type: ignore[no-untyped-def]
 # fleets at 20x, the fuzzer's 200 000 datagrams, the GA) and the lighter flights (one to three
 # vehicles, or slow radios: mostly waiting). Most other tests wait on simulated time too (with
 # two workers a whole suite kept the two cores about half busy), so a third worker runs the
-# rest beside the chains, and the chain workers share it once their chains are done.
+# rest beside the chains, and the chain workers share it once their chains are done. The heavy
+# chain set the suite's wall time (about 490 s of flights), so the two- and three-vehicle
+# flights (chemistry, scripted faults) are in the lighter one.
 CHAINS = {
     "heavy": frozenset(
         {
             "test_fly_bus.py",
             "test_fly_cli.py",
             "test_fly_operator.py",
-            "test_fly_chemistry.py",
-            "test_sim_faults.py",
             "test_optimize_cli.py",
         }
     ),
@@ -56,6 +56,8 @@ CHAINS = {
             "test_fly_link_cuts.py",
             "test_fly_resume.py",
             "test_fly_fuzzed.py",
+            "test_fly_chemistry.py",  # two vehicles
+            "test_sim_faults.py",  # three vehicles over the small area
         }
     ),
 }
