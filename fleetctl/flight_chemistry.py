@@ -430,7 +430,11 @@ class ChemistryPilot:
         # stream of setpoints and on the commands that end it, where in its mission it flies on
         # by itself (a degraded link left vehicles holding, their mission abandoned)
         link_ok = np.array([self._link_ok(i) for i in range(n)], dtype=bool)
-        correctable = valid & ~held & ((in_mission & on_waypoint & link_ok) | managed)
+        # nor while a command of another concern decides what it does (its start, a hold, a
+        # return): the guided mode would overtake it (seen: MISSION_START, its ACK lost under
+        # 10 % loss, overtaken by a correction, and the whole fleet sent home)
+        free = np.array([not v.commands.deciding for v in self.vehicles], dtype=bool)
+        correctable = valid & ~held & ((in_mission & on_waypoint & link_ok & free) | managed)
         return {
             "pos": pos,
             "vel": vel,

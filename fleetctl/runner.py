@@ -36,7 +36,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from pyproj import Geod
 
 from fleetctl.autopilots.base import HOLD, LAND, RTL
-from fleetctl.client.command import CommandDenied, CommandError
+from fleetctl.client.command import (
+    CommandDenied,
+    CommandError,
+    CommandSuperseded,
+    CommandTimeout,
+)
 from fleetctl.client.mission import (
     FENCE,
     MissionTransferError,
@@ -358,6 +363,18 @@ async def _arm(vehicle: Vehicle, record: VehicleFlight, hold_first: bool = True)
     return None
 
 
+async def _start(vehicle: Vehicle, record: VehicleFlight) -> None:
+    """Start the vehicle's mission. A start whose every ACK was lost (CommandTimeout), or that
+    a newer command overtook while its ACK was awaited (CommandSuperseded: the chemistry
+    steering the vehicle that already took off), is no error here: the caller waits for the
+    takeoff, which the telemetry shows or not (seen under 10 % loss: an ArduCopter flying its
+    mission, the whole fleet sent home because MISSION_START's ACK never came)."""
+    try:
+        await vehicle.start_mission()
+    except (CommandSuperseded, CommandTimeout) as exc:
+        record.event(f"{exc}; its telemetry shows whether it started")
+
+
 async def _fly_armed(
     vp: VehiclePlan,
     vehicle: Vehicle,
@@ -376,14 +393,14 @@ async def _fly_armed(
             # time to disarm in (a slow, lossy link took longer than that to start it)
             started = vehicle.autopilot.takes_off_when_armed_in_mission
             if started:
-                await vehicle.start_mission()
+                await _start(vehicle, record)
             reason = await _arm(vehicle, record, hold_first=not started)
             if reason is not None:
                 raise FlightError(f"{record.vehicle_id}: refused to arm again: {reason}")
         else:
             started = False
         if not started:
-            await vehicle.start_mission()
+            await _start(vehicle, record)
         await vehicle.wait_until(lambda s: s.in_air or not s.armed, 30.0, "the takeoff")
         if state.in_air:
             break

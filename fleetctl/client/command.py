@@ -120,6 +120,12 @@ class CommandClient:
         self._newest: asyncio.Event | None = None  # set: the NEWEST_WINS command in flight lost
         link.subscribe("STATUSTEXT", self._on_text)
 
+    @property
+    def deciding(self) -> bool:
+        """A ``NEWEST_WINS`` command (a mode change, take-off, start, return, ...) awaits its
+        ACK: another concern should not start steering the vehicle meanwhile."""
+        return self._newest is not None
+
     def _on_text(self, msg: Any) -> None:
         self._texts.append((time.monotonic(), msg.severity, msg.text))
 

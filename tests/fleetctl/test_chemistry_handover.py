@@ -111,3 +111,36 @@ async def test_a_straying_correction_that_ends_out_of_reach_is_not_started_again
     assert any("no more straying corrections" in e for e in records[vids[2]].events)
     pilot.take_over(vids[2], p.vehicles[2])
     assert pilot._stray_spent == set()
+
+
+def test_no_correction_starts_while_another_command_decides(flown):  # noqa: F811
+    """A vehicle flying its mission on a waypoint over a good link may be corrected, but not
+    while a mode command of another concern awaits its ACK (its MISSION_START, a hold): the
+    guided mode would overtake that command (seen under 10 % loss: MISSION_START overtaken,
+    the whole fleet sent home)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from fleetctl.autopilots.base import MISSION
+
+    p, flights = flown
+    vids = [vp.vehicle.id for vp in p.vehicles]
+    records = {f.vehicle_id: f for f in flights}
+    lon, lat = p.area.frame.to_lonlat(*p.vehicles[0].route.points_en[1])
+    vehicles = {}
+    for vid in vids:
+        records[vid].seq_points = {3: 1}
+        state = VehicleState(
+            mode="AUTO", mode_role=MISSION, armed=True, lat_deg=float(lat), lon_deg=float(lon),
+            rel_alt_m=40.0, vel_ned_mps=(0.0, 0.0, 0.0), mission_seq=3,
+            landed_state=mav.MAV_LANDED_STATE_IN_AIR,
+        )  # fmt: skip
+        vehicles[vid] = SimpleNamespace(
+            link=SimpleNamespace(rtt_s=0.05, loss_fraction=lambda: 0.0), state=state,
+            commands=SimpleNamespace(deciding=False),
+        )  # fmt: skip
+    config = ChemistryConfig()
+    pilot = ChemistryPilot(p, vehicles, records, config, ChemistryLog(config))
+    assert pilot._snapshot()["correctable"].all()
+    vehicles[vids[1]].commands.deciding = True
+    correctable = pilot._snapshot()["correctable"]
+    assert not correctable[1] and correctable[0] and correctable[2:].all()

@@ -22,20 +22,22 @@ from mission.area import build_area, parse_geojson_polygons
 from mission.geofence import plan_geofence
 from mission.plan import plan
 from mission.recipes import parse_fleet
+from tests.fakevehicle.conftest import free_udp_ports
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 SPEEDUP = 20
 
 
-def _small_area(lat: float, lon: float) -> str:
-    """A 300 m × 220 m rectangle starting 150 m north-east of home (GeoJSON, lon/lat)."""
+def _small_area(lat: float, lon: float, width_m: float = 300.0, height_m: float = 220.0) -> str:
+    """A ``width_m`` × ``height_m`` rectangle starting 150 m north-east of home (GeoJSON,
+    lon/lat)."""
     d_lat, d_lon = 1 / 111_132, 1 / (111_132 * 0.637)
     x0, y0 = lon + 150 * d_lon, lat + 150 * d_lat
     ring = [
         [x0, y0],
-        [x0 + 300 * d_lon, y0],
-        [x0 + 300 * d_lon, y0 + 220 * d_lat],
-        [x0, y0 + 220 * d_lat],
+        [x0 + width_m * d_lon, y0],
+        [x0 + width_m * d_lon, y0 + height_m * d_lat],
+        [x0, y0 + height_m * d_lat],
         [x0, y0],
     ]
     return json.dumps({"type": "Polygon", "coordinates": [ring]})
@@ -117,3 +119,97 @@ def test_three_vehicles_fly_a_plan_end_to_end(autopilot: str, tmp_path: Path) ->
         # the stacks' RTL climbs and slow final descents make it longer)
         predicted = vp.scan_end_s + vp.return_s
         assert 0.7 * predicted < f.flight_time_s < 2.0 * predicted, (f.flight_time_s, predicted)
+
+
+class _AckEater(asyncio.DatagramProtocol):
+    """A UDP relay between a fakevehicle (which sends to ``vehicle_port``) and fleetctl
+    (listening on ``gcs_port``) that drops every datagram from the vehicle carrying a
+    COMMAND_ACK of ``command``."""
+
+    def __init__(self, command: int) -> None:
+        self.command = command
+        self.parser = mav.MAVLink(None)
+        self.vehicle_addr: tuple[str, int] | None = None
+        self.vehicle_side: asyncio.DatagramTransport | None = None
+        self.gcs_side: asyncio.DatagramTransport | None = None
+        self.gcs_addr: tuple[str, int] = ("127.0.0.1", 0)
+        self.eaten = 0
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.vehicle_addr = addr
+        msgs = self.parser.parse_buffer(data) or []
+        if any(m.get_type() == "COMMAND_ACK" and m.command == self.command for m in msgs):
+            self.eaten += 1
+            return
+        if self.gcs_side is not None:
+            self.gcs_side.sendto(data, self.gcs_addr)
+
+    def to_vehicle(self, data: bytes) -> None:
+        if self.vehicle_side is not None and self.vehicle_addr is not None:
+            self.vehicle_side.sendto(data, self.vehicle_addr)
+
+
+class _Back(asyncio.DatagramProtocol):
+    """The relay's fleetctl side: what fleetctl sends goes on to the vehicle."""
+
+    def __init__(self, relay: _AckEater) -> None:
+        self.relay = relay
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.relay.to_vehicle(data)
+
+
+@pytest.mark.slow
+def test_a_mission_start_whose_every_ack_is_lost_still_flies(tmp_path: Path) -> None:
+    """An ArduCopter starts its mission on the first MISSION_START, but none of its ACKs
+    reaches fleetctl (a lossy link): the command gives up, the telemetry shows the vehicle
+    flying its mission, and it completes (before, the whole fleet was sent home)."""
+    fleet = parse_fleet((CONFIGS / "fleet_heterogeneous5.yaml").read_text(), "hetero5")
+    fleet = dataclasses.replace(
+        fleet, vehicles=(dataclasses.replace(fleet.vehicles[0], autopilot="ardupilot"),)
+    )
+    area = build_area(
+        parse_geojson_polygons(
+            _small_area(fleet.home_lat_deg, fleet.home_lon_deg, 120.0, 80.0), "small"
+        ),
+        reference_lonlat=fleet.home_lonlat,
+    )
+    the_plan = plan(area, fleet)
+
+    async def run() -> tuple[list[VehicleFlight], int]:
+        sim = await SimFleet.start(fleet, tmp_path, speedup=SPEEDUP)
+        network = MavNetwork()
+        loop = asyncio.get_running_loop()
+        relay = _AckEater(mav.MAV_CMD_MISSION_START)
+        (v,) = sim.vehicles
+        vehicle_port = int(v.connection.rsplit(":", 1)[1])
+        gcs_port = free_udp_ports(1)
+        relay.gcs_addr = ("127.0.0.1", gcs_port)
+        a, _ = await loop.create_datagram_endpoint(
+            lambda: relay, local_addr=("127.0.0.1", vehicle_port)
+        )
+        relay.vehicle_side = a
+        b, _ = await loop.create_datagram_endpoint(
+            lambda: _Back(relay), local_addr=("127.0.0.1", 0)
+        )
+        relay.gcs_side = b
+        try:
+            await network.open(f"udpin://127.0.0.1:{gcs_port}")
+            by_sysid: dict[int, Vehicle] = {}
+            members = [FleetMember(v.vehicle_id, v.sysid, 300.0, 1500.0, v.autopilot)]
+            rows = await run_preflight(network, members, by_sysid, timeout_s=15)
+            assert all(r.ok for r in rows), [r.problems for r in rows]
+            flights = await asyncio.wait_for(
+                fly(the_plan, {v.vehicle_id: by_sysid[v.sysid]}, speedup=SPEEDUP), 240
+            )
+            return flights, relay.eaten
+        finally:
+            await network.close()
+            a.close()
+            b.close()
+            await sim.stop()
+
+    (flight,), eaten = asyncio.run(run())
+    assert eaten >= 2  # the first MISSION_START and at least one retry were answered
+    assert flight.completed, flight.events
+    assert any("MISSION_START not acknowledged" in e for e in flight.events), flight.events
