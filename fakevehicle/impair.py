@@ -26,7 +26,10 @@ class Impairments:
         self.duplicate = 0.0
         self.reorder = 0.0
         self.cut_until_wall = 0.0
-        self.dropped = 0
+        # packets offered to the link and dropped (lost or cut), per direction: the truth a
+        # ground station's measured loss is checked against
+        self.offered = {"out": 0, "in": 0}
+        self.dropped = {"out": 0, "in": 0}
 
     def settings(self) -> dict[str, float]:
         return {
@@ -36,6 +39,10 @@ class Impairments:
             "duplicate": self.duplicate,
             "reorder": self.reorder,
             "cut_remaining_s": max(self.cut_until_wall - time.monotonic(), 0.0),
+            "sent_offered": self.offered["out"],
+            "sent_dropped": self.dropped["out"],
+            "received_offered": self.offered["in"],
+            "received_dropped": self.dropped["in"],
         }
 
     def cut(self, seconds: float) -> None:
@@ -49,17 +56,18 @@ class Impairments:
         )
 
     def outgoing(self, payload: Any, deliver: Callable[[Any], None]) -> None:
-        self._apply(payload, deliver)
+        self._apply(payload, deliver, "out")
 
     def incoming(self, payload: Any, deliver: Callable[[Any], None]) -> None:
-        self._apply(payload, deliver)
+        self._apply(payload, deliver, "in")
 
-    def _apply(self, payload: Any, deliver: Callable[[Any], None]) -> None:
+    def _apply(self, payload: Any, deliver: Callable[[Any], None], way: str) -> None:
+        self.offered[way] += 1
         if not self.active:
             deliver(payload)
             return
         if time.monotonic() < self.cut_until_wall or self.rng.random() < self.loss:
-            self.dropped += 1
+            self.dropped[way] += 1
             return
         copies = 2 if self.rng.random() < self.duplicate else 1
         for _ in range(copies):

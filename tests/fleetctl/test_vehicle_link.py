@@ -10,6 +10,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from fakevehicle.faults import send_control
 from fleetctl.client.command import CommandDenied, CommandPolicy
 from fleetctl.link import ADDRESS_HOLD_S, REORDER_WINDOW_S, LinkError, MavNetwork, VehicleLink
 from fleetctl.vehicle import Vehicle
@@ -115,12 +116,14 @@ def test_arm_refusal_carries_the_autopilots_reason(autopilot: str, result: int, 
 
 def _over_impaired_link(
     flags: tuple[str, ...], requests: int, policy: CommandPolicy | None = None
-) -> Vehicle:
+) -> tuple[Vehicle, dict]:
     """A PX4 fake with link ``flags``: prepared, ``requests`` REQUEST_MESSAGE commands sent,
-    then 2 s more of telemetry; the vehicle (its link's counters) after."""
-    proc, port = _fake("--autopilot", "px4", *flags)
+    then 2 s more of telemetry; the vehicle (its link's counters) after, and the fake's own
+    link counters then (its control channel's status: what it really dropped)."""
+    control = free_udp_ports(1)
+    proc, port = _fake("--autopilot", "px4", "--control", f"udp://127.0.0.1:{control}", *flags)
 
-    async def run() -> Vehicle:
+    async def run() -> tuple[Vehicle, dict]:
         network, (vehicle,) = await _connect(port, {1}, policy=policy)
         try:
             await vehicle.prepare()
@@ -129,7 +132,8 @@ def _over_impaired_link(
                     mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
                 )
             await asyncio.sleep(2.0)
-            return vehicle
+            status = await asyncio.to_thread(send_control, "127.0.0.1", control, {"op": "status"})
+            return vehicle, status["vehicles"][0]["link"]
         finally:
             await network.close()
 
@@ -141,18 +145,31 @@ def _over_impaired_link(
 
 def test_lossy_link_counts_loss_and_retransmits() -> None:
     policy = CommandPolicy(ack_timeout_s=0.3, retries=8)
-    vehicle = _over_impaired_link(("--loss", "0.2", "--seed", "3"), 12, policy)
-    assert 0.1 < vehicle.link.loss_fraction() < 0.3
+    vehicle, truth = _over_impaired_link(("--loss", "0.2", "--seed", "3"), 12, policy)
+    true_loss = truth["sent_dropped"] / truth["sent_offered"]
+    assert 0.1 < true_loss < 0.3
+    assert abs(vehicle.link.loss_fraction() - true_loss) < 0.03, (
+        vehicle.link.loss_fraction(),
+        truth,
+    )
     assert vehicle.retransmissions > 0
 
 
 def test_reordered_and_duplicated_packets_are_not_counted_lost() -> None:
-    """10 % lost, 20 % reordered and 10 % duplicated: the link measures 10 %, not the 37 % that
-    counting every overtaken packet as lost (twice) gave; the retries follow that figure."""
+    """10 % lost, 20 % reordered and 10 % duplicated: the link measures what the fake really
+    dropped (about 10 %), not the 37 % that counting every overtaken packet as lost (twice)
+    gave; the retries follow that figure. (Against the fake's own count: how many of some
+    hundreds of packets a seeded 10 % drops depends on the machine's pace, 15 % in a loaded
+    CI run.)"""
     flags = ("--loss", "0.1", "--reorder", "0.2", "--duplicate", "0.1", "--seed", "5")
     flags += ("--speedup", "5")  # five times the telemetry: a steadier figure
-    vehicle = _over_impaired_link(flags, 1)
-    assert 0.06 < vehicle.link.loss_fraction() < 0.14, vehicle.link.loss_fraction()
+    vehicle, truth = _over_impaired_link(flags, 1)
+    true_loss = truth["sent_dropped"] / truth["sent_offered"]
+    assert 0.05 < true_loss < 0.18, truth
+    assert abs(vehicle.link.loss_fraction() - true_loss) < 0.02, (
+        vehicle.link.loss_fraction(),
+        truth,
+    )
 
 
 def test_udpout_reaches_a_listening_vehicle() -> None:
