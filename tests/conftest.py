@@ -110,6 +110,13 @@ def _group(item) -> str:  # type: ignore[no-untyped-def]
 
 
 def _workers(config) -> int:  # type: ignore[no-untyped-def]
+    """How many xdist workers run the suite. The items are ordered in each worker's own
+    collection, where xdist has set ``numprocesses`` to None: the count comes from its
+    ``workerinput`` there (reading the option alone ordered every run for one worker, so the
+    second chain started only once most other files were done)."""
+    workerinput = getattr(config, "workerinput", None)
+    if workerinput is not None:
+        return max(int(workerinput.get("workercount", 1)), 1)
     n = getattr(config.option, "numprocesses", None)
     return n if isinstance(n, int) and n > 0 else 1
 
