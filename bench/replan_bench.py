@@ -238,10 +238,27 @@ def main(argv: list[str] | None = None) -> int:
             "coverage_min": min(r["coverage"] for r in rows),
         }
         if k == 2:
+            # issue 6's cost target, as read: the re-plan adds at most 20 % to what the plan
+            # itself needs for the same remaining work (vs_plan). Against the bare ideal (no
+            # sidelap, turns or transits) the plan alone needs ``plan_overhead`` (about
+            # 1.2 on the pentagon) before any loss, so those two figures are shown for scale
+            worst_vs_plan = _summary(rows, "vs_plan")["worst"]
+            checks.append(
+                ("lose 2 of 5: worst cost ≤ 1.2 × the plan's own", worst_vs_plan, TARGET_COST, "<=")
+            )
             worst_cost = _summary(rows, "cost")["worst"]
-            checks.append(("lose 2 of 5: worst cost ≤ 1.2 × ideal", worst_cost, TARGET_COST, "<="))
+            checks.append(
+                (
+                    "(scale) lose 2 of 5: worst cost ≤ 1.2 × bare ideal",
+                    worst_cost,
+                    TARGET_COST,
+                    "<=",
+                )
+            )
             worst_t = _summary(rows, "target_cost")["worst"]
-            checks.append(("lose 2 of 5: until 95 % ≤ 1.2 × ideal", worst_t, TARGET_COST, "<="))
+            checks.append(
+                ("(scale) lose 2 of 5: until 95 % ≤ 1.2 × bare ideal", worst_t, TARGET_COST, "<=")
+            )
             worst_cov = figures["lose_2_of_5"]["coverage_min"]
             checks.append(("lose 2 of 5: min coverage ≥ 95 %", worst_cov, TARGET_COVERAGE, ">="))
 
