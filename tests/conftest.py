@@ -38,9 +38,9 @@ def pytest_sessionstart(session) -> None:  # type: ignore[no-untyped-def]
 # fleets at 20x, the fuzzer's 200 000 datagrams, the GA) and the lighter flights (one to three
 # vehicles, or slow radios: mostly waiting). Most other tests wait on simulated time too (with
 # two workers a whole suite kept the two cores about half busy), so a third worker runs the
-# rest beside the chains, and the chain workers share it once their chains are done. The heavy
-# chain set the suite's wall time (about 490 s of flights), so the two- and three-vehicle
-# flights (chemistry, scripted faults) are in the lighter one.
+# rest beside the chains, and the chain workers share it once their chains are done. The two
+# chains start together (about 350 and 340 s of tests here), and with the others the three
+# workers end within half a minute of each other (about 470 s in all).
 CHAINS = {
     "heavy": frozenset(
         {
