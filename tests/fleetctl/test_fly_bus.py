@@ -239,12 +239,11 @@ async def test_operator_steers_a_flying_mission_over_mqtt(tmp_path: Path, broker
     err = stderr.decode()
     assert "Traceback" not in err
     report = json.loads((out / "report.json").read_text())
-    # Every mission is flown to its end. From telemetry the changed area measured 93.5-96 %
-    # after these four re-plans (ground truth, asserted below: >= 95 %), so the report may say
-    # incomplete (short of the target: exit 4); the undercount is still to be looked into.
-    assert report["status"] in ("completed", "incomplete"), report["status"]
-    assert fly.returncode == (0 if report["status"] == "completed" else 4), err[-3000:]
-    assert report["coverage"] >= 0.9, report["coverage"]
+    # Every mission is flown to its end, and the telemetry measures the target reached over
+    # the changed area (98.9-99.7 % in three runs; ground truth is asserted below as well)
+    assert report["status"] == "completed", (report["status"], report["coverage"])
+    assert fly.returncode == 0, err[-3000:]
+    assert report["coverage"] >= 0.95, report["coverage"]
 
     fleet = parse_fleet(FLEET.read_text(), "fleet")
     original = build_area(
