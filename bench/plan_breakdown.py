@@ -25,6 +25,7 @@ It then lists every mid-mission transit before T of 3 s or more (ENU metres), an
 from __future__ import annotations
 
 import argparse
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -163,6 +164,22 @@ def main(argv: list[str] | None = None) -> int:
     print(report(p))
     if args.png is not None:
         draw(p, args.png)
+    t = p.predicted_mission_time_s
+    fields = ("climb", "entry", "lane", "ramps", "connector", "mid_transit")
+    per_vehicle = {
+        vp.vehicle.id: {f: round(getattr(account(vp, t), f), 1) for f in fields}
+        for vp in p.vehicles
+    }
+    figures = {
+        "bench": "plan_breakdown",
+        "area": args.area,
+        "fleet": args.fleet,
+        "efficiency": round(p.efficiency, 4),
+        "mission_time_s": round(t, 1),
+        "lower_bound_s": round(p.lower_bound_time_s, 1),
+        "vehicles": per_vehicle,
+    }
+    print(json.dumps(figures))
     return 0
 
 
