@@ -44,11 +44,15 @@ class Kinematics:
     a: float
     u_corner: float
     """Speed through a 90° corner with the vehicle's corner tolerance (see mission.timing)."""
-    _memo: dict[tuple[float, float, float], float | tuple[float, float]] = field(
+    _memo: dict[tuple[float, float, float], float] = field(
         default_factory=dict, compare=False, repr=False, hash=False
     )
-    """``trap`` and ``lane_costs`` results: the fill and its bisection time the same lanes
+    """``trap`` results by (length, u0, u1): the fill and its bisection time the same lanes
     many times over."""
+    _lanes: dict[float, tuple[float, float]] = field(
+        default_factory=dict, compare=False, repr=False, hash=False
+    )
+    """``lane_costs`` results by lane length (m)."""
 
     @classmethod
     def of(cls, vehicle: VehicleSpec, transit: bool = False) -> Kinematics:
@@ -84,24 +88,39 @@ class Kinematics:
         return t
 
     def _trap(self, length: float, u0: float, u1: float) -> float:
+        # The arithmetic of min()/max() without the builtins' call overhead (the same
+        # operands in the same order: ``b if b < a else a`` is ``min(a, b)``).
         v, a = self.v, self.a
-        u0 = min(u0, math.sqrt(u1 * u1 + 2 * a * length))
-        u1 = min(u1, math.sqrt(u0 * u0 + 2 * a * length))
-        peak = min(v, math.sqrt((2 * a * length + u0 * u0 + u1 * u1) / 2))
-        peak = max(peak, u0, u1, 1e-9)
+        a2l = 2 * a * length
+        r = math.sqrt(u1 * u1 + a2l)
+        u0 = r if r < u0 else u0
+        r = math.sqrt(u0 * u0 + a2l)
+        u1 = r if r < u1 else u1
+        r = math.sqrt((a2l + u0 * u0 + u1 * u1) / 2)
+        peak = r if r < v else v
+        if u0 > peak:
+            peak = u0
+        if u1 > peak:
+            peak = u1
+        if peak < 1e-9:
+            peak = 1e-9
         d_acc = (peak * peak - u0 * u0) / (2 * a)
         d_dec = (peak * peak - u1 * u1) / (2 * a)
-        return (peak - u0) / a + (peak - u1) / a + max(length - d_acc - d_dec, 0.0) / peak
+        cruise = length - d_acc - d_dec
+        if cruise < 0.0:
+            cruise = 0.0
+        return (peak - u0) / a + (peak - u1) / a + cruise / peak
 
     def lane_costs(self, length: float) -> tuple[float, float]:
         """(seconds to fly a lane between two corners, extra seconds if it ends at rest)."""
-        key = (length, -1.0, -1.0)  # no trap key has negative speeds
-        memo = self._memo
-        costs = memo.get(key)
+        lanes = self._lanes
+        costs = lanes.get(length)
         if costs is None:
+            if len(lanes) >= _MEMO_LIMIT:
+                lanes.clear()
             u = self.u_corner
             through = self.trap(length, u, u)
-            costs = memo[key] = (through, self.trap(length, u, 0.0) - through)
+            costs = lanes[length] = (through, self.trap(length, u, 0.0) - through)
         return costs
 
     def partial_length(self, budget: float, full_length: float, u0: float) -> float:
@@ -232,7 +251,7 @@ class _Cursor:
         return not self.pending and self.k >= len(self.order)
 
 
-@dataclass
+@dataclass(slots=True)
 class _Entry:
     """A vehicle's approach to its work. The route may be flown from either end
     (``mission.sweep.orient_pieces``): ``first_link`` is the approach to the first piece, and
@@ -247,10 +266,12 @@ class _Entry:
 
     def saving(self, x: float, y: float) -> float:
         """Seconds saved by entering at (x, y) rather than at the first piece."""
-        if self.first_link is None or not self.reversible:
+        first = self.first_link
+        if first is None or not self.reversible:
             return 0.0
-        back = self.kin.trap(math.hypot(x - self.x, y - self.y), self.speed, self.kin.u_corner)
-        return max(0.0, self.first_link - back)
+        kin = self.kin
+        gain = first - kin.trap(math.hypot(x - self.x, y - self.y), self.speed, kin.u_corner)
+        return gain if gain > 0.0 else 0.0  # max(0.0, gain)
 
 
 def _partial_with_entry(
@@ -459,6 +480,9 @@ def fill(
     pieces: list[list[LanePiece]] = [[] for _ in range(n)]
     t_end = np.array([s.t0_s for s in starts], dtype=float)
     cur = _Cursor(cells, list(cell_order), meet_split_tops=style.meet_split_tops)
+    # The cursor's lists change in place only (never rebound), and its order keeps its length.
+    pending, order, n_order = cur.pending, cur.order, len(cur.order)
+    centre_last = style.centre_last
     for pos_in_order, i in enumerate(vehicle_order):
         veh = vehicles[i]
         kin = Kinematics.of(veh)
@@ -466,6 +490,7 @@ def fill(
         u_c = kin.u_corner
         w = veh.scan_width_m
         step = w * (1.0 - sidelap)
+        connector_max = 1.5 * w
         nxt = vehicle_order[pos_in_order + 1] if pos_in_order + 1 < len(vehicle_order) else None
         nxt_w = vehicles[nxt].scan_width_m if nxt is not None else w
         px, py = float(starts[i].pos[0]), float(starts[i].pos[1])
@@ -476,75 +501,71 @@ def fill(
         # is the approach to the first piece, and reaching the last piece's end instead saves
         # the difference.
         entry = _Entry(fast, px, py, speed_in, reversible=style.reversible)
+        mine = pieces[i]
         ended_at_rest = False  # True when the last piece is a partial lane (timed to a stop)
-        while not cur.done():
+        while pending or cur.k < n_order:
             # Next slot: a pending partial band first, else the next band of the cursor.
-            if cur.pending:
-                slot = cur.pending[0]
-                cell = cells[slot.cell]
+            if pending:
+                slot = pending[0]
+                ci = slot.cell
+                cell = cells[ci]
                 lo, hi = slot.lo, slot.hi
                 if hi - lo > w + 1e-6:
                     # A band wider than this vehicle's footprint: sweep it in several lanes.
-                    y = _lane_centre(cell, lo, hi, w, inset_m, centred=True)
-                    sub = _Slot(slot.cell, lo, min(hi, lo + w), slot.x0, slot.x1)
-                    rest = _Slot(slot.cell, lo + step, hi, slot.x0, slot.x1)
-                    cur.pending[0:1] = [sub, rest]
+                    sub = _Slot(ci, lo, min(hi, lo + w), slot.x0, slot.x1)
+                    rest = _Slot(ci, lo + step, hi, slot.x0, slot.x1)
+                    pending[0:1] = [sub, rest]
                     continue
-                y = _lane_centre(cell, lo, hi, w, inset_m, centred=True)
-                left, right = cell.chord_at(y)
+                y, left, right = _pending_lane(cell, lo, hi, w, inset_m)
                 x0 = max(slot.x0, left + inset_m)
                 x1 = min(slot.x1, right - inset_m)
                 if x1 - x0 < 1e-3:
-                    cur.pending.pop(0)
+                    pending.pop(0)
                     _settle_pending(cur)
                     continue
                 from_pending = True
+                start_x = slot.start_x
             else:
-                ci = cur.order[cur.k]
+                ci = order[cur.k]
                 cell = cells[ci]
                 lo = cur.base
-                if lo >= min(cell.y_hi, cur.stop) - 1e-6:
+                cell_top = cell.y_hi
+                if lo >= min(cell_top, cur.stop) - 1e-6:
                     cur.k += 1
-                    if cur.k < len(cur.order):
+                    if cur.k < n_order:
                         if siblings:
                             _take_nearest_sibling(cur, siblings, (px, py), w, sidelap, inset_m)
-                        cur.base, cur.stop = _entry_base(cur, cur.order[cur.k], w, sidelap)
+                        cur.base, cur.stop = _entry_base(cur, order[cur.k], w, sidelap)
                     continue
-                hi = min(cell.y_hi, lo + w)
-                y = _lane_centre(cell, lo, hi, w, inset_m, centred=style.centre_last)
-                left, right = cell.chord_at(y)
-                x0, x1 = left + inset_m, right - inset_m
-                if x1 < x0:
-                    x0 = x1 = 0.5 * (left + right)
-                slot = _Slot(ci, lo, hi, x0, x1)
+                hi, y, x0, x1 = _band_lane(cell, lo, w, inset_m, centre_last)
                 from_pending = False
+                start_x = None
             # Fly it from the end nearer to where the vehicle is (a partial lane's rest from its
             # cut end, so that it ends on the boundary where the next lane begins).
-            if from_pending and slot.start_x is not None:
-                near_x0 = abs(slot.start_x - x0) <= abs(slot.start_x - x1)
+            if start_x is not None:
+                near_x0 = abs(start_x - x0) <= abs(start_x - x1)
             else:
                 near_x0 = abs(px - x0) <= abs(px - x1)
             xa, xb = (x0, x1) if near_x0 else (x1, x0)
             link = math.hypot(xa - px, y - py)
             # Next lane over: a connector at scan speed; anything further: a fast transit.
-            dt_link = (kin if link <= 1.5 * w else fast).trap(link, speed_in, u_c)
+            dt_link = (kin if link <= connector_max else fast).trap(link, speed_in, u_c)
             length = abs(xb - xa)
             dt_lane, stop_extra = kin.lane_costs(length)
             if entry.first_link is None:
                 entry.first_link = dt_link
             if t + dt_link + dt_lane + stop_extra - entry.saving(xb, y) <= budget:
-                band = (lo, hi)
-                pieces[i].append(LanePiece(slot.cell, y, xa, xb, w, band))
+                mine.append(LanePiece(ci, y, xa, xb, w, (lo, hi)))
                 t += dt_link + dt_lane
                 px, py = xb, y
                 speed_in = u_c
                 if from_pending:
-                    cur.pending.pop(0)
-                    _note_pending_top(cur, slot.cell, y + w / 2)
+                    pending.pop(0)
+                    _note_pending_top(cur, ci, y + w / 2)
                     _settle_pending(cur)
                 else:
-                    cur.base = lo + step if hi - lo >= w - 1e-9 else cell.y_hi
-                    _note_cover(cur, slot.cell, y - w / 2, y + w / 2)
+                    cur.base = lo + step if hi - lo >= w - 1e-9 else cell_top
+                    _note_cover(cur, ci, y - w / 2, y + w / 2)
                 continue
             # Partial lane: as far as the budget allows, the rest goes to the next vehicle.
             ell = _partial_with_entry(kin, entry, budget - t - dt_link, xa, xb, y, length)
@@ -556,31 +577,77 @@ def fill(
                 else:
                     band = _handoff_band(w, nxt_w, sidelap, ell, length - ell)
                     band_hi = min(lo + band, cell.y_hi)
-                pieces[i].append(LanePiece(slot.cell, y, xa, xc, w, (lo, band_hi)))
+                mine.append(LanePiece(ci, y, xa, xc, w, (lo, band_hi)))
                 # The rest goes to the next vehicle, at its own width: only the band's lower
                 # edge is sure to be covered all along until the rest is laid.
                 if not from_pending:
-                    _note_cover(cur, slot.cell, lo, None)
-                _note_pending_top(cur, slot.cell, y + w / 2)
+                    _note_cover(cur, ci, lo, None)
+                _note_pending_top(cur, ci, y + w / 2)
                 t += dt_link + kin.trap(ell, u_c, 0.0)
                 ended_at_rest = True
-                rest = _Slot(slot.cell, lo, band_hi, min(xc, xb), max(xc, xb), start_x=xc)
+                rest = _Slot(ci, lo, band_hi, min(xc, xb), max(xc, xb), start_x=xc)
                 if from_pending:
-                    cur.pending[0] = rest
+                    pending[0] = rest
                 else:
-                    cur.pending.insert(0, rest)
+                    pending.insert(0, rest)
                     cur.base = (
                         band_hi - sidelap * (band_hi - lo) if band_hi < cell.y_hi else cell.y_hi
                     )
             break
-        if pieces[i]:
-            last = pieces[i][-1]
+        if mine:
+            last = mine[-1]
             if not ended_at_rest:
                 t += kin.lane_costs(last.length)[1]
             t -= entry.saving(last.xb, last.y)
         t_end[i] = t + offsets[i]
     left = _remaining_area(cur)
     return pieces, t_end, left
+
+
+def _band_lane(
+    cell: Cell, lo: float, width: float, inset: float, centred: bool
+) -> tuple[float, float, float, float]:
+    """The lane of the cursor's next band of ``cell``, from ``lo`` up by ``width`` (m):
+    (band top, lane height, lane's x0 and x1 after the inset), sweep frame, metres.
+
+    Pure in its arguments, so memoised on the cell (``Cell.scratch``): the fill's bisection
+    and the lane search lay the same bands many times over."""
+    memo = cell.scratch
+    key = ("band", lo, width, inset, centred)
+    lane = memo.get(key)
+    if lane is None:
+        if len(memo) >= _CELL_MEMO_LIMIT:
+            memo.clear()
+        hi = min(cell.y_hi, lo + width)
+        y = _lane_centre(cell, lo, hi, width, inset, centred=centred)
+        left, right = cell.chord_at(y)
+        x0, x1 = left + inset, right - inset
+        if x1 < x0:
+            x0 = x1 = 0.5 * (left + right)
+        lane = memo[key] = (hi, y, x0, x1)
+    return lane
+
+
+def _pending_lane(
+    cell: Cell, lo: float, hi: float, width: float, inset: float
+) -> tuple[float, float, float]:
+    """The lane of a pending band [lo, hi] of ``cell`` (no wider than ``width``): (lane
+    height, chord's left and right x at it), sweep frame, metres; memoised like
+    ``_band_lane``."""
+    memo = cell.scratch
+    key = ("pending", lo, hi, width, inset)
+    lane = memo.get(key)
+    if lane is None:
+        if len(memo) >= _CELL_MEMO_LIMIT:
+            memo.clear()
+        y = _lane_centre(cell, lo, hi, width, inset, centred=True)
+        lane = memo[key] = (y, *cell.chord_at(y))
+    return lane
+
+
+_CELL_MEMO_LIMIT = 20_000
+"""Entries ``Cell.scratch`` keeps for the allocator before it starts afresh (one plan of
+the pentagon makes a few thousand per cell; the bound keeps a long-lived cell small)."""
 
 
 def _note_cover(cur: _Cursor, ci: int, bottom: float, top: float | None) -> None:

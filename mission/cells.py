@@ -74,6 +74,13 @@ class Cell:
         return np.interp(y, self.ys, self.xl), np.interp(y, self.ys, self.xr)
 
     @cached_property
+    def scratch(self) -> dict:
+        """Memo of results that are pure functions of the cell and the key (the allocator's
+        lanes by band, ``mission.allocate``); each user bounds its entries. Not part of
+        the cell's value."""
+        return {}
+
+    @cached_property
     def _chains(self) -> tuple[list[float], list[float], list[float]]:
         return self.ys.tolist(), self.xl.tolist(), self.xr.tolist()
 
