@@ -169,7 +169,7 @@ class FillStyle:
     meet_split_tops: bool = False
 
 
-@dataclass
+@dataclass(slots=True)
 class LanePiece:
     """One straight scan pass in the sweep frame: at height ``y``, flown from ``xa`` to ``xb``.
 
@@ -274,6 +274,13 @@ class _Entry:
         return gain if gain > 0.0 else 0.0  # max(0.0, gain)
 
 
+def _fits_budget(t: float, entry: _Entry, x: float, y: float, budget: float) -> bool:
+    """``t - entry.saving(x, y) <= budget`` (seconds), the saving computed only when it
+    matters: it is never negative, so ``t <= budget`` already implies it (also in floating
+    point, where ``t - s`` rounds to at most ``t`` for s ≥ 0)."""
+    return t <= budget or t - entry.saving(x, y) <= budget
+
+
 def _partial_with_entry(
     kin: Kinematics, entry: _Entry, budget: float, xa: float, xb: float, y: float, length: float
 ) -> float:
@@ -285,7 +292,9 @@ def _partial_with_entry(
     direction = 1.0 if xb > xa else -1.0
 
     def fits(ell: float) -> bool:
-        return kin.trap(ell, kin.u_corner, 0.0) - entry.saving(xa + direction * ell, y) <= budget
+        return _fits_budget(
+            kin.trap(ell, kin.u_corner, 0.0), entry, xa + direction * ell, y, budget
+        )
 
     if not fits(0.0):
         return 0.0
@@ -554,7 +563,7 @@ def fill(
             dt_lane, stop_extra = kin.lane_costs(length)
             if entry.first_link is None:
                 entry.first_link = dt_link
-            if t + dt_link + dt_lane + stop_extra - entry.saving(xb, y) <= budget:
+            if _fits_budget(t + dt_link + dt_lane + stop_extra, entry, xb, y, budget):
                 mine.append(LanePiece(ci, y, xa, xb, w, (lo, hi)))
                 t += dt_link + dt_lane
                 px, py = xb, y
@@ -652,9 +661,16 @@ the pentagon makes a few thousand per cell; the bound keeps a long-lived cell sm
 
 def _note_cover(cur: _Cursor, ci: int, bottom: float, top: float | None) -> None:
     """Record the heights a lane of cell ``ci`` covers all along (``_Cursor`` covers)."""
+    # max()/min() with the stored edge, spelled out (the fill calls this for every lane).
     if top is not None:
-        cur.top_cover[ci] = max(cur.top_cover.get(ci, -math.inf), top)
-    cur.bottom_cover[ci] = min(cur.bottom_cover.get(ci, math.inf), bottom)
+        tops = cur.top_cover
+        old = tops.get(ci)
+        if old is None or top > old:
+            tops[ci] = top
+    bottoms = cur.bottom_cover
+    old = bottoms.get(ci)
+    if old is None or bottom < old:
+        bottoms[ci] = bottom
 
 
 def _note_pending_top(cur: _Cursor, ci: int, top: float) -> None:
