@@ -356,14 +356,14 @@ def _neighbour_cover(
     highest ones), sweep-frame height in m; None when they do not span it."""
     cell = cur.cells[ci]
     edge = cell.y_hi if above else cell.y_lo
-    lo_x, hi_x = (float(v) for v in cell.chord(edge))
+    lo_x, hi_x = cell.edge_chords[1 if above else 0]
     found = []
     for cj, cover in covers.items():
         other = cur.cells[cj]
         theirs = other.y_lo if above else other.y_hi
         if abs(theirs - edge) > 1e-3:
             continue
-        a, b = (float(v) for v in other.chord(theirs))
+        a, b = other.edge_chords[0 if above else 1]
         if min(b, hi_x) - max(a, lo_x) > 1e-6:
             found.append((cover, a, b))
     if not found or not _spans(lo_x, hi_x, [(a, b) for _, a, b in found]):
@@ -505,7 +505,7 @@ def fill(
         px, py = float(starts[i].pos[0]), float(starts[i].pos[1])
         speed_in = u_c if starts[i].moving else 0.0
         t = starts[i].t0_s
-        budget = finish_s[i] - offsets[i]
+        budget = float(finish_s[i] - offsets[i])  # a Python float: the loop compares it often
         # The route may be flown from either end (mission.sweep.orient_pieces): ``first_link``
         # is the approach to the first piece, and reaching the last piece's end instead saves
         # the difference.

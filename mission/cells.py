@@ -74,6 +74,13 @@ class Cell:
         return np.interp(y, self.ys, self.xl), np.interp(y, self.ys, self.xr)
 
     @cached_property
+    def edge_chords(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """``chord`` at the bottom and at the top: ((left, right) at y_lo, (left, right) at
+        y_hi), metres."""
+        bottom, top = self.chord(self.y_lo), self.chord(self.y_hi)
+        return (float(bottom[0]), float(bottom[1])), (float(top[0]), float(top[1]))
+
+    @cached_property
     def scratch(self) -> dict:
         """Memo of results that are pure functions of the cell and the key (the allocator's
         lanes by band, ``mission.allocate``); each user bounds its entries. Not part of
