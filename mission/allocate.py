@@ -654,6 +654,19 @@ def _pending_lane(
     return lane
 
 
+def _area_between(cell: Cell, y0: float, y1: float) -> float:
+    """``cell.area_between(y0, y1)`` (m²), memoised like ``_band_lane``: the fills of one
+    bisection that leave work over mostly stop at the same heights."""
+    memo = cell.scratch
+    key = ("area", y0, y1)
+    area = memo.get(key)
+    if area is None:
+        if len(memo) >= _CELL_MEMO_LIMIT:
+            memo.clear()
+        area = memo[key] = cell.area_between(y0, y1)
+    return area
+
+
 _CELL_MEMO_LIMIT = 20_000
 """Entries ``Cell.scratch`` keeps for the allocator before it starts afresh (one plan of
 the pentagon makes a few thousand per cell; the bound keeps a long-lived cell small)."""
@@ -695,7 +708,7 @@ def _remaining_area(cur: _Cursor) -> float:
     for s in cur.pending:
         area += (s.hi - s.lo) * abs(s.x1 - s.x0)
     if cur.k < len(cur.order):
-        area += cur.cells[cur.order[cur.k]].area_between(cur.base, cur.stop)
+        area += _area_between(cur.cells[cur.order[cur.k]], cur.base, cur.stop)
         for ci in cur.order[cur.k + 1 :]:
             area += cur.cells[ci].area_m2
     return area
