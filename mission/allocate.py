@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -613,27 +614,34 @@ def fill(
     return pieces, t_end, left
 
 
+def _remember(memo: dict, key: tuple, value: Any) -> Any:
+    """Store ``value`` under ``key`` in a cell's memo (``Cell.scratch``, bounded by
+    ``_CELL_MEMO_LIMIT``) and return it. The memo holds results that are pure functions of
+    the cell and the key: the fill's bisection and the lane search lay the same bands many
+    times over. (Each user looks its key up inline: the fill's loop calls them for every
+    lane.)"""
+    if len(memo) >= _CELL_MEMO_LIMIT:
+        memo.clear()
+    memo[key] = value
+    return value
+
+
 def _band_lane(
     cell: Cell, lo: float, width: float, inset: float, centred: bool
 ) -> tuple[float, float, float, float]:
     """The lane of the cursor's next band of ``cell``, from ``lo`` up by ``width`` (m):
-    (band top, lane height, lane's x0 and x1 after the inset), sweep frame, metres.
-
-    Pure in its arguments, so memoised on the cell (``Cell.scratch``): the fill's bisection
-    and the lane search lay the same bands many times over."""
-    memo = cell.scratch
+    (band top, lane height, lane's x0 and x1 after the inset), sweep frame, metres;
+    memoised on the cell (``_remember``)."""
     key = ("band", lo, width, inset, centred)
-    lane = memo.get(key)
+    lane = cell.scratch.get(key)
     if lane is None:
-        if len(memo) >= _CELL_MEMO_LIMIT:
-            memo.clear()
         hi = min(cell.y_hi, lo + width)
         y = _lane_centre(cell, lo, hi, width, inset, centred=centred)
         left, right = cell.chord_at(y)
         x0, x1 = left + inset, right - inset
         if x1 < x0:
             x0 = x1 = 0.5 * (left + right)
-        lane = memo[key] = (hi, y, x0, x1)
+        lane = _remember(cell.scratch, key, (hi, y, x0, x1))
     return lane
 
 
@@ -641,29 +649,22 @@ def _pending_lane(
     cell: Cell, lo: float, hi: float, width: float, inset: float
 ) -> tuple[float, float, float]:
     """The lane of a pending band [lo, hi] of ``cell`` (no wider than ``width``): (lane
-    height, chord's left and right x at it), sweep frame, metres; memoised like
-    ``_band_lane``."""
-    memo = cell.scratch
+    height, chord's left and right x at it), sweep frame, metres; memoised."""
     key = ("pending", lo, hi, width, inset)
-    lane = memo.get(key)
+    lane = cell.scratch.get(key)
     if lane is None:
-        if len(memo) >= _CELL_MEMO_LIMIT:
-            memo.clear()
         y = _lane_centre(cell, lo, hi, width, inset, centred=True)
-        lane = memo[key] = (y, *cell.chord_at(y))
+        lane = _remember(cell.scratch, key, (y, *cell.chord_at(y)))
     return lane
 
 
 def _area_between(cell: Cell, y0: float, y1: float) -> float:
-    """``cell.area_between(y0, y1)`` (m²), memoised like ``_band_lane``: the fills of one
-    bisection that leave work over mostly stop at the same heights."""
-    memo = cell.scratch
+    """``cell.area_between(y0, y1)`` (m²), memoised: the fills of one bisection that leave
+    work over mostly stop at the same heights."""
     key = ("area", y0, y1)
-    area = memo.get(key)
+    area = cell.scratch.get(key)
     if area is None:
-        if len(memo) >= _CELL_MEMO_LIMIT:
-            memo.clear()
-        area = memo[key] = cell.area_between(y0, y1)
+        area = _remember(cell.scratch, key, cell.area_between(y0, y1))
     return area
 
 
