@@ -96,8 +96,9 @@ def _list_transit(out: Account, r: Route, run: list[int]) -> None:
         out.transits.append(f"{t0:.0f} s: {a.tolist()} → {b.tolist()} {t1 - t0:.1f} s")
 
 
-def report(p: Plan) -> str:
-    """The accounting table of plan ``p`` and its listed transits, as text."""
+def report(p: Plan, accounts: list[Account]) -> str:
+    """The accounting table of plan ``p`` (``accounts``: its vehicles', in fleet order) and
+    its listed transits, as text."""
     t = p.predicted_mission_time_s
     lines = [
         f"efficiency {p.efficiency:.4f}: mission time {t:.1f} s, lower bound "
@@ -105,7 +106,6 @@ def report(p: Plan) -> str:
         f"{'vehicle':8} {'climb':>6} {'entry':>6} {'lane':>6} {'ramps':>6} {'conn':>6} "
         f"{'mid tr':>6} {'scan end':>8}",
     ]
-    accounts = [account(vp, t) for vp in p.vehicles]
     for vp, a in zip(p.vehicles, accounts, strict=True):
         lines.append(
             f"{vp.vehicle.id:8} {a.climb:6.1f} {a.entry:6.1f} {a.lane:6.1f} {a.ramps:6.1f} "
@@ -161,14 +161,15 @@ def main(argv: list[str] | None = None) -> int:
     case = next(a for a in AREAS if a.name == args.area)
     fleet = load_fleet(args.fleet)
     p = plan(load_area(case, fleet), fleet, PlanOptions(workers=args.workers))
-    print(report(p))
+    t = p.predicted_mission_time_s
+    accounts = [account(vp, t) for vp in p.vehicles]
+    print(report(p, accounts))
     if args.png is not None:
         draw(p, args.png)
-    t = p.predicted_mission_time_s
     fields = ("climb", "entry", "lane", "ramps", "connector", "mid_transit")
     per_vehicle = {
-        vp.vehicle.id: {f: round(getattr(account(vp, t), f), 1) for f in fields}
-        for vp in p.vehicles
+        vp.vehicle.id: {f: round(getattr(a, f), 1) for f in fields}
+        for vp, a in zip(p.vehicles, accounts, strict=True)
     }
     figures = {
         "bench": "plan_breakdown",
