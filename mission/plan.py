@@ -21,7 +21,7 @@ import multiprocessing
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import shapely
@@ -147,6 +147,10 @@ class _Candidate:
     respur: Callable[[float, tuple[CoverageReport, float] | None], list[Route]] | None = None
     """The same routes with lane-end wedge spurs of a given size (× scan width) flown after
     each vehicle's lanes (None: the strategy re-plans with inline spurs instead)."""
+    runners_up: list[_Candidate] = field(default_factory=list)
+    """Other lane directions' best plans, completed too (``_complete_plan``): how a plan's
+    coverage is completed (wedge work after the lanes, re-balanced) moves its time to the
+    target coverage by more than the estimate that ranked them tells apart."""
 
 
 def _candidate_angles(geom: BaseGeometry, opts: PlanOptions, full_turn: bool) -> list[float]:
@@ -479,7 +483,6 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     # Per layout key: the lane direction (radians), + 2π for its alternative cell order.
     cache: dict[float, tuple[SweepFrame, list[Cell], list[int], np.ndarray, dict]] = {}
     orders = _vehicle_orders(ctx.vehicles)
-    widths = [v.scan_width_m for v in ctx.vehicles]
 
     # Balanced fills without offsets, by (angle, vehicle order, style): the local search
     # revisits orders, and each refinement starts from the fill its screen made.
@@ -593,7 +596,33 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     finalists: list[tuple] = [f for batch in refined for f in batch]
     best = min(finalists, key=lambda f: f[0]) if finalists else None  # the first of the best
     assert best is not None
-    _, routes, pieces, angle, fill_state = _best_by_coverage(ctx, finalists) if n <= 10 else best
+    chosen = _best_by_coverage(ctx, finalists) if n <= 10 else best
+    cand = _regions_candidate(ctx, cache, chosen)
+    if n <= _RUNNERS_UP_MAX_VEHICLES and opts.split == "time":
+        seen = {chosen[3]}
+        for f in sorted(finalists, key=lambda f: f[0]):
+            if len(cand.runners_up) == _RUNNERS_UP:
+                break
+            if f[3] not in seen:
+                seen.add(f[3])
+                cand.runners_up.append(_regions_candidate(ctx, cache, f))
+    return cand
+
+
+_RUNNERS_UP = 1
+"""Lane directions (layout keys) besides the chosen one whose best finalist is completed too."""
+_RUNNERS_UP_MAX_VEHICLES = 10
+"""Fleets up to this size complete runners-up (each completion costs about one refinement)."""
+
+
+def _regions_candidate(ctx: _Context, cache: dict, finalist: tuple) -> _Candidate:
+    """The regions plan of one finalist (score, routes, pieces, layout key, fill state):
+    its claimed regions, notes and the ``respur`` that completes its coverage."""
+    opts = ctx.opts
+    n = len(ctx.vehicles)
+    widths = [v.scan_width_m for v in ctx.vehicles]
+    _, routes, pieces, angle, fill_state = finalist
+    scan = ctx.area.scan_en
     frame, cells, order, home_sw, siblings = cache[angle]
     claims = [
         unary_union(pieces_footprint(pieces[i], cells, frame, opts.inset_m)) for i in range(n)
@@ -1215,14 +1244,19 @@ def _complete_plan(
     inline are also tried for a plan left unbalanced, unless ``inline_for_balance`` is off."""
     opts = ctx.opts
     ctx.spur_fraction = math.inf
-    cand = make(ctx)
-    best = _package(ctx, cand, {}, t0)
-    plain = best
-    short = best.coverage.coverage < opts.min_plan_coverage
-    if cand.respur is not None and (short or _overlapping(ctx, best)):
-        ways = [_deferred_spurs(ctx, cand, best, t0)] if short else [best]
-        ways.append(_sparing_connectors(ctx, cand, t0))
-        best = min(ways, key=lambda p: _rank(ctx, p))
+    first = make(ctx)
+    plain = _package(ctx, first, {}, t0)
+    best = None
+    for cand in (first, *first.runners_up):
+        done = plain if cand is first else _package(ctx, cand, {}, t0)
+        short = done.coverage.coverage < opts.min_plan_coverage
+        if cand.respur is not None and (short or _overlapping(ctx, done)):
+            ways = [_deferred_spurs(ctx, cand, done, t0)] if short else [done]
+            ways.append(_sparing_connectors(ctx, cand, t0))
+            done = min(ways, key=lambda p: _rank(ctx, p))
+        if best is None or _rank(ctx, done) < _rank(ctx, best):
+            best = done
+    assert best is not None
     unbalanced = inline_for_balance and _unbalanced(best)
     if best.coverage.coverage < opts.min_plan_coverage or unbalanced:
         inline = _inline_spurs(ctx, make, plain, plans, t0)

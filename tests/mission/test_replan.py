@@ -475,8 +475,8 @@ def test_no_fly_zone_over_work_in_progress_is_avoided_and_the_rest_covered(missi
 def test_large_fleets_replan_only_the_vehicles_a_zone_touches(mission):
     p, now, _covered, state = mission
     vp = next(v for v in p.vehicles if v.vehicle.id == "uav1")
-    # (45 m: with the re-planner's margin it stays clear of uav3's share)
-    zone = Point(position_at(vp.route, now + 60.0)).buffer(45.0)
+    # (35 m: with the re-planner's margin it stays clear of the other vehicles' shares)
+    zone = Point(position_at(vp.route, now + 60.0)).buffer(35.0)
     # As if the fleet were large: only touched vehicles and neighbours get new routes.
     result = replan(state, NoFlyZoneAdded(zone), ReplanOptions(full_global_max=2, neighbours=1))
     assert result.scope == "global"
