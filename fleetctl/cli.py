@@ -247,6 +247,15 @@ def mission_plan(
         ),
     ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Random seed (KMeans).")] = 0,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            "--workers",
+            min=1,
+            help="Planner processes for the lane-direction search; the plan is the same for "
+            "any count (default: up to 2, where the platform can fork).",
+        ),
+    ] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print summary.json to stdout instead of the table.")
     ] = False,
@@ -270,6 +279,7 @@ def mission_plan(
             subregions=subregions,
             sweep_angle_deg=sweep_angle,
             seed=seed,
+            workers=_plan_workers() if workers is None else workers,
         )
     except (MissionError, _Failure) as exc:
         _fail(str(exc))
@@ -1041,6 +1051,17 @@ def _plan_and_write(
     return _plan_scan(scan_area, fleet, out_dir, **options)
 
 
+def _plan_workers() -> int:
+    """``mission plan``'s default planner processes: up to 2 (this project's machines have
+    two cores; the search gains little from more), 1 where processes cannot be forked."""
+    import multiprocessing
+    import os
+
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return 1
+    return max(1, min(2, os.cpu_count() or 1))
+
+
 def _in_daemon_thread(fn: Callable[[], Any]) -> asyncio.Future[Any]:
     """``fn()`` in a daemon thread; its result or exception in the returned future of the
     running loop. Unlike ``asyncio.to_thread`` the process need not wait for it to exit: a
@@ -1084,9 +1105,12 @@ def _plan_scan(
     sweep_angle_deg: float | None,
     seed: int,
     heatmap: bool = True,
+    workers: int = 1,
 ) -> tuple[Plan, list[Path]]:
     """Plan ``scan_area`` with ``fleet`` and write the outputs into ``out_dir``; raises
-    MissionError or _Failure (one line)."""
+    MissionError or _Failure (one line). ``workers``: forked planner processes
+    (``PlanOptions.workers``); only from a process with no other threads (``mission fly``
+    plans beside its event loop, so with one)."""
     from mission.plan import PlanOptions
     from mission.plan import plan as make_plan
 
@@ -1098,6 +1122,7 @@ def _plan_scan(
         subregions=subregions,
         sweep_angle_deg=sweep_angle_deg,
         seed=seed,
+        workers=workers,
     )
     result = make_plan(scan_area, fleet, options)
 

@@ -331,7 +331,13 @@ def test_out_of_range_plan_option_is_one_line(
 
 @pytest.mark.parametrize(
     "extra",
-    [["--strategy", "fastest"], ["--split", "equal"], ["--subregions", "0"], ["--bogus"]],
+    [
+        ["--strategy", "fastest"],
+        ["--split", "equal"],
+        ["--subregions", "0"],
+        ["--workers", "0"],
+        ["--bogus"],
+    ],
 )
 def test_usage_errors_exit_2_without_traceback(extra: list[str], corpus: Corpus) -> None:
     proc = run_cli(*corpus.args(Case()), *extra)
@@ -449,3 +455,24 @@ def test_json_output_and_options_reach_the_planner(tmp_path: Path) -> None:
     assert len(printed["subregions"]) == 3
     assert printed["target_coverage"] == 0.9
     assert printed["coverage"] >= 0.9
+
+
+def test_planner_processes_do_not_change_the_plan(tmp_path: Path) -> None:
+    """``--workers`` forks the lane-direction search; one or two processes write the same
+    plan (all but the planning time)."""
+    area = _rectangle(tmp_path / "area.geojson")
+    summaries = []
+    for workers in ("1", "2"):
+        out = tmp_path / f"w{workers}"
+        proc = run_cli(
+            "mission", "plan", "--area", area, "--fleet", HETERO, "--out", out,
+            "--strategy", "regions", "--workers", workers,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        summary = _read_json(out / "summary.json")
+        summary.pop("planning_time_s")
+        summaries.append(summary)
+    assert summaries[0] == summaries[1]
+    assert (tmp_path / "w1" / "plan.geojson").read_text() == (
+        tmp_path / "w2" / "plan.geojson"
+    ).read_text()
