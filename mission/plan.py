@@ -1246,22 +1246,41 @@ def _complete_plan(
     ctx.spur_fraction = math.inf
     first = make(ctx)
     plain = _package(ctx, first, {}, t0)
-    best = None
-    for cand in (first, *first.runners_up):
-        done = plain if cand is first else _package(ctx, cand, {}, t0)
-        short = done.coverage.coverage < opts.min_plan_coverage
-        if cand.respur is not None and (short or _overlapping(ctx, done)):
-            ways = [_deferred_spurs(ctx, cand, done, t0)] if short else [done]
-            ways.append(_sparing_connectors(ctx, cand, t0))
-            done = min(ways, key=lambda p: _rank(ctx, p))
-        if best is None or _rank(ctx, done) < _rank(ctx, best):
-            best = done
-    assert best is not None
+    cands = [first, *first.runners_up]
+    if opts.workers > 1 and len(cands) > 1:
+        # The completions are independent: one per process (the same plans as in turn).
+        jobs = list(range(len(cands)))
+        done = _fork_map(_completion_job, jobs, opts.workers, (ctx, cands, plain, t0))
+    else:
+        done = [_completed(ctx, c, plain if c is first else None, t0) for c in cands]
+    best = done[0]
+    for other in done[1:]:
+        if _rank(ctx, other) < _rank(ctx, best):
+            best = other
     unbalanced = inline_for_balance and _unbalanced(best)
     if best.coverage.coverage < opts.min_plan_coverage or unbalanced:
         inline = _inline_spurs(ctx, make, plain, plans, t0)
         best = min((best, inline), key=lambda p: _rank(ctx, p))
     return best
+
+
+def _completed(ctx: _Context, cand: _Candidate, packaged: Plan | None, t0: float) -> Plan:
+    """``cand`` packaged (``packaged``: already), its coverage completed where it falls short
+    (wedge spurs after the lanes) or it overlaps too much (sparing connectors): the better
+    ranked way (``_rank``)."""
+    done = packaged if packaged is not None else _package(ctx, cand, {}, t0)
+    short = done.coverage.coverage < ctx.opts.min_plan_coverage
+    if cand.respur is not None and (short or _overlapping(ctx, done)):
+        ways = [_deferred_spurs(ctx, cand, done, t0)] if short else [done]
+        ways.append(_sparing_connectors(ctx, cand, t0))
+        done = min(ways, key=lambda p: _rank(ctx, p))
+    return done
+
+
+def _completion_job(k: int) -> Plan:
+    assert _FORK_STATE is not None
+    ctx, cands, plain, t0 = _FORK_STATE
+    return _completed(ctx, cands[k], plain if k == 0 else None, t0)
 
 
 _SPLIT_TOPS_MIN_VEHICLES = 10
