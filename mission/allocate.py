@@ -727,13 +727,16 @@ def balanced_fill(
     offsets_s: np.ndarray | None = None,
     style: FillStyle = FillStyle(),
     siblings: dict[int, tuple[int, ...]] | None = None,
+    t_hint: float | None = None,
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
     """``fill`` with the common finishing time T that leaves no work and no idle vehicle.
 
     Bracketed from the ideal time (all capacity busy), one secant step on the balance
     g(T) = work left over − idle capacity (Σ wᵢ·vᵢ × time vehicle i would wait for T), then
-    bisection on feasibility to half a second. Returns (pieces, approximate
-    finishing times, T).
+    bisection on feasibility to half a second. ``t_hint`` (s): the T of a fill of nearly the
+    same work (the caller's previous balancing pass); when T lies within
+    ``_HINT_MARGIN_S`` of it, that narrower bracket is bisected instead (fewer fills).
+    Returns (pieces, approximate finishing times, T).
     """
     n = len(vehicles)
     total = sum(cells[c].area_m2 for c in cell_order)
@@ -751,9 +754,13 @@ def balanced_fill(
         return res, res[2] - idle
 
     lo = float((total + (rate * t_start).sum()) / rate.sum())  # no faster than ideal
-    _, g_lo = run(lo)
-    hi = lo * 1.5 + 300.0
-    res_hi, g_hi = run(hi)
+    bracket = _hinted_bracket(run, lo, t_hint, tol_area)
+    if bracket is not None:
+        lo, g_lo, hi, res_hi, g_hi = bracket
+    else:
+        _, g_lo = run(lo)
+        hi = lo * 1.5 + 300.0
+        res_hi, g_hi = run(hi)
     for _ in range(30):
         if res_hi[2] <= tol_area:
             break
@@ -786,6 +793,29 @@ def balanced_fill(
         best, best_t = res_hi, hi
     pieces, t_end, _ = best
     return pieces, t_end, best_t
+
+
+_HINT_MARGIN_S = 3.0
+"""Half width of the bracket a ``balanced_fill`` hint opens (seconds): successive balancing
+passes move T by a few seconds at most."""
+
+
+def _hinted_bracket(
+    run: Any, ideal: float, t_hint: float | None, tol_area: float
+) -> tuple[float, float, float, tuple, float] | None:
+    """(lo, g(lo), hi, fill at hi, g(hi)) around ``t_hint`` when the fill is infeasible at
+    its lower end and feasible at its upper end; None (no hint, or T lies outside)."""
+    if t_hint is None or not math.isfinite(t_hint) or t_hint - _HINT_MARGIN_S <= ideal:
+        return None
+    hi = t_hint + _HINT_MARGIN_S
+    res_hi, g_hi = run(hi)
+    if res_hi[2] > tol_area:
+        return None
+    lo = t_hint - _HINT_MARGIN_S
+    res_lo, g_lo = run(lo)
+    if res_lo[2] <= tol_area:
+        return None
+    return lo, g_lo, hi, res_hi, g_hi
 
 
 def split_fixed(

@@ -638,7 +638,7 @@ def _regions_candidate(ctx: _Context, cache: dict, finalist: tuple) -> _Candidat
     def respur(fraction: float, budget: tuple[CoverageReport, float] | None) -> list[Route]:
         """Routes with the wedges swept after the lanes; the lanes re-balanced (exact times
         with the wedge work fed back into the fill) until the vehicles finish together."""
-        vorder, style, offsets, approx = fill_state
+        vorder, style, offsets, approx, t_fill = fill_state
         style = replace(style, meet_split_tops=ctx.meet_split_tops)
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
         offsets = offsets.copy()
@@ -671,10 +671,10 @@ def _regions_candidate(ctx: _Context, cache: dict, finalist: tuple) -> _Candidat
             for i in range(n):
                 if work[i]:
                     offsets[i] += _RESPUR_GAIN * _damping(it) * (_scan_end(rts[i]) - approx[i])
-            work, approx, _ = balanced_fill(
+            work, approx, t_fill = balanced_fill(
                 cells, order, ctx.vehicles, vorder, starts,
                 sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, style=style,
-                siblings=siblings,
+                siblings=siblings, t_hint=t_fill,
             )  # fmt: skip
         assert chosen is not None
         return chosen[1]
@@ -763,14 +763,15 @@ def _refine(
     starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
     offsets = np.zeros(n)
     out: list[tuple] = []
+    t_fill: float | None = None  # the last balanced fill's T (s): the next one's hint
     for it in range(_MAX_BALANCE_ITERATIONS if opts.split == "time" else 1):
         if opts.split == "time" and not offsets.any():
-            pieces, approx, _ = _plain_fill(ctx, cache, fills, angle, vorder_l, style)
+            pieces, approx, t_fill = _plain_fill(ctx, cache, fills, angle, vorder_l, style)
         elif opts.split == "time":
-            pieces, approx, _ = balanced_fill(
+            pieces, approx, t_fill = balanced_fill(
                 cells, order, ctx.vehicles, vorder_l, starts,
                 sidelap=ctx.sidelap, inset_m=opts.inset_m, offsets_s=offsets, siblings=siblings,
-                style=replace(style, meet_split_tops=ctx.meet_split_tops),
+                style=replace(style, meet_split_tops=ctx.meet_split_tops), t_hint=t_fill,
             )  # fmt: skip
         else:
             pieces = split_fixed(
@@ -786,7 +787,7 @@ def _refine(
             _expected_target_time(routes, widths, opts.target_coverage),
         )
         # What a re-balance needs: how the pieces were filled (None for fixed splits).
-        fill_state = (vorder_l, style, offsets.copy(), approx)
+        fill_state = (vorder_l, style, offsets.copy(), approx, t_fill)
         out.append((score, routes, [list(p) for p in pieces], angle, fill_state))
         if approx is None:
             break
@@ -1247,12 +1248,16 @@ def _complete_plan(
     first = make(ctx)
     plain = _package(ctx, first, {}, t0)
     cands = [first, *first.runners_up]
-    if opts.workers > 1 and len(cands) > 1:
+    done = [plain] + [_package(ctx, c, {}, t0) for c in first.runners_up]
+    todo = [k for k, c in enumerate(cands) if _to_complete(ctx, c, done[k])]
+    if opts.workers > 1 and len(todo) > 1:
         # The completions are independent: one per process (the same plans as in turn).
-        jobs = list(range(len(cands)))
-        done = _fork_map(_completion_job, jobs, opts.workers, (ctx, cands, plain, t0))
+        state = (ctx, cands, done, t0)
+        for k, p in zip(todo, _fork_map(_completion_job, todo, opts.workers, state), strict=True):
+            done[k] = p
     else:
-        done = [_completed(ctx, c, plain if c is first else None, t0) for c in cands]
+        for k in todo:
+            done[k] = _completed(ctx, cands[k], done[k], t0)
     best = done[0]
     for other in done[1:]:
         if _rank(ctx, other) < _rank(ctx, best):
@@ -1264,23 +1269,27 @@ def _complete_plan(
     return best
 
 
-def _completed(ctx: _Context, cand: _Candidate, packaged: Plan | None, t0: float) -> Plan:
-    """``cand`` packaged (``packaged``: already), its coverage completed where it falls short
-    (wedge spurs after the lanes) or it overlaps too much (sparing connectors): the better
-    ranked way (``_rank``)."""
-    done = packaged if packaged is not None else _package(ctx, cand, {}, t0)
-    short = done.coverage.coverage < ctx.opts.min_plan_coverage
-    if cand.respur is not None and (short or _overlapping(ctx, done)):
-        ways = [_deferred_spurs(ctx, cand, done, t0)] if short else [done]
-        ways.append(_sparing_connectors(ctx, cand, t0))
-        done = min(ways, key=lambda p: _rank(ctx, p))
-    return done
+def _to_complete(ctx: _Context, cand: _Candidate, packaged: Plan) -> bool:
+    """Does ``cand`` (``packaged``) fall short of ``min_plan_coverage`` or overlap too much,
+    with a way to complete it (``_Candidate.respur``)?"""
+    short = packaged.coverage.coverage < ctx.opts.min_plan_coverage
+    return cand.respur is not None and (short or _overlapping(ctx, packaged))
+
+
+def _completed(ctx: _Context, cand: _Candidate, packaged: Plan, t0: float) -> Plan:
+    """``cand`` (``packaged``) with its coverage completed: where it falls short, the better
+    ranked (``_rank``) of wedge spurs after the lanes and sparing connectors; where it only
+    overlaps too much, of itself and sparing connectors."""
+    short = packaged.coverage.coverage < ctx.opts.min_plan_coverage
+    ways = [_deferred_spurs(ctx, cand, packaged, t0)] if short else [packaged]
+    ways.append(_sparing_connectors(ctx, cand, t0))
+    return min(ways, key=lambda p: _rank(ctx, p))
 
 
 def _completion_job(k: int) -> Plan:
     assert _FORK_STATE is not None
-    ctx, cands, plain, t0 = _FORK_STATE
-    return _completed(ctx, cands[k], plain if k == 0 else None, t0)
+    ctx, cands, packaged, t0 = _FORK_STATE
+    return _completed(ctx, cands[k], packaged[k], t0)
 
 
 _SPLIT_TOPS_MIN_VEHICLES = 10
