@@ -131,6 +131,13 @@ class _Context:
     meet_split_tops: bool = False
     """The regions strategy's fills meet top lanes split between vehicles
     (``FillStyle.meet_split_tops``); tried where a plan sweeps too much twice."""
+    layouts: dict[float, tuple] = field(default_factory=dict)
+    """The regions strategy's lane layouts by key (the lane direction in radians, + 2π for
+    its cells swept from the lowest up): sweep frame, cells, cell order, home in the sweep
+    frame, siblings. They depend on the area and home only, so every search reuses them."""
+    plain_fills: dict[tuple, tuple] = field(default_factory=dict)
+    """Balanced fills without offsets by ``_fill_key``: every search of the regions strategy
+    (again with spurs inline, from home only, with split tops met) screens the same fills."""
 
 
 @dataclass
@@ -481,12 +488,12 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     scan = ctx.area.scan_en
     n = len(ctx.vehicles)
     # Per layout key: the lane direction (radians), + 2π for its alternative cell order.
-    cache: dict[float, tuple[SweepFrame, list[Cell], list[int], np.ndarray, dict]] = {}
+    cache = ctx.layouts
     orders = _vehicle_orders(ctx.vehicles)
 
-    # Balanced fills without offsets, by (angle, vehicle order, style): the local search
-    # revisits orders, and each refinement starts from the fill its screen made.
-    fills: dict[tuple, tuple[list[list[LanePiece]], np.ndarray, float]] = {}
+    # Balanced fills without offsets (``_fill_key``): the local search revisits orders, each
+    # refinement starts from the fill its screen made, and later searches screen them again.
+    fills = ctx.plain_fills
 
     def plain_fill(
         angle: float, vorder: list[int], style: FillStyle
@@ -504,7 +511,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         """``screen`` of each job; the fills it needs in ``opts.workers`` processes."""
         if opts.split == "time" and opts.workers > 1:
             keys = list(dict.fromkeys((a, tuple(v), st) for a, v, st in jobs))
-            keys = [k for k in keys if k not in fills]
+            keys = [k for k in keys if _fill_key(ctx, *k) not in fills]
             if len(keys) > 1:
                 fills.update(_fork_map(_screen_job, keys, opts.workers, (ctx, cache, fills)))
         return [screen(a, v, st) for a, v, st in jobs]
@@ -517,13 +524,17 @@ def _plan_regions(ctx: _Context) -> _Candidate:
     stage1 = orders[:1] + orders[-1:] if opts.split == "time" and n <= 10 else orders[:1]
     jobs: list[tuple[float, list[int], FillStyle]] = []
     for angle in _candidate_angles(scan, fan, full_turn=True):
-        frame = SweepFrame(angle)
-        cells = decompose(frame.geometry_to_sweep(scan))
-        if not cells:
-            continue
-        home_sw = frame.to_sweep(ctx.home_en[None])[0]
-        order = _cell_order(cells, home_sw)
-        cache[angle] = (frame, cells, order, home_sw, cell_siblings(cells))
+        if angle in cache:  # laid out by an earlier search
+            frame, cells, order, home_sw, siblings = cache[angle]
+        else:
+            frame = SweepFrame(angle)
+            cells = decompose(frame.geometry_to_sweep(scan))
+            if not cells:
+                continue
+            home_sw = frame.to_sweep(ctx.home_en[None])[0]
+            order = _cell_order(cells, home_sw)
+            siblings = cell_siblings(cells)
+            cache[angle] = (frame, cells, order, home_sw, siblings)
         jobs += [(angle, vorder, FillStyle()) for vorder in stage1]
         # Where the direction cuts the area into several cells, the order from the cell
         # nearest home sweeps one way and comes back for the rest (a transit for someone):
@@ -531,8 +542,9 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         lowest = min(range(len(cells)), key=lambda c: (cells[c].y_lo, cells[c].centroid[0]))
         if ctx.upward and order[0] != lowest:
             key = angle + 2 * math.pi
-            upward = _cell_order(cells, home_sw, first=lowest)
-            cache[key] = (frame, cells, upward, home_sw, cell_siblings(cells))
+            if key not in cache:
+                upward = _cell_order(cells, home_sw, first=lowest)
+                cache[key] = (frame, cells, upward, home_sw, siblings)
             jobs += [(key, vorder, FillStyle()) for vorder in stage1]
     first = [(t, *job) for t, job in zip(screen_all(jobs), jobs, strict=True)]
     first.sort(key=lambda s: s[0])
@@ -727,12 +739,20 @@ def _order_neighbours(vorder: list[int]) -> list[list[int]]:
     return [list(t) for t in out]
 
 
+def _fill_key(
+    ctx: _Context, angle: float, vorder: list[int] | tuple[int, ...], style: FillStyle
+) -> tuple:
+    """Key of a plain fill in ``_Context.plain_fills``: layout key, vehicle order, style and
+    the context's ``meet_split_tops`` (which the fill's style takes on)."""
+    return (angle, tuple(vorder), style, ctx.meet_split_tops)
+
+
 def _plain_fill(
     ctx: _Context, cache: dict, fills: dict, angle: float, vorder: list[int], style: FillStyle
 ) -> tuple[list[list[LanePiece]], np.ndarray, float]:
     """The balanced fill without offsets of one lane direction, vehicle order and style,
     computed once (``fills``); the caller gets its own lists."""
-    key = (angle, tuple(vorder), style)
+    key = _fill_key(ctx, angle, vorder, style)
     if key not in fills:
         _, cells, order, home_sw, siblings = cache[angle]
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(len(ctx.vehicles))]
@@ -806,7 +826,7 @@ _FORK_STATE: tuple | None = None
 def _screen_job(key: tuple[float, tuple[int, ...], FillStyle]) -> tuple:
     assert _FORK_STATE is not None
     ctx, cache, fills = _FORK_STATE
-    return key, _plain_fill(ctx, cache, fills, *key)
+    return _fill_key(ctx, *key), _plain_fill(ctx, cache, fills, *key)
 
 
 def _refine_job(key: tuple[float, tuple[int, ...], FillStyle]) -> list[tuple]:
