@@ -57,8 +57,10 @@ STACKS = ("px4", "ardupilot")
 # ---------------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
 def mission40() -> list[MissionItem]:
-    """40 items of a real plan: the pentagon for the heterogeneous fleet, first vehicle's
-    mission cut to 39 items plus its return to launch."""
+    """40 items of a real plan: the pentagon for the heterogeneous fleet with the paper's
+    swarm strategy (every vehicle visits every subregion: 50-110 items each, where the
+    regions strategy gives 20-35), the longest mission cut to 39 items plus its return to
+    launch."""
     from mission.area import build_area, parse_geojson_polygons
     from mission.plan import PlanOptions, plan
     from mission.recipes import parse_fleet
@@ -68,7 +70,7 @@ def mission40() -> list[MissionItem]:
         parse_geojson_polygons((ROOT / "configs/pentagon.geojson").read_text(), "pentagon"),
         reference_lonlat=fleet.home_lonlat,
     )
-    result = plan(area, fleet, PlanOptions(strategy="regions"))
+    result = plan(area, fleet, PlanOptions(strategy="swarm"))
     items = max((build_mission_items(result, vp) for vp in result.vehicles), key=len)
     assert len(items) >= 40
     items = [*items[:39], items[-1]]
