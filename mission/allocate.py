@@ -796,8 +796,10 @@ def balanced_fill(
 
 
 _HINT_MARGIN_S = 3.0
-"""Half width of the bracket a ``balanced_fill`` hint opens (seconds): successive balancing
-passes move T by a few seconds at most."""
+"""Half width of the bracket a ``balanced_fill`` hint opens (seconds). In the planner's
+balancing passes T lands within it about 40 % of the time (the rest fall back to the full
+bracket, one or two fills later); 8 s catches 75 % but bisects longer: the same planning time
+over bench/plan_corpus.py's areas."""
 
 
 def _hinted_bracket(
