@@ -356,7 +356,7 @@ def _exact_routes(
     if defer and spur_budget is not None:
         spurs = _most_valuable(ctx, spurs, *spur_budget)
     if defer:
-        _dispatch_spurs(ctx, drafts, spurs)
+        _dispatch_spurs_best(ctx, drafts, spurs)
         for d in drafts:
             last = d.points[-1] if d.points else ctx.home_en  # no work: stays at home
             d.add(ctx.outside.path(last, ctx.home_en), LegKind.TRANSIT, False, -1)
@@ -396,15 +396,51 @@ _SPUR_WIDTH_SHARE = 0.0
 """A spur laid along a vehicle's lanes may go to vehicles at least this share as wide."""
 
 
-def _dispatch_spurs(
+def _dispatch_spurs_best(
     ctx: _Context, drafts: list[RouteDraft], spurs: list[list[tuple[np.ndarray, int]]]
+) -> None:
+    """``_dispatch_spurs`` both ways (earliest finish first, longest spur first), keeping in
+    ``drafts`` whichever finishes its last vehicle sooner (exact times). Wedges cluster
+    where the area is ragged: taken earliest first, the vehicles working there keep most of
+    them; longest first spreads them. Over bench/plan_corpus.py's 16 areas the homogeneous
+    fleet's mean efficiency rose 0.7884 → 0.7927 (5 areas better, none worse); the
+    heterogeneous fleet's plans stayed as they were."""
+    other = [RouteDraft(list(d.points), list(d.kinds), list(d.scanning), list(d.piece))
+             for d in drafts]  # fmt: skip
+    _dispatch_spurs(ctx, drafts, spurs)
+    _dispatch_spurs(ctx, other, spurs, longest_first=True)
+    busy = [i for i, d in enumerate(drafts) if d.points]
+    if not busy:
+        return
+
+    def latest(ds: list[RouteDraft]) -> float:
+        return max(_draft_times(ctx, [ds[i]], first=i)[0] for i in busy)
+
+    if latest(other) < latest(drafts) - 1e-6:
+        drafts[:] = other
+
+
+_LONGEST_FIRST_WIDTH_RATIO = 1.25
+"""Longest first, a spur goes only to vehicles within this ratio of the width it was laid
+for: given to much wider ones, campus + no-fly × heterogeneous5 swept 3.4 % of its area
+twice beyond the sidelap (the limit is 3 %)."""
+
+
+def _dispatch_spurs(
+    ctx: _Context,
+    drafts: list[RouteDraft],
+    spurs: list[list[tuple[np.ndarray, int]]],
+    longest_first: bool = False,
 ) -> None:
     """Sweep the lane-end wedge spurs after the lanes, list-scheduled over the vehicles: each
     step gives the spur (either way round) to the vehicle that would finish it earliest, so
     the wedge work evens out the finishing times instead of adding to the busiest vehicle.
     A spur found along one vehicle's lanes goes only to vehicles at least as wide (it was
     laid for that footprint). Times are estimated: straight transit at top speed and the spur
-    at scan speed, each with one acceleration and one braking."""
+    at scan speed, each with one acceleration and one braking. ``longest_first``: each step
+    takes the longest spur left (to the vehicle that would finish it earliest, among those
+    within ``_LONGEST_FIRST_WIDTH_RATIO`` of its width), else the spur any vehicle would
+    finish earliest."""
     n = len(ctx.vehicles)
     pool = [(sp, tag, i) for i in range(n) for sp, tag in spurs[i]]
     if not pool:
@@ -422,12 +458,20 @@ def _dispatch_spurs(
     left = np.ones(len(pool), dtype=bool)
     vb = np.array(busy)
     ok = width[vb][:, None] >= _SPUR_WIDTH_SHARE * owner_w[None, :] - 1e-9  # (B, P)
+    if longest_first:
+        ratio = _LONGEST_FIRST_WIDTH_RATIO
+        wv = width[vb][:, None]
+        ok &= (wv <= ratio * owner_w[None, :] + 1e-9) & (ratio * wv >= owner_w[None, :] - 1e-9)
     # Straight-line gaps are lower bounds of the transits (which go around holes): take the
     # best estimate, replace its gap by the real transit, until the best one is exact.
     extra = np.zeros((len(vb), len(pool), 2))
     exact = np.zeros((len(vb), len(pool), 2), dtype=bool)
     while left.any():
         gap = np.linalg.norm(ends[None, :, :, :] - pos[vb][:, None, None, :], axis=3)  # (B,P,2)
+        take = left
+        if longest_first:  # (its owner is always eligible: same width, busy)
+            take = np.zeros_like(left)
+            take[int(np.argmax(np.where(left, length, -1.0)))] = True
         while True:
             t = (
                 t_free[vb][:, None, None]
@@ -435,7 +479,7 @@ def _dispatch_spurs(
                 + length[None, :, None] / v_scan[vb][:, None, None]
                 + 2 * (v_fast[vb] + v_scan[vb])[:, None, None] / acc[vb][:, None, None]
             )
-            t = np.where((ok & left[None, :])[:, :, None], t, np.inf)
+            t = np.where((ok & take[None, :])[:, :, None], t, np.inf)
             b, k, e = np.unravel_index(int(np.argmin(t)), t.shape)
             if exact[b, k, e]:
                 break
