@@ -405,8 +405,7 @@ def _dispatch_spurs_best(
     them; longest first spreads them. Over bench/plan_corpus.py's 16 areas the homogeneous
     fleet's mean efficiency rose 0.7884 → 0.7927 (5 areas better, none worse); the
     heterogeneous fleet's plans stayed as they were."""
-    other = [RouteDraft(list(d.points), list(d.kinds), list(d.scanning), list(d.piece))
-             for d in drafts]  # fmt: skip
+    other = [d.copy() for d in drafts]
     _dispatch_spurs(ctx, drafts, spurs)
     _dispatch_spurs(ctx, other, spurs, longest_first=True)
     busy = [i for i, d in enumerate(drafts) if d.points]
@@ -435,9 +434,10 @@ def _dispatch_spurs(
     """Sweep the lane-end wedge spurs after the lanes, list-scheduled over the vehicles: each
     step gives the spur (either way round) to the vehicle that would finish it earliest, so
     the wedge work evens out the finishing times instead of adding to the busiest vehicle.
-    A spur found along one vehicle's lanes goes only to vehicles at least as wide (it was
-    laid for that footprint). Times are estimated: straight transit at top speed and the spur
-    at scan speed, each with one acceleration and one braking. ``longest_first``: each step
+    A spur found along one vehicle's lanes goes only to vehicles at least
+    ``_SPUR_WIDTH_SHARE`` as wide (it was laid for that footprint; 0: any). Times are
+    estimated: straight transit at top speed and the spur at scan speed, each with one
+    acceleration and one braking. ``longest_first``: each step
     takes the longest spur left (to the vehicle that would finish it earliest, among those
     within ``_LONGEST_FIRST_WIDTH_RATIO`` of its width), else the spur any vehicle would
     finish earliest."""
@@ -905,8 +905,7 @@ def _append_pieces(
 ) -> list[RouteDraft]:
     out = []
     for i in range(len(ctx.vehicles)):
-        d = RouteDraft(list(drafts[i].points), list(drafts[i].kinds), list(drafts[i].scanning),
-                       list(drafts[i].piece))  # fmt: skip
+        d = drafts[i].copy()
         if pieces[i]:
             pieces[i] = orient_pieces(pieces[i], frame.to_sweep(pos_en[i][None])[0])
             build_route(

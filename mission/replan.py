@@ -1040,9 +1040,7 @@ def _complete(
 def _copies(drafts: Sequence[RouteDraft]) -> list[RouteDraft]:
     """Independent copies of route drafts (the allocation's own-work drafts are extended by
     more than one candidate)."""
-    return [
-        RouteDraft(list(d.points), list(d.kinds), list(d.scanning), list(d.piece)) for d in drafts
-    ]
+    return [d.copy() for d in drafts]
 
 
 def _route_shared(

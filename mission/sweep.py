@@ -57,6 +57,12 @@ class RouteDraft:
     scanning: list[bool]
     piece: list[int]
 
+    def copy(self) -> RouteDraft:
+        """A draft with its own lists (the points themselves are shared, never changed)."""
+        return RouteDraft(
+            list(self.points), list(self.kinds), list(self.scanning), list(self.piece)
+        )
+
     def add(self, pts: np.ndarray, kind: LegKind, scanning: bool | list[bool], piece: int) -> None:
         pts = np.asarray(pts, dtype=float)
         if len(pts) == 0:
