@@ -738,11 +738,13 @@ def _prune(
     budget_m2: float = math.inf,
     cells: Sequence | None = None,
 ) -> tuple[list[list[LanePiece]], float]:
-    """Drop lanes whose band (what they are responsible for, sweep frame) the other lanes'
-    footprints already cover but for slivers narrower than ``min_gap_m`` (metres) or corners
-    smaller than half a footprint square (w² / 2): the work is cut into many cells by what
-    is covered, and a cell's thin leftover band would otherwise get a whole lane, or a
-    corner a long detour, of its own. Stubs (lanes shorter than half their footprint's
+    """Drop thin lanes (a band, what they are responsible for, narrower than their footprint)
+    whose work the other lanes' footprints already cover but for slivers narrower than
+    ``min_gap_m`` (metres) and corners smaller than half a footprint square (w² / 2): the
+    work is cut into many cells by what is covered, and a cell's thin leftover band would
+    otherwise get a whole lane, or a corner a long detour, of its own. What a lane would
+    leave out is all the work (the ``cells``; else the lanes' bands) only its footprint
+    covers, its own band and beyond (sweep frame). Stubs (lanes shorter than half their footprint's
     width) go the same way: a vehicle that reaches one at speed cannot turn within it, and
     overshoots by metres (seen: 11 m, into a no-fly zone's fence, a 3.5 m lane reached after
     a transit at 12 m/s). What the dropped lanes leave uncovered adds up to at
@@ -750,8 +752,7 @@ def _prune(
     per cent of a small area). Thinnest bands first; each list keeps its order. Returns the
     lanes kept and the ground (m²) the dropped ones leave out. With the ``cells`` the pieces
     index, each band is taken within its cell's heights: a first lane laid to meet swept
-    footprints above hangs below its cell (``mission.allocate``), and the ground there is not
-    its work."""
+    footprints above hangs below its cell (``mission.allocate``)."""
     flat = [(i, k, pc) for i, own in enumerate(pieces) for k, pc in enumerate(own)]
     if len(flat) < 2:
         return pieces, 0.0
@@ -775,6 +776,16 @@ def _prune(
         return abs(pc.xb - pc.xa) < 0.5 * pc.width_m
 
     bands = [band_of(pc) for _, _, pc in flat]
+    # The work: the cells (else every lane's band). A lane dropped leaves out whatever of it
+    # only its footprint covers, not only of its own band: a cell reached from above stops
+    # its lanes where the footprints above begin, and a thin band's lane there may be the
+    # one footprint over a wide part of the cell below (seen: 2 800 m² of a re-planned bus
+    # flight never flown).
+    if cells is not None:
+        work = np.array([cells[c].polygon() for c in sorted({pc.cell for _, _, pc in flat})])
+    else:
+        work = shapely.box(lo_x, [b[0] for b in bands], hi_x, [b[1] for b in bands])
+    work_tree = shapely.STRtree(work)
     thin = sorted(
         (
             j
@@ -785,19 +796,17 @@ def _prune(
     )
     for j in thin:
         pc = flat[j][2]
-        lo, hi = min(pc.xa, pc.xb), max(pc.xa, pc.xb)
-        band = box(lo, bands[j][0], hi, bands[j][1])
-        near = [m for m in tree.query(band) if m != j and alive[m]]
+        needed = shapely.union_all(
+            shapely.intersection(work[work_tree.query(strips[j])], strips[j])
+        )
+        near = [m for m in tree.query(needed) if m != j and alive[m]]
         if not near and not stub(pc):
             continue
         # axis-aligned boxes in the sweep frame: exact overlays, no snapping needed
-        left = shapely.difference(band, shapely.union_all(strips[near])) if near else band
+        left = shapely.difference(needed, shapely.union_all(strips[near])) if near else needed
         if left.is_empty:
             alive[j] = False
-        elif used + left.area <= budget_m2 and (
-            left.area <= 0.5 * pc.width_m**2
-            or left.buffer(-min_gap_m / 2, join_style="mitre").is_empty
-        ):
+        elif used + left.area <= budget_m2 and _slivers_and_corners(left, min_gap_m, pc.width_m):
             alive[j] = False
             used += left.area
     out: list[list[LanePiece]] = [[] for _ in pieces]
@@ -805,6 +814,16 @@ def _prune(
         if alive[j]:
             out[i].append(pc)
     return out, used
+
+
+def _slivers_and_corners(left: BaseGeometry, min_gap_m: float, width_m: float) -> bool:
+    """Is ``left`` (what a dropped lane would leave out, sweep frame) only slivers narrower
+    than ``min_gap_m`` and corners smaller than half a footprint square (``width_m``² / 2)?
+    (A thin band along the lane with a wedge at each end is; a wide part of the next cell
+    is not.)"""
+    r = min_gap_m / 2
+    thick = left.buffer(-r, join_style="mitre").buffer(r, join_style="mitre")
+    return all(g.area <= 0.5 * width_m**2 for g in shapely.get_parts(thick))
 
 
 def _flipped(pc: LanePiece) -> LanePiece:

@@ -240,8 +240,12 @@ async def test_operator_steers_a_flying_mission_over_mqtt(tmp_path: Path, broker
     assert "Traceback" not in err
     report = json.loads((out / "report.json").read_text())
     # Every mission is flown to its end, and the telemetry measures the target reached over
-    # the changed area (98.9-99.7 % in three runs; ground truth is asserted below as well)
-    assert report["status"] == "completed", (report["status"], report["coverage"])
+    # the changed area (97.4-99.8 % in 18 runs, up to four at once; ground truth is asserted
+    # below as well). Each re-plan's way (each vehicle's own work kept, or all of it
+    # re-partitioned) depends on where the vehicles stopped; a re-partition once dropped a
+    # band of work (92.8 %: test_a_lane_dropped_as_thin_keeps_the_work_below_that_only_it_covered).
+    ways = [(r["cause"], r["notes"][:1]) for r in report["replans"]]
+    assert report["status"] == "completed", (report["status"], report["coverage"], ways)
     assert fly.returncode == 0, err[-3000:]
     assert report["coverage"] >= 0.95, report["coverage"]
 

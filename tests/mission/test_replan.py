@@ -9,6 +9,7 @@ through the public functions: where they start and end, what they avoid, what th
 from __future__ import annotations
 
 import itertools
+import json
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -22,10 +23,11 @@ from hypothesis import strategies as st
 from shapely.geometry import Point, Polygon, box
 from shapely.ops import unary_union
 
-from mission.area import build_area, parse_geojson_polygons
+from mission.area import Area, build_area, parse_geojson_polygons
 from mission.cells import SweepFrame, decompose
 from mission.coverage import evaluate_coverage
 from mission.errors import PlanError
+from mission.geo import LocalFrame
 from mission.model import Route
 from mission.plan import plan
 from mission.recipes import parse_fleet
@@ -34,11 +36,13 @@ from mission.replan import (
     NO_FLY_MARGIN_M,
     AreaChanged,
     LowBattery,
+    MissionState,
     NoFlyZoneAdded,
     NoFlyZoneRemoved,
     ReplanOptions,
     VehicleJoined,
     VehicleLost,
+    VehicleState,
     position_at,
     progress_at,
     remaining_geometry,
@@ -49,6 +53,7 @@ from mission.replan import (
 )
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+DATA = Path(__file__).resolve().parent / "data"
 PROGRESS = 0.3
 
 
@@ -410,7 +415,7 @@ def test_rebalanced_local_replans_finish_no_later(mission):
     # fill alone: the bands usually beat both).
     _p, _now, _covered, state = mission
     gains = []
-    for vid in ("uav1", "uav3", "uav4"):
+    for vid in ("uav1", "uav2", "uav3", "uav4", "uav5"):
         plain = replan(state, VehicleLost(vid), ReplanOptions(split_rounds=0))
         again = replan(state, VehicleLost(vid), ReplanOptions(rebalance=True, split_rounds=0))
         assert again.predicted_finish_s <= plain.predicted_finish_s + 1e-6
@@ -667,3 +672,62 @@ def test_lanes_dropped_as_covered_by_others_leave_out_no_more_than_the_budget(
         p.area.scan_en, _flown_and_new(p, now, routes, keep_rest=keep), target_coverage=0.95
     )
     assert cov.coverage >= 0.96, cov.coverage
+
+
+def _recorded_state(name: str) -> tuple[object, AreaChanged]:
+    """A re-planner state recorded in flight (``tests/mission/data/NAME.json``: ENU metres in
+    the frame of the heterogeneous fleet's home) and the event it met."""
+    data = json.loads((DATA / f"{name}.json").read_text())
+    fleet = parse_fleet((CONFIGS / "fleet_heterogeneous5.yaml").read_text(), "fleet")
+    area = Area(
+        frame=LocalFrame(*data["frame_origin_lonlat"]),
+        boundary_en=shapely.from_wkt(data["boundary_en"]),
+        no_fly_en=shapely.from_wkt(data["no_fly_en"]),
+        scan_en=shapely.from_wkt(data["scan_en"]),
+        source=name,
+    )
+    specs = {v.id: v for v in fleet.vehicles}
+    vehicles = tuple(
+        VehicleState(
+            spec=specs[v["id"]],
+            position_en=np.array(v["position_en"]),
+            assigned_en=shapely.from_wkt(v["assigned_en"]),
+            scan_end_at_s=v["scan_end_at_s"],
+            airborne=v["airborne"],
+        )
+        for v in data["vehicles"]
+    )
+    state = MissionState(
+        area=area,
+        fleet=fleet,
+        covered_en=shapely.from_wkt(data["covered_en"]),
+        now_s=data["now_s"],
+        vehicles=vehicles,
+        target_coverage=data["target_coverage"],
+        lane_angle_rad=data["lane_angle_rad"],
+    )
+    return state, AreaChanged(shapely.from_wkt(data["event"]["boundary_en"]))
+
+
+def test_a_lane_dropped_as_thin_keeps_the_work_below_that_only_it_covered():
+    """A bus flight re-planned for a strip cut off its area (the recorded state): a cell
+    reached from above stops its lanes where the footprint of the lane above begins, and that
+    lane's own band was 0.6 m thin, covered by the lanes above it. It was dropped with the
+    ground below that only its footprint covered: 1 300 m², 8-11 m wide and 160 m long, never
+    flown (the flight ended at 92.8 % instead of 98-99 %). Now the new routes sweep every part
+    of the remaining work wider than a quarter of the narrowest scan width but for corners a
+    lane may leave (at most w² / 2 for its vehicle's width w)."""
+    state, event = _recorded_state("bus_shrink_replan")
+    result = replan(state, event)
+    swept = unary_union(
+        [swept_footprint(result.routes[v.spec.id], v.spec.scan_width_m) for v in state.vehicles]
+    )
+    unswept = result.remaining_en.difference(swept)
+    r = 0.25 * min(v.spec.scan_width_m for v in state.vehicles) / 2
+    wide = unswept.buffer(-r, join_style="mitre").buffer(r, join_style="mitre")
+    largest_corner = 0.5 * max(v.spec.scan_width_m for v in state.vehicles) ** 2
+    pieces = sorted((g.area for g in shapely.get_parts(wide)), reverse=True)
+    assert pieces[0] <= largest_corner, pieces[:5]
+    # the band left before, between the lanes at north 42 m and 74 m (slivers left)
+    band = box(-40.0, 48.0, 140.0, 64.0)
+    assert wide.intersection(band).area < 50.0, wide.intersection(band).area
