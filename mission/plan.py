@@ -125,9 +125,6 @@ class _Context:
     connector_share: float = 0.0
     """Connectors scan next to lane ends whose wedge reaches beyond this × the scan width
     (``build_route``'s ``connector_wedge_share``)."""
-    upward: bool = True
-    """The regions search also screens the cells swept from the lowest one up (where the
-    one nearest home is not the lowest)."""
     meet_split_tops: bool = False
     """The regions strategy's fills meet top lanes split between vehicles
     (``FillStyle.meet_split_tops``); tried where a plan sweeps too much twice."""
@@ -584,7 +581,7 @@ def _plan_regions(ctx: _Context) -> _Candidate:
         # nearest home sweeps one way and comes back for the rest (a transit for someone):
         # also screen the cells swept from the lowest one up, keyed by angle + 2π.
         lowest = min(range(len(cells)), key=lambda c: (cells[c].y_lo, cells[c].centroid[0]))
-        if ctx.upward and order[0] != lowest:
+        if order[0] != lowest:
             key = angle + 2 * math.pi
             if key not in cache:
                 upward = _cell_order(cells, home_sw, first=lowest)
@@ -693,13 +690,15 @@ def _regions_candidate(ctx: _Context, cache: dict, finalist: tuple) -> _Candidat
 
     def respur(fraction: float, budget: tuple[CoverageReport, float] | None) -> list[Route]:
         """Routes with the wedges swept after the lanes; the lanes re-balanced (exact times
-        with the wedge work fed back into the fill) until the vehicles finish together."""
+        with the wedge work fed back into the fill) until the vehicles finish together, or
+        for ``_RESPUR_ITERATIONS`` passes: of those, the first to reach the target coverage
+        (of those covering ``min_plan_coverage``, if any does)."""
         vorder, style, offsets, approx, t_fill = fill_state
         style = replace(style, meet_split_tops=ctx.meet_split_tops)
         starts = [VehicleStart(home_sw, float(ctx.climb_s[i])) for i in range(n)]
         offsets = offsets.copy()
         work = [list(p) for p in kept]
-        chosen: tuple[tuple[bool, float, bool, float], list[Route]] | None = None
+        chosen: tuple[tuple[bool, float], list[Route]] | None = None
         target = opts.target_coverage
         for it in range(_RESPUR_ITERATIONS if approx is not None else 1):
             rts = _exact_routes(
@@ -707,19 +706,14 @@ def _regions_candidate(ctx: _Context, cache: dict, finalist: tuple) -> _Candidat
                 deferred_spur_fraction=fraction, spur_budget=budget,
             )  # fmt: skip
             spread = _spread(np.array([_scan_end(r) for r, p in zip(rts, work, strict=True) if p]))
-            # Balanced enough (as the lane search asks), covering enough, then the earliest
-            # time to the target coverage (rastered: the wedges' share is what matters).
+            # Covering enough, then the earliest time to the target coverage (rastered: the
+            # wedges' share is what matters). Not the pass whose scans end closest together
+            # (``_rank``).
             cov = evaluate_coverage(
                 scan, list(zip(rts, widths, strict=True)), target_coverage=target,
                 cell_m=opts.cell_m,
             )  # fmt: skip
-            unbalanced = spread > 2 * _BALANCED_SPREAD
-            score = (
-                unbalanced,
-                spread if unbalanced else 0.0,
-                cov.coverage < opts.min_plan_coverage,
-                cov.time_to_target_s,
-            )
+            score = (cov.coverage < opts.min_plan_coverage, cov.time_to_target_s)
             if chosen is None or score < chosen[0]:
                 chosen = (score, rts)
             if spread <= _BALANCED_SPREAD or approx is None:
@@ -1187,14 +1181,6 @@ def _context(area: Area, fleet: Fleet, opts: PlanOptions) -> _Context:
     )
 
 
-def _unbalanced(p: Plan) -> bool:
-    """Regions plans: do the vehicles with work finish scanning more than 4 % apart?"""
-    if p.strategy != "regions":
-        return False
-    ends = np.array([v.scan_end_s for v in p.vehicles if np.any(v.route.scanning)])
-    return _spread(ends) > 2 * _BALANCED_SPREAD
-
-
 def _inline_spurs(
     ctx: _Context, make: Callable[[_Context], _Candidate], best: Plan, plans: list[Plan], t0: float
 ) -> Plan:
@@ -1227,7 +1213,7 @@ def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> P
     """The same lanes with the wedges swept after them (``_Candidate.respur``): the bulk of
     the area is covered before any wedge work, the wedges complete the coverage. Only the
     most valuable wedges first: enough for each of ``_SPUR_SHARES`` times the missing
-    coverage in turn, until the vehicles finish together covering enough."""
+    coverage in turn, until they cover enough."""
     assert cand.respur is not None
     lanes = best.coverage
     inside_m2 = float(lanes.inside.sum()) * lanes.cell_m**2
@@ -1235,15 +1221,10 @@ def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> P
     fraction = WEDGE_SPUR_FRACTION / 3
     short = ctx.opts.min_plan_coverage
 
-    def key(p: Plan) -> tuple[bool, bool, bool, float]:
+    def key(p: Plan) -> tuple[bool, bool, float]:
         # Overlap as ``_rank`` weighs it: a larger share of spurs may finish sooner (the
         # lanes re-balance around it) but sweep the lanes' area again beyond the limit.
-        return (
-            p.coverage.coverage < short,
-            _unbalanced(p),
-            _overlapping(ctx, p),
-            p.predicted_mission_time_s,
-        )
+        return (p.coverage.coverage < short, _overlapping(ctx, p), p.predicted_mission_time_s)
 
     kept = None
     for share in _SPUR_SHARES:
@@ -1251,8 +1232,8 @@ def _deferred_spurs(ctx: _Context, cand: _Candidate, best: Plan, t0: float) -> P
         spurred = _package(ctx, replace(cand, routes=cand.respur(fraction, budget)), {}, t0)
         if kept is None or key(spurred) < key(kept):
             kept = spurred
-        if not any(key(kept)[:2]):
-            break  # covers enough with the vehicles finishing together
+        if not key(kept)[0]:
+            break  # covers enough
     assert kept is not None
     if kept.coverage.coverage <= best.coverage.coverage:
         return best
@@ -1266,12 +1247,15 @@ def _overlapping(ctx: _Context, p: Plan) -> bool:
     return p.coverage.overlap - s / (1.0 - s) > ctx.opts.max_overlap_beyond_sidelap
 
 
-def _rank(ctx: _Context, p: Plan) -> tuple[bool, float, bool, float]:
-    """Order of the ways to complete a plan's coverage: balanced, covering enough (else the
-    least short of ``min_plan_coverage``), overlap within ``max_overlap_beyond_sidelap``,
-    then the earliest time to the target coverage."""
+def _rank(ctx: _Context, p: Plan) -> tuple[float, bool, float]:
+    """Order of the ways to complete a plan's coverage: covering enough (else the least short
+    of ``min_plan_coverage``), overlap within ``max_overlap_beyond_sidelap``, then the
+    earliest time to the target coverage. Not how close together the vehicles end their
+    scans: the lanes are balanced by the fill, and the wedge spurs after them go to whoever
+    is free first; plans ranked by their scan ends' spread first kept, over bench/
+    plan_corpus.py's 32 cases, a mean efficiency 0.6 points lower, and in one case a plan that
+    reached 95 % 20 s later and ended its scans 78 s later than the plan passed over."""
     return (
-        _unbalanced(p),
         max(ctx.opts.min_plan_coverage - p.coverage.coverage, 0.0),
         _overlapping(ctx, p),
         p.predicted_mission_time_s,
@@ -1301,11 +1285,13 @@ def _complete_plan(
     make: Callable[[_Context], _Candidate],
     plans: list[Plan],
     t0: float,
-    inline_for_balance: bool = True,
+    inline: bool = True,
 ) -> Plan:
     """One strategy's plan (``make``), its coverage completed (wedge spurs after the lanes or
-    sparing connectors, else spurs inline) where it falls short or overlaps too much. Spurs
-    inline are also tried for a plan left unbalanced, unless ``inline_for_balance`` is off."""
+    sparing connectors) where it falls short or overlaps too much; then, if it still does,
+    with spurs inline (a search again), unless ``inline`` is off. (With 50 drones on the
+    pentagon, the deferred spurs swept 3.96 % of the area twice beyond the sidelap, the
+    spurs inline 1.57 %.)"""
     opts = ctx.opts
     ctx.spur_fraction = math.inf
     first = make(ctx)
@@ -1325,10 +1311,9 @@ def _complete_plan(
     for other in done[1:]:
         if _rank(ctx, other) < _rank(ctx, best):
             best = other
-    unbalanced = inline_for_balance and _unbalanced(best)
-    if best.coverage.coverage < opts.min_plan_coverage or unbalanced:
-        inline = _inline_spurs(ctx, make, plain, plans, t0)
-        best = min((best, inline), key=lambda p: _rank(ctx, p))
+    if inline and (best.coverage.coverage < opts.min_plan_coverage or _overlapping(ctx, best)):
+        spurred = _inline_spurs(ctx, make, plain, plans, t0)
+        best = min((best, spurred), key=lambda p: _rank(ctx, p))
     return best
 
 
@@ -1380,24 +1365,15 @@ def plan(area: Area, fleet: Fleet, options: PlanOptions | None = None) -> Plan:
                 plans.append(replace(quick, notes=(*quick.notes, "estimated by a quick plan")))
                 continue
         best = _complete_plan(ctx, make, plans, t0)
-        if _unbalanced(best) and any(_UPWARD_NOTE in note for note in best.notes):
-            # Its wedges could not be shared out evenly over the cells swept from the lowest
-            # up: the search again with only the order from home, if that balances.
-            ctx.upward = False
-            try:
-                other = _complete_plan(ctx, make, plans, t0)
-            finally:
-                ctx.upward = True
-            best = min((best, other), key=lambda p: _rank(ctx, p))
         many = len(ctx.vehicles) > _SPLIT_TOPS_MIN_VEHICLES
         if name == "regions" and many and _overlapping(ctx, best):
             # Many vehicles split many cells' top lanes, each leaving a band along the join
             # above swept twice: the search again with the cells above meeting them. (Not
-            # with spurs inline for balance: they sweep the most twice, 3.7-6.7 % beyond the
-            # sidelap on the campus for 50 drones, and cost another search.)
+            # with spurs inline: they sweep the most twice, 3.7-6.7 % beyond the sidelap on
+            # the campus for 50 drones, and cost another search.)
             ctx.meet_split_tops = True
             try:
-                other = _complete_plan(ctx, make, plans, t0, inline_for_balance=False)
+                other = _complete_plan(ctx, make, plans, t0, inline=False)
             finally:
                 ctx.meet_split_tops = False
             if _rank(ctx, other) < _rank(ctx, best):

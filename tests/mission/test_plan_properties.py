@@ -398,8 +398,9 @@ def check_routes(p: Plan) -> None:
 
 
 def check_finish_times(p: Plan) -> None:
-    """swarm: vehicles sharing a subregion finish it within 5 %; regions: all scan ends
-    within 5 % when every vehicle has work."""
+    """swarm: vehicles sharing a subregion finish it within 5 %; regions (a region of its
+    own per vehicle): when every vehicle has work, none ends its scan more than 5 % of the
+    mission time before the target coverage is reached (``check_regions_busy``)."""
     assert len(p.subregion_finish_s) == len(p.vehicles)
     ids = {s.id for s in p.subregions}
     for f in p.subregion_finish_s:
@@ -414,11 +415,20 @@ def check_finish_times(p: Plan) -> None:
                     f"{spread:.1%} (> 5 %)"
                 )
     elif all(np.any(v.route.scanning) for v in p.vehicles):
-        ends = [v.scan_end_s for v in p.vehicles]
-        spread = (max(ends) - min(ends)) / max(ends)
-        assert spread <= 0.05, (
-            f"regions: scan end times {np.round(ends, 1).tolist()} s differ by {spread:.1%} (> 5 %)"
-        )
+        check_regions_busy(p)
+
+
+def check_regions_busy(p: Plan) -> None:
+    """A regions plan's vehicles all scan until 95 % of the time to the target coverage (the
+    mission time): balanced regions, none idle while the others still cover the bulk. After
+    the target, the wedge spurs completing the coverage go to whoever is free first and may
+    end the scans further apart."""
+    ends = [v.scan_end_s for v in p.vehicles]
+    t_target = p.predicted_mission_time_s
+    assert min(ends) >= 0.95 * t_target, (
+        f"regions: scan end times {np.round(ends, 1).tolist()} s, the first more than 5 % "
+        f"before the target coverage at {t_target:.1f} s"
+    )
 
 
 def check_coverage(p: Plan, target: float) -> None:

@@ -18,6 +18,7 @@ from mission.area import Area, build_area, parse_geojson_polygons
 from mission.model import LegKind, Plan
 from mission.plan import PlanOptions, plan
 from mission.recipes import Fleet, parse_fleet
+from tests.mission.test_plan_properties import check_regions_busy
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -46,7 +47,8 @@ def _plan(fleet_name: str, min_plan_coverage: float) -> Plan:
 @pytest.mark.parametrize("fleet_name", ["fleet_homogeneous5", "fleet_heterogeneous5"])
 def test_campus_meets_coverage_overlap_and_efficiency(fleet_name: str) -> None:
     """Issue 2's targets on the campus: ≥ 99.5 % covered, overlap ≤ 3 % beyond the sidelap,
-    efficiency (lower bound / time to 95 %) ≥ 0.80, vehicles finishing within 5 %. (The
+    efficiency (lower bound / time to 95 %) ≥ 0.80, every vehicle scanning until 95 % of the
+    time to 95 % (``check_regions_busy``). (The
     heterogeneous fleet swept 3.1 % beyond the sidelap twice while every connector scanned
     its lane ends' wedges, most of them shallow: it now spares them.)"""
     p = _plan(fleet_name, PlanOptions().min_plan_coverage)
@@ -54,8 +56,7 @@ def test_campus_meets_coverage_overlap_and_efficiency(fleet_name: str) -> None:
     assert p.coverage.coverage >= 0.995
     assert p.coverage.overlap - s / (1 - s) <= 0.03
     assert p.efficiency >= 0.80, f"efficiency {p.efficiency:.4f}"
-    ends = np.array([v.scan_end_s for v in p.vehicles])
-    assert (ends.max() - ends.min()) / ends.max() <= 0.05
+    check_regions_busy(p)
 
 
 def test_wedges_are_swept_after_the_lanes_without_delaying_the_bulk() -> None:
@@ -99,5 +100,4 @@ def test_cells_may_be_swept_from_the_lowest_one_up() -> None:
     p = plan(_campus_no_fly("fleet_heterogeneous5"), fleet, PlanOptions(strategy="regions"))
     assert any("from the lowest one up" in note for note in p.notes), p.notes
     assert p.coverage.coverage >= 0.995
-    ends = np.array([v.scan_end_s for v in p.vehicles])
-    assert (ends.max() - ends.min()) / ends.max() <= 0.05
+    check_regions_busy(p)
