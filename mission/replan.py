@@ -744,10 +744,10 @@ def _prune(
     work is cut into many cells by what is covered, and a cell's thin leftover band would
     otherwise get a whole lane, or a corner a long detour, of its own. What a lane would
     leave out is all the work (the ``cells``; else the lanes' bands) only its footprint
-    covers, its own band and beyond (sweep frame). Stubs (lanes shorter than half their footprint's
-    width) go the same way: a vehicle that reaches one at speed cannot turn within it, and
-    overshoots by metres (seen: 11 m, into a no-fly zone's fence, a 3.5 m lane reached after
-    a transit at 12 m/s). What the dropped lanes leave uncovered adds up to at
+    covers, its own band and beyond (sweep frame). Stubs (lanes shorter than half their
+    footprint's width) go the same way: a vehicle that reaches one at speed cannot turn
+    within it, and overshoots by metres (seen: 11 m, into a no-fly zone's fence, a 3.5 m lane
+    reached after a transit at 12 m/s). What the dropped lanes leave uncovered adds up to at
     most ``budget_m2`` (m²; a lane beyond it is kept: a wide vehicle's corner can be a few
     per cent of a small area). Thinnest bands first; each list keeps its order. Returns the
     lanes kept and the ground (m²) the dropped ones leave out. With the ``cells`` the pieces
@@ -802,7 +802,7 @@ def _prune(
         near = [m for m in tree.query(needed) if m != j and alive[m]]
         if not near and not stub(pc):
             continue
-        # axis-aligned boxes in the sweep frame: exact overlays, no snapping needed
+        # footprints are axis-aligned boxes in the sweep frame, the cells its own polygons
         left = shapely.difference(needed, shapely.union_all(strips[near])) if near else needed
         if left.is_empty:
             alive[j] = False

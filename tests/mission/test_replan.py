@@ -674,9 +674,9 @@ def test_lanes_dropped_as_covered_by_others_leave_out_no_more_than_the_budget(
     assert cov.coverage >= 0.96, cov.coverage
 
 
-def _recorded_state(name: str) -> tuple[object, AreaChanged]:
-    """A re-planner state recorded in flight (``tests/mission/data/NAME.json``: ENU metres in
-    the frame of the heterogeneous fleet's home) and the event it met."""
+def _recorded_state(name: str) -> tuple[MissionState, AreaChanged]:
+    """A re-planner state recorded in flight (``tests/mission/data/NAME.json``: WKT in ENU
+    metres of the frame it names, the heterogeneous five) and the event it met."""
     data = json.loads((DATA / f"{name}.json").read_text())
     fleet = parse_fleet((CONFIGS / "fleet_heterogeneous5.yaml").read_text(), "fleet")
     area = Area(
@@ -714,7 +714,7 @@ def test_a_lane_dropped_as_thin_keeps_the_work_below_that_only_it_covered():
     reached from above stops its lanes where the footprint of the lane above begins, and that
     lane's own band was 0.6 m thin, covered by the lanes above it. It was dropped with the
     ground below that only its footprint covered: 1 300 m², 8-11 m wide and 160 m long, never
-    flown (the flight ended at 92.8 % instead of 98-99 %). Now the new routes sweep every part
+    flown (the flight ended at 92.8 % instead of 97-99.8 %). Now the new routes sweep every part
     of the remaining work wider than a quarter of the narrowest scan width but for corners a
     lane may leave (at most w² / 2 for its vehicle's width w)."""
     state, event = _recorded_state("bus_shrink_replan")
