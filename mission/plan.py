@@ -1289,9 +1289,10 @@ def _complete_plan(
 ) -> Plan:
     """One strategy's plan (``make``), its coverage completed (wedge spurs after the lanes or
     sparing connectors) where it falls short or overlaps too much; then, if it still does,
-    with spurs inline (a search again), unless ``inline`` is off. (With 50 drones on the
-    pentagon, the deferred spurs swept 3.96 % of the area twice beyond the sidelap, the
-    spurs inline 1.57 %.)"""
+    with spurs inline (a search again, made where the lanes alone fall short of
+    ``min_plan_coverage``), unless ``inline`` is off. (With 50 drones on the pentagon, the
+    deferred spurs swept 3.96 % of the area twice beyond the sidelap, the spurs inline
+    1.57 %.)"""
     opts = ctx.opts
     ctx.spur_fraction = math.inf
     first = make(ctx)
