@@ -776,6 +776,16 @@ def _prune(
         return abs(pc.xb - pc.xa) < 0.5 * pc.width_m
 
     bands = [band_of(pc) for _, _, pc in flat]
+    thin = sorted(
+        (
+            j
+            for j, (_, _, pc) in enumerate(flat)
+            if bands[j][1] - bands[j][0] < pc.width_m or stub(pc)
+        ),
+        key=lambda j: bands[j][1] - bands[j][0],
+    )
+    if not thin:
+        return pieces, 0.0
     # The work: the cells (else every lane's band). A lane dropped leaves out whatever of it
     # only its footprint covers, not only of its own band: a cell reached from above stops
     # its lanes where the footprints above begin, and a thin band's lane there may be the
@@ -786,14 +796,6 @@ def _prune(
     else:
         work = shapely.box(lo_x, [b[0] for b in bands], hi_x, [b[1] for b in bands])
     work_tree = shapely.STRtree(work)
-    thin = sorted(
-        (
-            j
-            for j, (_, _, pc) in enumerate(flat)
-            if bands[j][1] - bands[j][0] < pc.width_m or stub(pc)
-        ),
-        key=lambda j: bands[j][1] - bands[j][0],
-    )
     for j in thin:
         pc = flat[j][2]
         needed = shapely.union_all(
