@@ -20,11 +20,17 @@ since only it sets the efficiency. Per vehicle, in seconds before T:
 
 It then lists every mid-mission transit before T of 3 s or more (ENU metres), and with
 ``--png`` draws each vehicle's route (lanes solid, transits dashed) over the area.
+
+``--accel-scale K`` plans as if every vehicle accelerated K times as hard (m/s²): a what-if,
+not a flyable plan. Lane ends, connectors and corners are what acceleration bounds, so a large
+K (say 100) shows what the same area and fleet would reach if turning cost next to nothing,
+against the same lower bound (which does not depend on acceleration).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +40,7 @@ from plan_bench import AREAS, load_area, load_fleet  # bench/ is the script's di
 
 from mission.model import LegKind, Plan, Route, VehiclePlan
 from mission.plan import PlanOptions, plan
+from mission.recipes import Fleet
 
 _LISTED_TRANSIT_S = 3.0
 """Mid-mission transits shorter than this (seconds) are not listed."""
@@ -120,6 +127,12 @@ def report(p: Plan, accounts: list[Account]) -> str:
     return "\n".join(lines)
 
 
+def with_acceleration_scaled(fleet: Fleet, k: float) -> Fleet:
+    """``fleet`` with every vehicle's acceleration (m/s²) multiplied by ``k``."""
+    vehicles = tuple(dataclasses.replace(v, accel_mps2=v.accel_mps2 * k) for v in fleet.vehicles)
+    return dataclasses.replace(fleet, vehicles=vehicles)
+
+
 def draw(p: Plan, path: Path) -> None:
     """Each vehicle's route over the area (ENU metres): lanes solid, transits dashed."""
     import matplotlib
@@ -157,9 +170,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("fleet")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--png", type=Path, default=None, help="also draw the routes here")
+    ap.add_argument(
+        "--accel-scale", type=float, default=1.0,
+        help="plan as if every vehicle accelerated this many times as hard (a what-if)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
+    if args.accel_scale <= 0:
+        ap.error(f"--accel-scale must be > 0, got {args.accel_scale}")
     case = next(a for a in AREAS if a.name == args.area)
     fleet = load_fleet(args.fleet)
+    if args.accel_scale != 1.0:
+        fleet = with_acceleration_scaled(fleet, args.accel_scale)
+        print(f"what-if: every vehicle's acceleration × {args.accel_scale:g} (not flyable)")
     p = plan(load_area(case, fleet), fleet, PlanOptions(workers=args.workers))
     t = p.predicted_mission_time_s
     accounts = [account(vp, t) for vp in p.vehicles]
@@ -178,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
         "efficiency": round(p.efficiency, 4),
         "mission_time_s": round(t, 1),
         "lower_bound_s": round(p.lower_bound_time_s, 1),
+        "accel_scale": args.accel_scale,
         "vehicles": per_vehicle,
     }
     print(json.dumps(figures))
