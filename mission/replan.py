@@ -64,7 +64,7 @@ from mission.area import Area, check_home_clear
 from mission.cells import SweepFrame, decompose
 from mission.errors import PlanError
 from mission.model import LegKind, Plan, Route
-from mission.plan import _cell_order, _finish_route, _speeds
+from mission.plan_context import cell_sweep_order, cruise_speeds, timed_route
 from mission.recipes import Fleet, VehicleSpec
 from mission.sweep import RouteDraft, build_route, pieces_footprint
 from mission.timing import segment_times, vertical_time
@@ -698,7 +698,7 @@ def _home_route(
     if not draft.kinds:
         draft.points = [pos, pos]
         draft.kinds, draft.scanning, draft.piece = [LegKind.TRANSIT], [False], [-1]
-    return _finish_route(draft, spec, t0)
+    return timed_route(draft, spec, t0)
 
 
 def route_home(state: MissionState, spec: VehicleSpec, position_en: np.ndarray) -> Route:
@@ -729,7 +729,7 @@ def _draft_end_time(draft: RouteDraft, spec: VehicleSpec, t0: float) -> float:
     if len(draft.points) < 2:
         return t0
     pts = np.array(draft.points)
-    return t0 + float(segment_times(pts, spec, _speeds(draft.kinds, spec)).sum())
+    return t0 + float(segment_times(pts, spec, cruise_speeds(draft.kinds, spec)).sum())
 
 
 def _prune(
@@ -940,7 +940,7 @@ def _sweep_work(
     if not cells:
         return 0, 0.0
     start_sw = frame.to_sweep(pos[None])[0]
-    order = _cell_order(cells, start_sw)
+    order = cell_sweep_order(cells, start_sw)
     pieces, _, _ = fill(
         cells, order, [v.spec], [0], [VehicleStart(start_sw, 0.0, v.airborne)],
         np.array([math.inf]), sidelap=sidelap, inset_m=opts.inset_m,
@@ -1013,7 +1013,7 @@ def _allocate(
                 continue
             pos_sw = [frame.to_sweep(p[None])[0] for p in pos_en]
             vorder = sorted(range(n), key=lambda i: (pos_sw[i][1], pos_sw[i][0]))
-            order = _cell_order(cells, pos_sw[vorder[0]])
+            order = cell_sweep_order(cells, pos_sw[vorder[0]])
             moving = [counts[i] > 0 or vehicles[i].airborne for i in range(n)]
             starts = [VehicleStart(pos_sw[i], t_free[i], moving[i]) for i in range(n)]
             pieces, t_end, t = balanced_fill(
@@ -1118,7 +1118,7 @@ def _routes_home(
         draft.add(outside.path(here, home), LegKind.TRANSIT, False, -1)
         if not draft.kinds:  # already above home with nothing to do
             draft.add(np.array([here, here + np.array([1e-3, 0.0])]), LegKind.TRANSIT, False, -1)
-        route = _finish_route(draft, v.spec, climbs[i])
+        route = timed_route(draft, v.spec, climbs[i])
         routes.append(route)
         ends.append(_scan_end(route))
     return routes, ends
