@@ -840,7 +840,7 @@ def _anywhere(_vehicle_id: str) -> bool:
 def replanned_vehicle_plan(spec: VehicleSpec, route: Route) -> VehiclePlan:
     """The ``VehiclePlan`` of a re-planned route (its times from the route's own start: the
     scan's end and the way home after it; no strips, area or energy)."""
-    scan_end = _scan_end(route)
+    scan_end = route.scan_end_s
     return VehiclePlan(
         vehicle=spec,
         route=route,
@@ -850,9 +850,3 @@ def replanned_vehicle_plan(spec: VehicleSpec, route: Route) -> VehiclePlan:
         return_s=float(route.t_end_s[-1] - scan_end) if route.segment_count else 0.0,
         energy_j=math.nan,
     )
-
-
-def _scan_end(route: Route) -> float:
-    """Seconds from the route's start until its last scanning segment ends."""
-    scanning = np.flatnonzero(np.asarray(route.scanning, dtype=bool))
-    return float(route.t_end_s[scanning[-1]]) if len(scanning) else 0.0

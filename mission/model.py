@@ -74,6 +74,12 @@ class Route:
         return np.asarray(self.speeds_mps, dtype=float)
 
     @property
+    def scan_end_s(self) -> float:
+        """Seconds from the route's start until its last scanning segment ends (0: none)."""
+        scanning = np.flatnonzero(self.scanning)
+        return float(self.t_end_s[scanning[-1]]) if len(scanning) else 0.0
+
+    @property
     def length_m(self) -> float:
         """Total horizontal path length, metres."""
         if len(self.points_en) < 2:

@@ -32,7 +32,7 @@ from mission.area import Area, check_home_clear
 from mission.coverage import evaluate_coverage
 from mission.errors import PlanError
 from mission.model import Plan, Subregion, VehiclePlan
-from mission.plan_context import Candidate, PlanContext, fork_map, fork_state, scan_end_of
+from mission.plan_context import Candidate, PlanContext, fork_map, fork_state
 from mission.plan_regions import plan_regions
 from mission.plan_swarm import plan_swarm
 from mission.recipes import Fleet
@@ -98,7 +98,7 @@ def _package(ctx: PlanContext, cand: Candidate, alternatives: dict[str, float], 
     vplans = []
     for i, veh in enumerate(ctx.vehicles):
         r = cand.routes[i]
-        scan_end = scan_end_of(r)
+        scan_end = r.scan_end_s
         flight_end = float(r.t_end_s[-1]) if r.segment_count else float(ctx.climb_s[i])
         land = vertical_time(veh.altitude_or(ctx.fleet.altitude_m), veh)
         total = flight_end + land

@@ -183,11 +183,6 @@ def ends_spread(ends: np.ndarray) -> float:
     return float((ends.max() - ends.min()) / ends.max()) if len(ends) and ends.max() > 0 else 0.0
 
 
-def scan_end_of(route: Route) -> float:
-    idx = np.flatnonzero(route.scanning)
-    return float(route.t_end_s[idx[-1]]) if len(idx) else 0.0
-
-
 def draft_end_times(ctx: PlanContext, drafts: list[RouteDraft], first: int = 0) -> list[float]:
     """Exact time (s from launch) at the end of each draft (vehicle stopping there);
     ``drafts[k]`` belongs to vehicle ``first + k``."""

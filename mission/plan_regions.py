@@ -38,7 +38,6 @@ from mission.plan_context import (
     fork_map,
     fork_state,
     lane_angles,
-    scan_end_of,
     timed_route,
 )
 from mission.recipes import VehicleSpec
@@ -469,7 +468,7 @@ def _regions_candidate(ctx: PlanContext, cache: dict, finalist: tuple) -> Candid
     ]
     regions = exact_partition(scan, claims)
     strips = [[g for g in getattr(r, "geoms", [r]) if not g.is_empty] for r in regions]
-    finish = [{i: scan_end_of(routes[i])} if pieces[i] else {} for i in range(n)]
+    finish = [{i: routes[i].scan_end_s} if pieces[i] else {} for i in range(n)]
     notes = [f"regions: lanes at {math.degrees(frame.angle_rad) % 180:.0f}° from east"]
     if angle >= 2 * math.pi:
         notes.append(f"regions: {_UPWARD_NOTE}, not from the one nearest home")
@@ -493,7 +492,7 @@ def _regions_candidate(ctx: PlanContext, cache: dict, finalist: tuple) -> Candid
                 deferred_spur_fraction=fraction, spur_budget=budget,
             )  # fmt: skip
             spread = ends_spread(
-                np.array([scan_end_of(r) for r, p in zip(rts, work, strict=True) if p])
+                np.array([r.scan_end_s for r, p in zip(rts, work, strict=True) if p])
             )
             # Covering enough, then the earliest time to the target coverage (rastered: the
             # wedges' share is what matters). Not the pass whose scans end closest together
@@ -510,7 +509,7 @@ def _regions_candidate(ctx: PlanContext, cache: dict, finalist: tuple) -> Candid
             for i in range(n):
                 if work[i]:
                     offsets[i] += (
-                        _RESPUR_GAIN * feedback_share(it) * (scan_end_of(rts[i]) - approx[i])
+                        _RESPUR_GAIN * feedback_share(it) * (rts[i].scan_end_s - approx[i])
                     )
             work, approx, t_fill = balanced_fill(
                 cells, order, ctx.vehicles, vorder, starts,
@@ -629,7 +628,7 @@ def _refine(
             )  # fmt: skip
             approx = None
         routes = _exact_routes(ctx, frame, cells, pieces, style.reversible)
-        ends = np.array([scan_end_of(r) for r, p in zip(routes, pieces, strict=True) if p])
+        ends = np.array([r.scan_end_s for r, p in zip(routes, pieces, strict=True) if p])
         # Prefer balanced plans: equal finishing times is the allocation's contract.
         score = (
             ends_spread(ends) > 2 * BALANCED_SPREAD,
@@ -644,7 +643,7 @@ def _refine(
             break
         for i in range(n):
             if pieces[i]:
-                offsets[i] += feedback_share(it) * (scan_end_of(routes[i]) - approx[i])
+                offsets[i] += feedback_share(it) * (routes[i].scan_end_s - approx[i])
     return out
 
 

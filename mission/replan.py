@@ -661,11 +661,6 @@ class _Work:
         return _partition(claims, _polygonal(_union(self._work)), self._pos_en)
 
 
-def _scan_end(route: Route) -> float:
-    idx = np.flatnonzero(route.scanning)
-    return float(route.t_end_s[idx[-1]]) if len(idx) else 0.0
-
-
 def _angles(work: BaseGeometry, preferred: float | None, count: int) -> list[float]:
     rect = np.asarray(work.minimum_rotated_rectangle.exterior.coords)
     edges = np.diff(rect[:3], axis=0)
@@ -1120,7 +1115,7 @@ def _routes_home(
             draft.add(np.array([here, here + np.array([1e-3, 0.0])]), LegKind.TRANSIT, False, -1)
         route = timed_route(draft, v.spec, climbs[i])
         routes.append(route)
-        ends.append(_scan_end(route))
+        ends.append(route.scan_end_s)
     return routes, ends
 
 
