@@ -184,22 +184,27 @@ def _print_plan(plan: Plan, out_dir: Path, written: int) -> None:
         console.print(f"note: {note}")
 
 
+# ------------------------------------------------------------------- shared input options
+
+_AREA_HELP = "Scan area: GeoJSON polygon(s), WGS84 lon/lat."
+_FLEET_HELP = "Fleet YAML: home, altitude, recipes, vehicles."
+_NO_FLY_HELP = "No-fly zones: GeoJSON polygon(s), WGS84 lon/lat."
+_OUT_HELP = "Output directory (created if needed)."
+_AreaPath = Annotated[Path, typer.Option("--area", help=_AREA_HELP)]
+_FleetPath = Annotated[Path, typer.Option("--fleet", help=_FLEET_HELP)]
+_NoFlyPath = Annotated[Path | None, typer.Option("--no-fly", help=_NO_FLY_HELP)]
+_OutDir = Annotated[Path, typer.Option("--out", help=_OUT_HELP)]
+
+
 # ----------------------------------------------------------------------------- mission plan
 
 
 @mission_app.command("plan")
 def mission_plan(
-    area: Annotated[
-        Path, typer.Option("--area", help="Scan area: GeoJSON polygon(s), WGS84 lon/lat.")
-    ],
-    fleet: Annotated[
-        Path, typer.Option("--fleet", help="Fleet YAML: home, altitude, recipes, vehicles.")
-    ],
-    out: Annotated[Path, typer.Option("--out", help="Output directory (created if needed).")],
-    no_fly: Annotated[
-        Path | None,
-        typer.Option("--no-fly", help="No-fly zones: GeoJSON polygon(s), WGS84 lon/lat."),
-    ] = None,
+    area: _AreaPath,
+    fleet: _FleetPath,
+    out: _OutDir,
+    no_fly: _NoFlyPath = None,
     target_coverage: Annotated[
         float,
         typer.Option(
@@ -295,21 +300,10 @@ def mission_plan(
 @mission_app.command("fly")
 def mission_fly(
     ctx: typer.Context,
-    area: Annotated[
-        Path | None,
-        typer.Option("--area", help="Scan area: GeoJSON polygon(s), WGS84 lon/lat. Required."),
-    ] = None,
-    fleet: Annotated[
-        Path | None,
-        typer.Option("--fleet", help="Fleet YAML: home, altitude, recipes, vehicles. Required."),
-    ] = None,
-    out: Annotated[
-        Path | None, typer.Option("--out", help="Output directory (created if needed). Required.")
-    ] = None,
-    no_fly: Annotated[
-        Path | None,
-        typer.Option("--no-fly", help="No-fly zones: GeoJSON polygon(s), WGS84 lon/lat."),
-    ] = None,
+    area: Annotated[Path | None, typer.Option("--area", help=f"{_AREA_HELP} Required.")] = None,
+    fleet: Annotated[Path | None, typer.Option("--fleet", help=f"{_FLEET_HELP} Required.")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help=f"{_OUT_HELP} Required.")] = None,
+    no_fly: _NoFlyPath = None,
     sim: Annotated[
         bool,
         typer.Option(
@@ -768,17 +762,10 @@ class Optimizer(StrEnum):
 
 @mission_app.command("optimize")
 def mission_optimize(
-    area: Annotated[
-        Path, typer.Option("--area", help="Scan area: GeoJSON polygon(s), WGS84 lon/lat.")
-    ],
-    fleet: Annotated[
-        Path, typer.Option("--fleet", help="Fleet YAML: home, altitude, recipes, vehicles.")
-    ],
-    out: Annotated[Path, typer.Option("--out", help="Output directory (created if needed).")],
-    no_fly: Annotated[
-        Path | None,
-        typer.Option("--no-fly", help="No-fly zones: GeoJSON polygon(s), WGS84 lon/lat."),
-    ] = None,
+    area: _AreaPath,
+    fleet: _FleetPath,
+    out: _OutDir,
+    no_fly: _NoFlyPath = None,
     generations: Annotated[int, typer.Option("--generations", help="Generations.")] = 48,
     population: Annotated[int, typer.Option("--population", help="Individuals.")] = 30,
     optimizer: Annotated[
@@ -829,9 +816,7 @@ mission_app.add_typer(cmd_app, name="cmd")
 
 @fleet_app.command("status")
 def fleet_status(
-    fleet: Annotated[
-        Path, typer.Option("--fleet", help="Fleet YAML: home, altitude, recipes, vehicles.")
-    ],
+    fleet: _FleetPath,
     sim: Annotated[
         bool,
         typer.Option(
