@@ -91,7 +91,10 @@ def _through_the_gaps(
     waypoints the vehicle passed meanwhile (its mission seq before the gap up to the one it
     reports after it): missions live on the vehicle, so a vehicle out of touch flew its legs,
     and the gap's straight chord (across a turn, or over what it never scanned) is not what it
-    flew. Times along the bridge are spread by distance; ENU metres, vehicle seconds."""
+    flew. Where the mission after the gap is another one (a re-plan's, swapped in while the
+    orchestrator was down or the link cut), the bridge runs from the new mission's first
+    waypoint, where the swap resumed it. Times along the bridge are spread by distance; ENU
+    metres, vehicle seconds."""
     gaps = np.flatnonzero(np.diff(t) > GAP_S)
     if len(gaps) == 0:
         return points, t, seqs, mission_nos
@@ -104,12 +107,17 @@ def _through_the_gaps(
         window = [i for i in range(after, end) if t[i] <= t[after] + MISSION_CURRENT_LAG_S] or [
             after
         ]
-        same = [i for i in window if mission_nos[i] == mission_nos[k]]
-        seq_after = max((seqs[i] for i in same), default=seqs[k])
-        leg = legs[min(mission_nos[k], len(legs) - 1)]
+        mission = mission_nos[after]
+        leg = legs[min(mission, len(legs) - 1)]
+        # A new mission swapped in during the gap: the vehicle flew from where it was to the
+        # new mission's first waypoint (``mission_swap`` resumes there), and on.
+        swapped = mission != mission_nos[k]
+        first = min(leg.seq_points, default=seqs[after]) if swapped else seqs[k]
+        same = [i for i in window if mission_nos[i] == mission]
+        seq_after = max((seqs[i] for i in same), default=first)
         bridge = [
             (s, leg.route.points_en[leg.seq_points[s]])
-            for s in range(seqs[k], seq_after)
+            for s in range(first, seq_after)
             if s in leg.seq_points and leg.seq_points[s] < len(leg.route.points_en)
         ]
         if bridge:
@@ -119,7 +127,7 @@ def _through_the_gaps(
             out_p.append(np.array([p for _, p in bridge]))
             out_t.append(t[k] + share * (t[after] - t[k]))
             out_s.extend(s for s, _ in bridge)
-            out_m.extend([mission_nos[k]] * len(bridge))
+            out_m.extend([mission] * len(bridge))
         out_p.append(points[after:end])
         out_t.append(t[after:end])
         out_s.extend(seqs[after:end])

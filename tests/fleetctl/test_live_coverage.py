@@ -13,6 +13,7 @@ from shapely.geometry import Polygon
 from fleetctl.live_coverage import LiveCoverage, covered_geometry, measured_coverage
 from fleetctl.runner import MissionLeg, VehicleFlight
 from mission.area import build_area
+from mission.model import Route
 from mission.plan import plan
 from mission.recipes import parse_fleet
 from mission.replan import position_at
@@ -119,3 +120,48 @@ def test_a_mission_flown_to_the_end_but_short_of_its_target_is_incomplete(flown,
     assert short["status"] == "incomplete"
     assert short["incomplete_reason"].startswith(f"coverage {seen:.1%} is short of the 95 % target")
     assert _write_report(tmp_path / "c", p, cut, 0.95, "interrupted")["status"] == "interrupted"
+
+
+def test_a_gap_over_a_mission_swap_is_bridged_by_the_new_mission(flown):
+    """The orchestrator swaps in a re-planned mission and is killed (or the link cuts) before
+    any sample on it: the samples after the gap are on the new mission, whose seqs are its
+    own. The vehicle flew from where it was to the new mission's first waypoint (where the
+    swap resumes it), and on: the measured coverage is that of the whole track."""
+    p, _ = flown
+    vp = p.vehicles[0]
+    route = vp.route
+    end = float(route.t_end_s[-1])
+    scan_seqs = frozenset(i + 1 for i in range(route.segment_count) if route.scanning[i])
+    old = MissionLeg(route, scan_seqs, {i: i for i in range(len(route.points_en))}, 0, 0)
+    cut = (0.3 * end, 0.7 * end)
+    # The new mission: the rest of the route from where the vehicle is at the swap (its
+    # point 0), waypoint seq s = its point s (a TAKEOFF at seq 0, as build_mission_items).
+    i_swap = int(np.searchsorted(route.t_end_s, cut[0], side="right"))
+    rest = Route(
+        np.vstack([position_at(route, cut[0]), route.points_en[i_swap + 1 :]]),
+        route.kinds[i_swap:],
+        route.scanning[i_swap:],
+        route.strip_index[i_swap:],
+        route.t_start_s[i_swap:],
+        route.t_end_s[i_swap:],
+    )
+    new_scan = frozenset(j + 1 for j in range(rest.segment_count) if rest.scanning[j])
+    new = MissionLeg(rest, new_scan, {j: j for j in range(1, len(rest.points_en))}, 0, 0)
+
+    def flight(gap: tuple[float, float]) -> VehicleFlight:
+        f = VehicleFlight(vp.vehicle.id, 1, scan_width_m=vp.vehicle.scan_width_m)
+        f.armed_at_s, f.missions, f.scan_seqs = 0.0, [old, new], new_scan
+        for t in np.arange(0.0, end, 0.2):
+            if gap[0] <= t < gap[1]:
+                continue
+            seq = int(np.searchsorted(route.t_end_s, t, side="right")) + 1  # flying to it
+            mission = 0 if t < cut[0] else 1
+            if mission == 1:
+                seq -= i_swap
+            lon, lat = p.area.frame.to_lonlat(*position_at(route, float(t)))
+            f.track.append((float(t), float(lat), float(lon), 40.0, seq, mission))
+        return f
+
+    whole = measured_coverage(p, [flight((-1.0, -1.0))], 0.95).coverage
+    bridged = measured_coverage(p, [flight(cut)], 0.95).coverage
+    assert bridged == pytest.approx(whole, abs=0.005), (bridged, whole)
