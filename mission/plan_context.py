@@ -195,7 +195,8 @@ def draft_end_times(ctx: PlanContext, drafts: list[RouteDraft], first: int = 0) 
 
 
 _FORK_STATE: tuple | None = None
-"""A worker's inputs (ctx, cache, fills): set in the parent just before the fork, inherited."""
+"""The workers' inputs (the screens' and refinements' ctx, cache and fills; the completions'
+ctx, candidates, plans and start time): set in the parent just before the fork, inherited."""
 
 
 def fork_state() -> tuple:
